@@ -1,0 +1,5 @@
+import sys
+
+from torchplan.cli import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""Benchmarks behind ``torchplan bench NAME``; each module has ``main(argv, prog) -> int``."""

@@ -1,0 +1,54 @@
+"""The ``torchplan`` command: ``torchplan demo | plan | bench NAME | spherize``.
+
+Each command lives in its own module with a ``main(argv) -> int``; this file only dispatches, so
+a command's imports are paid only when it runs.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+# command words -> (module, one-line help)
+COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
+    ("demo",): ("torchplan.demo", "plan the piano mover's problem and print the time split"),
+    ("plan",): ("torchplan.plan", "plan a problem file or built-in problem; write a PNG"),
+    ("spherize",): ("torchplan.robot.spherize_cli", "fit conservative spheres to a URDF's links"),
+    ("bench", "knn"): ("torchplan.bench.knn", "LSH kNN against brute force, cKDTree, faiss"),
+    ("bench", "collision"): ("torchplan.bench.collision", "sphere collision fidelity, throughput"),
+    ("bench", "prm"): ("torchplan.bench.prm", "PRM on MotionBenchMaker and the paper's scenes"),
+    ("bench", "env"): ("torchplan.bench.env", "steps per second of the batched environments"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: torchplan COMMAND [options]", "", "commands:"]
+    for words, (_, text) in COMMANDS.items():
+        lines.append(f"  {' '.join(words):<18} {text}")
+    lines.append("")
+    lines.append("Run 'torchplan COMMAND --help' for a command's options.")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(_usage())
+        return 0
+    if argv[0] == "--version":
+        from torchplan import __version__
+
+        print(__version__)
+        return 0
+    for words, (module_name, _) in sorted(COMMANDS.items(), key=lambda kv: -len(kv[0])):
+        if tuple(argv[: len(words)]) == words:
+            module = importlib.import_module(module_name)
+            prog = "torchplan " + " ".join(words)
+            return int(module.main(argv[len(words) :], prog=prog) or 0)
+    print(f"torchplan: unknown command {' '.join(argv[:2])!r}\n", file=sys.stderr)
+    print(_usage(), file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
