@@ -1,0 +1,482 @@
+"""Reading robot descriptions: URDF (through pytorch-kinematics' parser), collision geometry, SRDF.
+
+The URDF is parsed once by the parser bundled with pytorch-kinematics; the kinematic chain it
+builds is the oracle for forward kinematics. From the same parse this module extracts, in plain
+float64 numpy, what torchplan's own batched path needs: every link's parent, its joint (type,
+axis, origin, limits, mimic) and its ``<collision>`` elements (pytorch-kinematics ignores those),
+with ``package://`` and relative mesh paths resolved.
+
+Links are ordered as pytorch-kinematics orders its frames (breadth first from the root), so a
+parent always comes before its children.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from torchplan.robot._errors import MeshError, UnknownLinkError, URDFError
+
+__all__ = [
+    "Geometry",
+    "JointInfo",
+    "RobotDescription",
+    "load_collision_mesh",
+    "parse_srdf_disabled",
+    "parse_urdf",
+    "rpy_matrix",
+    "transform",
+]
+
+_JOINT_TYPES = {"revolute", "continuous", "prismatic", "fixed"}
+
+
+def rpy_matrix(rpy: tuple[float, float, float] | np.ndarray) -> np.ndarray:
+    """URDF roll-pitch-yaw (fixed axes x, y, z) as a 3x3 rotation: ``Rz(y) @ Ry(p) @ Rx(r)``."""
+    r, p, y = (float(v) for v in rpy)
+    cr, sr, cp, sp = math.cos(r), math.sin(r), math.cos(p), math.sin(p)
+    cy, sy = math.cos(y), math.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def transform(xyz=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """4x4 homogeneous transform of a URDF ``<origin xyz rpy>``."""
+    T = np.eye(4)
+    T[:3, :3] = rpy_matrix(rpy)
+    T[:3, 3] = np.asarray(xyz, dtype=np.float64)
+    return T
+
+
+def _origin_matrix(origin) -> np.ndarray:
+    if origin is None:
+        return np.eye(4)
+    xyz = origin.xyz if origin.xyz is not None else (0.0, 0.0, 0.0)
+    rpy = origin.rpy if origin.rpy is not None else (0.0, 0.0, 0.0)
+    return transform(xyz, rpy)
+
+
+@dataclass(frozen=True)
+class JointInfo:
+    """The joint from a link's parent to the link (the root link has a fixed dummy joint).
+
+    Attributes:
+        name: joint name ("" for the root).
+        kind: "fixed", "revolute" or "prismatic" ("continuous" joints are revolute with
+            ``continuous=True``).
+        axis: (3,) unit axis in the joint frame.
+        origin: (4, 4) transform parent link -> joint frame (the URDF ``<origin>``).
+        lower, upper: limits in rad or m (``-pi, pi`` for continuous joints).
+        continuous: wrap-around revolute joint without limits.
+        mimic: ``(leader joint name, multiplier, offset)`` or None.
+    """
+
+    name: str
+    kind: str
+    axis: np.ndarray
+    origin: np.ndarray
+    lower: float = 0.0
+    upper: float = 0.0
+    continuous: bool = False
+    mimic: tuple[str, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """One ``<collision>`` element of a link.
+
+    Attributes:
+        kind: "mesh", "box", "cylinder" or "sphere".
+        origin: (4, 4) transform link -> geometry.
+        size: box (3,) extents; cylinder (radius, length); sphere (radius,); mesh (3,) scale.
+        filename: the mesh filename as written in the URDF ("" for primitives).
+        path: the resolved mesh file, or None when it was not found.
+        tried: the paths looked at when resolving a mesh (for the error message).
+    """
+
+    kind: str
+    origin: np.ndarray
+    size: tuple[float, ...]
+    filename: str = ""
+    path: Path | None = None
+    tried: tuple[str, ...] = ()
+
+
+@dataclass
+class RobotDescription:
+    """Everything read from a URDF, links in pytorch-kinematics' frame order.
+
+    Attributes:
+        name: the robot's name.
+        source: where it was read from (a path or "<string>").
+        chain: the pytorch-kinematics ``Chain`` (float32, cpu), the FK oracle.
+        link_names: (L,) link names; ``parents[i] < i`` for every non-root link.
+        parents: (L,) parent link index, -1 for the root.
+        joints: (L,) the joint into each link.
+        pk_joint_names: the movable joints in the order pytorch-kinematics expects them.
+        collisions: link name -> its collision geometry (links without any are absent).
+    """
+
+    name: str
+    source: str
+    chain: object
+    link_names: list[str]
+    parents: list[int]
+    joints: list[JointInfo]
+    pk_joint_names: list[str]
+    collisions: dict[str, list[Geometry]] = field(default_factory=dict)
+
+    def link_index(self, name: str, what: str) -> int:
+        """Index of link ``name``; :class:`UnknownLinkError` naming ``what`` otherwise."""
+        try:
+            return self.link_names.index(name)
+        except ValueError:
+            raise UnknownLinkError(
+                f"{what}: unknown link {name!r}; the robot {self.name!r} has links "
+                f"{', '.join(self.link_names)}"
+            ) from None
+
+
+def _quiet_parser():
+    """The URDF parser bundled with pytorch-kinematics, with its stderr chatter silenced."""
+    import pytorch_kinematics.urdf_parser_py.xml_reflection.core as xml_core
+    from pytorch_kinematics.urdf_parser_py.urdf import URDF
+
+    xml_core.on_error = lambda message: None
+    return URDF
+
+
+def _read_bytes(path_or_xml: str | os.PathLike) -> tuple[bytes, str, Path | None]:
+    """(xml bytes, source text, folder of the file or None for an xml string)."""
+    text = os.fspath(path_or_xml)
+    if text.lstrip().startswith("<"):
+        return text.encode(), "<string>", None
+    path = Path(text).expanduser()
+    if not path.is_file():
+        raise URDFError(f"Robot.from_urdf(path): no such file {str(path)!r}")
+    return path.read_bytes(), str(path), path.resolve().parent
+
+
+def resolve_mesh_path(
+    filename: str, base_dir: Path | None, package_dirs: Mapping[str, str | os.PathLike] | None
+) -> tuple[Path | None, tuple[str, ...]]:
+    """Find a mesh named in a URDF: ``package://PKG/REST``, ``file://``, absolute or relative.
+
+    ``package://PKG/REST`` is looked up in ``package_dirs[PKG]``, then ``A/PKG/REST`` and (if ``A``
+    is named PKG) ``A/REST`` for the URDF's folder and each folder above it, then every folder
+    of ``$ROS_PACKAGE_PATH``, then ``REST`` beside the URDF. Returns (path or None, tried).
+    """
+    candidates: list[Path] = []
+    if filename.startswith("package://"):
+        pkg, _, rest = filename[len("package://") :].partition("/")
+        if package_dirs and pkg in package_dirs:
+            candidates.append(Path(package_dirs[pkg]) / rest)
+        if base_dir is not None:
+            for folder in (base_dir, *base_dir.parents):
+                candidates.append(folder / pkg / rest)
+                if folder.name == pkg:
+                    candidates.append(folder / rest)
+        for root in filter(None, os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep)):
+            candidates.append(Path(root) / pkg / rest)
+        if base_dir is not None:
+            candidates.append(base_dir / rest)
+    else:
+        name = filename[len("file://") :] if filename.startswith("file://") else filename
+        path = Path(name).expanduser()
+        if not path.is_absolute() and base_dir is not None:
+            path = base_dir / path
+        candidates.append(path)
+    for path in candidates:
+        if path.is_file():
+            return path, tuple(str(c) for c in candidates)
+    return None, tuple(str(c) for c in candidates)
+
+
+def _collision_geometry(link, base_dir, package_dirs, what: str) -> list[Geometry]:
+    from pytorch_kinematics.urdf_parser_py.urdf import Box, Cylinder, Mesh, Sphere
+
+    out = []
+    for col in link.collisions:
+        geom = col.geometry
+        origin = _origin_matrix(col.origin)
+        if isinstance(geom, Mesh):
+            scale = geom.scale if geom.scale is not None else (1.0, 1.0, 1.0)
+            if np.isscalar(scale):
+                scale = (float(scale),) * 3
+            path, tried = resolve_mesh_path(geom.filename, base_dir, package_dirs)
+            scale = tuple(map(float, scale))
+            out.append(Geometry("mesh", origin, scale, geom.filename, path, tried))
+        elif isinstance(geom, Box):
+            out.append(Geometry("box", origin, tuple(map(float, geom.size))))
+        elif isinstance(geom, Cylinder):
+            out.append(Geometry("cylinder", origin, (float(geom.radius), float(geom.length))))
+        elif isinstance(geom, Sphere):
+            out.append(Geometry("sphere", origin, (float(geom.radius),)))
+        elif geom is None:
+            raise URDFError(f"{what}: link {link.name!r} has a <collision> without <geometry>")
+        else:
+            raise URDFError(
+                f"{what}: link {link.name!r} has unsupported collision geometry "
+                f"{type(geom).__name__}"
+            )
+        size = out[-1].size
+        if any(not math.isfinite(s) or s < 0 for s in size) or (
+            out[-1].kind in ("sphere", "cylinder") and size[0] <= 0
+        ):
+            raise URDFError(
+                f"{what}: link {link.name!r} has a {out[-1].kind} with invalid size {size}"
+            )
+    return out
+
+
+def parse_urdf(
+    path_or_xml: str | os.PathLike,
+    *,
+    package_dirs: Mapping[str, str | os.PathLike] | None = None,
+    what: str = "Robot.from_urdf",
+) -> RobotDescription:
+    """Parse a URDF file (or an XML string) into a :class:`RobotDescription`.
+
+    Raises :class:`URDFError` for a missing file, XML that does not parse, a joint type
+    torchplan cannot model (floating, planar), a revolute or prismatic joint without limits,
+    a mimic of an unknown joint, or links that are not one connected tree.
+    """
+    import pytorch_kinematics as pk
+    import torch
+
+    data, source, base_dir = _read_bytes(path_or_xml)
+    URDF = _quiet_parser()
+    try:
+        robot = URDF.from_xml_string(data)
+    except Exception as exc:  # the parser raises many types: report them all the same way
+        raise URDFError(f"{what}: {source} does not parse as URDF: {exc}") from exc
+    if not robot.links:
+        raise URDFError(f"{what}: {source} has no <link>")
+    for j in robot.joints:
+        if j.type not in _JOINT_TYPES:
+            raise URDFError(
+                f"{what}: joint {j.name!r} in {source} has type {j.type!r}; torchplan models "
+                f"{', '.join(sorted(_JOINT_TYPES))} joints"
+            )
+        if j.type in ("revolute", "prismatic") and (
+            j.limit is None or j.limit.lower is None or j.limit.upper is None
+        ):
+            raise URDFError(f"{what}: {j.type} joint {j.name!r} in {source} has no <limit>")
+    joint_by_child = {j.child: j for j in robot.joints}
+    joint_by_name = {j.name: j for j in robot.joints}
+    links = {link.name: link for link in robot.links}
+    for j in robot.joints:
+        if j.parent not in links or j.child not in links:
+            raise URDFError(f"{what}: joint {j.name!r} in {source} connects an unknown link")
+        if j.mimic is not None and j.mimic.joint not in joint_by_name:
+            raise URDFError(
+                f"{what}: joint {j.name!r} in {source} mimics unknown joint {j.mimic.joint!r}"
+            )
+
+    if robot.joints:
+        try:
+            chain = pk.build_chain_from_urdf(data)
+        except Exception as exc:
+            raise URDFError(f"{what}: pytorch-kinematics cannot build {source}: {exc}") from exc
+    else:  # a single rigid link: pytorch-kinematics needs a joint to find the root
+        from pytorch_kinematics.frame import Frame, Joint, Link
+
+        root = Frame(robot.links[0].name, link=Link(robot.links[0].name), joint=Joint())
+        chain = pk.Chain(root)
+
+    # The URDF default axis is x; pytorch-kinematics assumes z. Fix the frames, rebuild the chain.
+    missing_axis = [j.name for j in robot.joints if j.axis is None and j.type != "fixed"]
+    if missing_axis:
+
+        def fix(frame):
+            if frame.joint.name in missing_axis:
+                frame.joint.axis = torch.tensor([1.0, 0.0, 0.0])
+            for child in frame.children:
+                fix(child)
+
+        fix(chain._root)
+        chain = pk.Chain(chain._root)
+
+    link_names = [chain.idx_to_frame[i] for i in range(len(chain.idx_to_frame))]
+    if len(link_names) != len(robot.links):
+        dropped = sorted(set(links) - set(link_names))
+        raise URDFError(
+            f"{what}: the links of {source} are not one tree: {', '.join(dropped)} not "
+            f"connected to the root {link_names[0]!r}"
+        )
+    index = {name: i for i, name in enumerate(link_names)}
+    parents, joints = [], []
+    for name in link_names:
+        j = joint_by_child.get(name)
+        if j is None:
+            parents.append(-1)
+            joints.append(JointInfo("", "fixed", np.array([0.0, 0.0, 1.0]), np.eye(4)))
+            continue
+        parents.append(index[j.parent])
+        axis = np.asarray(j.axis if j.axis is not None else (1.0, 0.0, 0.0), dtype=np.float64)
+        if j.type != "fixed":
+            norm = np.linalg.norm(axis)
+            if not np.isfinite(norm) or norm == 0:
+                raise URDFError(f"{what}: joint {j.name!r} in {source} has a zero axis")
+            axis = axis / norm
+        kind = "revolute" if j.type == "continuous" else j.type
+        continuous = j.type == "continuous"
+        if continuous:
+            lower, upper = -math.pi, math.pi
+        elif kind == "fixed":
+            lower = upper = 0.0
+        else:
+            lower, upper = float(j.limit.lower), float(j.limit.upper)
+            if not (math.isfinite(lower) and math.isfinite(upper)) or lower > upper:
+                raise URDFError(
+                    f"{what}: joint {j.name!r} in {source} has limits [{lower}, {upper}]"
+                )
+        mimic = None
+        if j.mimic is not None and kind != "fixed":
+            mult = 1.0 if j.mimic.multiplier is None else float(j.mimic.multiplier)
+            off = 0.0 if j.mimic.offset is None else float(j.mimic.offset)
+            mimic = (j.mimic.joint, mult, off)
+        link_offset = _origin_matrix(getattr(links[name], "origin", None))
+        joints.append(
+            JointInfo(
+                j.name,
+                kind,
+                axis,
+                link_offset @ _origin_matrix(j.origin),
+                lower,
+                upper,
+                continuous,
+                mimic,
+            )
+        )
+    for j in joints:
+        if j.mimic is not None:
+            leader = joint_by_name[j.mimic[0]]
+            if leader.type == "fixed" or leader.mimic is not None:
+                raise URDFError(
+                    f"{what}: joint {j.name!r} mimics {leader.name!r}, which is fixed or itself "
+                    "a mimic; torchplan needs a mimic's leader to be an independent joint"
+                )
+
+    collisions = {}
+    for name in link_names:
+        geoms = _collision_geometry(links[name], base_dir, package_dirs, what)
+        if geoms:
+            collisions[name] = geoms
+    return RobotDescription(
+        name=robot.name or "robot",
+        source=source,
+        chain=chain,
+        link_names=link_names,
+        parents=parents,
+        joints=joints,
+        pk_joint_names=list(chain.get_joint_parameter_names()),
+        collisions=collisions,
+    )
+
+
+def _circumscribed_icosphere(radius: float, subdivisions: int = 2):
+    """An icosphere whose faces lie outside the sphere of ``radius`` (so it contains it)."""
+    import trimesh
+
+    mesh = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
+    tri = mesh.vertices[mesh.faces]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    inner = np.abs(np.einsum("fj,fj->f", normals, tri[:, 0])).min()
+    mesh.vertices *= radius / inner
+    return mesh
+
+
+def geometry_mesh(geom: Geometry, link_name: str, what: str = "Robot.collision_meshes"):
+    """One collision element as a trimesh in the link frame.
+
+    Primitives are meshed so that the mesh contains the exact shape (cylinder and sphere meshes
+    are circumscribed), which keeps anything fitted to the mesh conservative for the primitive.
+    """
+    import trimesh
+
+    if geom.kind == "mesh":
+        if geom.path is None:
+            raise MeshError(
+                f"{what}: collision mesh {geom.filename!r} of link {link_name!r} not found "
+                f"(tried {', '.join(geom.tried)}); pass package_dirs= to Robot.from_urdf"
+            )
+        try:
+            loaded = trimesh.load(geom.path, force="mesh", process=False)
+        except Exception as exc:
+            raise MeshError(
+                f"{what}: cannot read collision mesh {str(geom.path)!r} of link {link_name!r}: "
+                f"{exc}"
+            ) from exc
+        if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+            raise MeshError(
+                f"{what}: collision mesh {str(geom.path)!r} of link {link_name!r} has no faces"
+            )
+        mesh = trimesh.Trimesh(
+            np.asarray(loaded.vertices, dtype=np.float64) * np.asarray(geom.size),
+            np.asarray(loaded.faces),
+            process=False,
+        )
+        mesh.merge_vertices(merge_tex=True, merge_norm=True)
+    elif geom.kind == "box":
+        mesh = trimesh.creation.box(extents=geom.size)
+    elif geom.kind == "cylinder":
+        sections = 48
+        radius, length = geom.size
+        mesh = trimesh.creation.cylinder(
+            radius=radius / math.cos(math.pi / sections), height=length, sections=sections
+        )
+    elif geom.kind == "sphere":
+        mesh = _circumscribed_icosphere(geom.size[0])
+    else:  # pragma: no cover - parse_urdf only makes the kinds above
+        raise AssertionError(geom.kind)
+    mesh.apply_transform(geom.origin)
+    return mesh
+
+
+def load_collision_mesh(geoms: list[Geometry], link_name: str, what: str = "Robot"):
+    """All of a link's collision elements as one trimesh in the link frame."""
+    import trimesh
+
+    meshes = [geometry_mesh(g, link_name, what) for g in geoms]
+    mesh = meshes[0] if len(meshes) == 1 else trimesh.util.concatenate(meshes)
+    return mesh
+
+
+def parse_srdf_disabled(path: str | os.PathLike, link_names: list[str]) -> list[tuple[str, str]]:
+    """The ``<disable_collisions link1 link2>`` pairs of an SRDF file.
+
+    Raises :class:`URDFError` if the file is missing or does not parse, and
+    :class:`UnknownLinkError` if a pair names a link the robot does not have.
+    """
+    path = Path(path).expanduser()
+    if not path.is_file():
+        raise URDFError(f"Robot.from_urdf(srdf): no such file {str(path)!r}")
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise URDFError(f"Robot.from_urdf(srdf): {str(path)!r} does not parse: {exc}") from exc
+    known = set(link_names)
+    pairs = []
+    for el in root.iter("disable_collisions"):
+        a, b = el.get("link1"), el.get("link2")
+        for name in (a, b):
+            if name not in known:
+                raise UnknownLinkError(
+                    f"Robot.from_urdf(srdf): {str(path)!r} disables collisions of unknown link "
+                    f"{name!r}; the robot has links {', '.join(link_names)}"
+                )
+        pairs.append((a, b))
+    return pairs
