@@ -1,0 +1,340 @@
+"""PRM and lazy PRM end to end: validity of paths, determinism, batches, persistence, bad input."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+import torch
+
+from torchplan.errors import InputError, NonFiniteError, ShapeError
+from torchplan.planners import (
+    PRM,
+    BoxSpace,
+    PlanStatus,
+    PRMConfig,
+    interpolate_path,
+    plan_batch,
+)
+
+from .problems import (
+    ROD_GOAL,
+    ROD_SPEED,
+    ROD_START,
+    discs_validity,
+    random_discs,
+    rod_space,
+    rod_validity,
+    rooms_boxes,
+    unit_square,
+    wall_validity,
+    walled_off_validity,
+)
+
+RES = 0.005  # unit_square()'s resolution; planning worlds are inflated by RES / 2
+
+
+def assert_paths_valid(result, space, valid, fine: float):
+    """Every solved path starts and ends right and is valid, densified at ``fine``."""
+    for path, ok in zip(result.paths(), result.success.reshape(-1).tolist()):
+        if not ok:
+            assert path.shape[0] == 0
+            continue
+        dense, n = interpolate_path(space, path[None], torch.tensor([path.shape[0]]), fine)
+        states = dense[0, : int(n[0])]
+        assert bool(valid(states).all()), "a returned path leaves the free space"
+
+
+def test_lazy_and_non_lazy_solve_a_narrow_passage():
+    space = unit_square()
+    plan_world, true_world = wall_validity(gap=0.04, margin=RES / 2), wall_validity(gap=0.04)
+    start, goal = torch.tensor([0.1, 0.5]), torch.tensor([0.9, 0.55])
+    results = {}
+    for lazy in (True, False):
+        prm = PRM(plan_world, PRMConfig(num_samples=1500, lazy=lazy, seed=0), space=space)
+        r = prm.plan(start, goal)
+        assert bool(r.success) and r.status.item() == PlanStatus.SOLVED
+        assert r.path.shape == (int(r.lengths), 2)
+        assert torch.equal(r.path[0], start) and torch.allclose(r.path[-1], goal)
+        assert_paths_valid(r, space, true_world, RES / 10)
+        assert math.isfinite(float(r.cost)) and float(r.cost) >= float((goal - start).norm()) - 1e-6
+        assert set(r.timings) >= {
+            "sampling",
+            "collision",
+            "knn",
+            "local_planning",
+            "search",
+            "total",
+        }
+        results[lazy] = r
+    # lazy checks far fewer states than checking every edge
+    assert results[True].info["checked_states"] < results[False].info["checked_states"] / 2
+    assert results[True].info["lazy_iterations"] >= 1
+
+
+def test_determinism_for_a_seed():
+    centres, radii = random_discs(25, seed=4)
+    valid = discs_validity(centres, radii, margin=RES / 2)
+    space = unit_square()
+    start, goal = torch.tensor([0.05, 0.05]), torch.tensor([0.95, 0.95])
+    cfg = PRMConfig(num_samples=800, seed=3)
+    a = PRM(valid, cfg, space=space)
+    r1 = a.plan(start, goal)
+    r2 = PRM(valid, cfg, space=space).plan(start, goal)
+    assert bool(r1.success)
+    assert torch.equal(r1.path, r2.path) and torch.equal(r1.cost, r2.cost)
+    other = PRM(valid, PRMConfig(num_samples=800, seed=4), space=space)
+    other.build()
+    a_map = a.roadmap["milestones"]
+    assert not torch.equal(other.roadmap["milestones"][:100], a_map[:100])
+
+
+def test_batched_queries_share_one_roadmap():
+    centres, radii = random_discs(25, seed=5)
+    plan_world, true_world = (
+        discs_validity(centres, radii, margin=RES / 2),
+        discs_validity(centres, radii),
+    )
+    space = unit_square()
+    g = torch.Generator().manual_seed(1)
+    pts = torch.rand(400, 2, generator=g)
+    free = pts[plan_world(pts)]
+    starts, goals = free[:6], free[6:12]
+    prm = PRM(plan_world, PRMConfig(num_samples=1500, seed=0), space=space)
+    prm.build()
+    milestones = prm.num_milestones
+    r = prm.plan(starts, goals)
+    assert r.success.shape == (6,) and r.path.dim() == 3 and r.path.shape[-1] == 2
+    assert bool(r.success.all()), r.messages
+    assert prm.num_milestones == milestones  # answered on the built roadmap
+    assert_paths_valid(r, space, true_world, RES / 10)
+    for i in range(6):
+        n = int(r.lengths[i])
+        assert torch.equal(r.path[i, 0], starts[i]) and torch.allclose(r.path[i, n - 1], goals[i])
+        assert torch.allclose(r.path[i, n:], goals[i].expand(r.path.shape[1] - n, 2))
+    # one query alone on a copy of the same roadmap: solved too, at a comparable cost
+    alone = PRM.from_state_dict(prm.state_dict(), plan_world).plan(starts[2], goals[2])
+    assert bool(alone.success) and float(alone.cost) < 1.5 * float(r.cost[2])
+
+
+def test_free_flyer_rod_through_two_doors():
+    space = rod_space(resolution=0.04)
+    boxes = rooms_boxes()
+    plan_world = rod_validity(boxes, margin=ROD_SPEED * 0.04 / 2)
+    true_world = rod_validity(boxes)
+    prm = PRM(plan_world, PRMConfig(num_samples=6000, seed=0), space=space)
+    r = prm.plan(ROD_START, ROD_GOAL)
+    assert bool(r.success), r.messages
+    assert_paths_valid(r, space, true_world, 0.005)
+    # the rod has to turn: its yaw is not constant along the path
+    assert float(r.paths()[0][:, 3].std()) > 0.05 or float(r.paths()[0][:, 4].std()) > 0.05
+
+
+def test_save_load_round_trip(tmp_path):
+    centres, radii = random_discs(25, seed=6)
+    valid = discs_validity(centres, radii, margin=RES / 2)
+    space = unit_square()
+    prm = PRM(valid, PRMConfig(num_samples=1000, seed=2), space=space)
+    prm.build()
+    path = tmp_path / "roadmap.pt"
+    prm.save(path)
+    loaded = PRM.load(path, valid)
+    for key in ("milestones", "edges", "cost", "state"):
+        assert torch.equal(loaded.roadmap[key], prm.roadmap[key])
+    assert loaded.config == prm.config
+    start, goal = torch.tensor([0.05, 0.05]), torch.tensor([0.95, 0.95])
+    a, b = prm.plan(start, goal), loaded.plan(start, goal)
+    assert bool(a.success) and torch.equal(a.path, b.path)
+    # what the lazy queries learnt about edges is kept too
+    loaded.save(path)
+    again = PRM.load(path, valid)
+    assert torch.equal(again.roadmap["state"], loaded.roadmap["state"])
+    assert int((again.roadmap["state"] > 0).sum()) > 0
+    with pytest.raises(InputError, match="state_dict"):
+        PRM.from_state_dict({"format": "other"}, valid)
+
+
+def test_bad_starts_and_goals_get_a_status():
+    space = unit_square()
+    valid = discs_validity(torch.tensor([[0.5, 0.5]]), torch.tensor([0.1]))
+    prm = PRM(valid, PRMConfig(num_samples=500), space=space)
+    starts = torch.tensor([[1.5, 0.2], [0.2, 0.2], [0.5, 0.5], [0.2, 0.2], [0.1, 0.1]])
+    goals = torch.tensor([[0.8, 0.8], [0.8, -0.1], [0.8, 0.8], [0.52, 0.5], [0.9, 0.9]])
+    r = prm.plan(starts, goals)
+    assert r.status.tolist() == [
+        PlanStatus.START_OUT_OF_BOUNDS,
+        PlanStatus.GOAL_OUT_OF_BOUNDS,
+        PlanStatus.START_IN_COLLISION,
+        PlanStatus.GOAL_IN_COLLISION,
+        PlanStatus.SOLVED,
+    ]
+    assert r.success.tolist() == [False, False, False, False, True]
+    assert r.lengths[:4].tolist() == [0, 0, 0, 0] and bool(torch.isinf(r.cost[:4]).all())
+    assert "outside" in r.messages[0] and "collision" in r.messages[2] and r.messages[4] == "solved"
+
+
+def test_bad_input_raises_clear_errors():
+    space = unit_square()
+    valid = wall_validity()
+    prm = PRM(valid, PRMConfig(num_samples=200), space=space)
+    with pytest.raises(ShapeError, match=r"PRM.plan\(start\).*dof = 2"):
+        prm.plan(torch.zeros(3), torch.zeros(2))
+    with pytest.raises(ShapeError, match="goal"):
+        prm.plan(torch.zeros(4, 2), torch.zeros(1, 2, 2))
+    with pytest.raises(InputError, match="floating"):
+        prm.plan(torch.zeros(2, dtype=torch.int64), torch.zeros(2))
+    with pytest.raises(NonFiniteError):
+        prm.plan(torch.tensor([float("nan"), 0.0]), torch.zeros(2))
+    with pytest.raises(ShapeError, match=r"start .* and goal .* differ"):
+        prm.plan(torch.zeros(3, 2), torch.zeros(4, 2))
+    with pytest.raises(InputError, match="tensor"):
+        prm.plan([0.1, 0.1], torch.zeros(2))
+    for field, value in [
+        ("num_samples", 0),
+        ("k", 0),
+        ("time_limit", 0.0),
+        ("resolution", -1.0),
+        ("max_samples", 10),
+        ("knn", "kd"),
+        ("search", "bfs"),
+        ("shortcut_rounds", -1),
+        ("batch_size", 0),
+    ]:
+        with pytest.raises(InputError, match=field):
+            PRMConfig(**{field: value})
+    with pytest.raises(InputError, match="space"):
+        PRM(valid)
+    with pytest.raises(InputError, match="CollisionChecker or a validity function"):
+        PRM(42, space=space)
+    with pytest.raises(InputError, match="PRMConfig"):
+        PRM(valid, {"k": 3}, space=space)
+    bad = PRM(lambda q: torch.ones(q.shape[0]), PRMConfig(num_samples=50), space=space)
+    with pytest.raises(InputError, match="bool tensor of shape"):
+        bad.plan(torch.tensor([0.1, 0.1]), torch.tensor([0.9, 0.9]))
+    with pytest.raises(InputError, match="num_samples"):
+        prm.build(0)
+
+
+def test_unsolvable_problems_fail_within_their_budget():
+    space = unit_square()
+    wall = walled_off_validity()
+    start, goal = torch.tensor([0.1, 0.5]), torch.tensor([0.9, 0.5])
+    prm = PRM(wall, PRMConfig(num_samples=300, max_samples=1200), space=space)
+    r = prm.plan(start, goal)
+    assert not bool(r.success) and r.status.item() == PlanStatus.NOT_CONNECTED
+    assert r.info["samples"] == 1200 and r.info["rounds"] == 3  # 300, +300, +600
+    assert "sample budget" in r.messages[0]
+
+    def slow(q):
+        time.sleep(0.02)
+        return wall(q)
+
+    t0 = time.perf_counter()
+    slow_prm = PRM(slow, PRMConfig(num_samples=300, max_samples=10**7, time_limit=0.5), space=space)
+    r = slow_prm.plan(start, goal)
+    elapsed = time.perf_counter() - t0
+    assert r.status.item() == PlanStatus.TIME_LIMIT and not bool(r.success)
+    assert elapsed < 3.0
+
+
+def test_plan_batch_with_a_different_world_per_problem():
+    space = unit_square()
+    worlds = [random_discs(20, seed=s) for s in (10, 11, 12)]
+    centres = torch.nn.utils.rnn.pad_sequence([c for c, _ in worlds], batch_first=True)
+    radii = torch.nn.utils.rnn.pad_sequence(
+        [r for _, r in worlds], batch_first=True, padding_value=-1.0
+    )
+
+    def stacked(q, margin=RES / 2):  # q (P, M, 2) -> (P, M): row p in world p
+        d = (q[:, :, None, :] - centres[:, None]).norm(dim=-1)
+        return ((d > radii[:, None] + margin) | (radii[:, None] < 0)).all(-1)
+
+    starts = torch.tensor([[0.05, 0.05], [0.05, 0.95], [0.05, 0.05]])
+    goals = torch.tensor([[0.95, 0.95], [0.95, 0.05], [0.95, 0.5]])
+    free = stacked(torch.stack([starts, goals], 1))
+    starts[~free[:, 0]] += 0.0  # the corners are free by construction
+    r = plan_batch(stacked, starts, goals, space=space, config=PRMConfig(num_samples=1500, seed=0))
+    assert r.success.shape == (3,) and bool(r.success.all()), r.messages
+    for p in range(3):
+        true_world = discs_validity(*worlds[p])
+        path = r.paths()[p]
+        dense, n = interpolate_path(space, path[None], torch.tensor([path.shape[0]]), RES / 10)
+        assert bool(true_world(dense[0, : int(n[0])]).all())
+        assert torch.equal(path[0], starts[p]) and torch.allclose(path[-1], goals[p])
+    # several queries per problem, and a problem whose start is blocked
+    centres_b = centres.clone()
+    many_s = torch.stack([starts, starts.flip(0)], 1)  # (P, B=2, dof)
+    many_g = torch.stack([goals, goals.flip(0)], 1)
+    r2 = plan_batch(
+        stacked, many_s, many_g, space=space, config=PRMConfig(num_samples=1500, seed=0)
+    )
+    assert r2.success.shape == (3, 2)
+    assert bool(r2.success[:, 0].all())
+    del centres_b
+
+
+def test_plan_batch_bad_input():
+    space = unit_square()
+    fn = lambda q: torch.ones(q.shape[:-1], dtype=torch.bool)  # noqa: E731
+    with pytest.raises(ShapeError):
+        plan_batch(fn, torch.zeros(2), torch.zeros(2), space=space)
+    with pytest.raises(InputError, match="starts and goals"):
+        plan_batch(fn, space=space)
+    with pytest.raises(InputError, match="at least one problem"):
+        plan_batch([], space=space)
+
+
+class _Arm:
+    """A planar 2-link arm; its checker keeps the far sphere out of a disc."""
+
+    dof = 2
+    is_free_flyer = False
+    lower = torch.tensor([-math.pi, -2.5])
+    upper = torch.tensor([math.pi, 2.5])
+    continuous = torch.tensor([True, False])
+
+    def spheres(self, q):
+        a, b = q[:, 0], q[:, 0] + q[:, 1]
+        p1 = torch.stack([torch.cos(a), torch.sin(a), torch.zeros_like(a)], -1)
+        p2 = p1 + 0.5 * torch.stack([torch.cos(b), torch.sin(b), torch.zeros_like(b)], -1)
+        return torch.cat([torch.stack([p1, p2], 1), torch.full((q.shape[0], 2, 1), 0.05)], -1)
+
+
+class _Checker:
+    def __init__(self):
+        self.robot = _Arm()
+
+    def is_valid(self, q):
+        s = self.robot.spheres(q)
+        obstacle = torch.tensor([0.0, 1.2, 0.0])
+        return ((s[:, :, :3] - obstacle).norm(dim=-1) > 0.2 + s[:, :, 3]).all(1)
+
+
+def test_a_checker_gives_the_space():
+    checker = _Checker()
+    prm = PRM(checker, PRMConfig(num_samples=800, seed=0))
+    assert isinstance(prm.space, BoxSpace) and bool(prm.space.continuous[0])
+    start, goal = torch.tensor([0.0, 0.0]), torch.tensor([3.0, 0.5])
+    r = prm.plan(start, goal)
+    assert bool(r.success)
+    assert bool(checker.is_valid(r.paths()[0]).all())
+
+
+def test_planner_on_every_device(device):
+    space = BoxSpace(torch.zeros(2, device=device), torch.ones(2, device=device), resolution=RES)
+    centres, radii = random_discs(20, seed=7)
+    plan_world = discs_validity(centres.to(device), radii.to(device), margin=RES / 2)
+    true_world = discs_validity(centres.to(device), radii.to(device))
+    start = torch.tensor([[0.05, 0.05], [0.95, 0.05]], device=device)
+    goal = torch.tensor([[0.95, 0.95], [0.05, 0.95]], device=device)
+    for search in ("frontier", "dense"):
+        prm = PRM(plan_world, PRMConfig(num_samples=800, seed=1, search=search), space=space)
+        r = prm.plan(start, goal)
+        assert r.path.device == device and r.success.device == device
+        assert bool(r.success.all())
+        assert_paths_valid(r, space, true_world, RES / 10)
+    moved = prm.to("cpu")
+    assert moved.device == torch.device("cpu") and moved.num_milestones == prm.num_milestones
+    with pytest.raises(InputError, match="like the planner"):
+        prm.plan(start.to("meta"), goal)

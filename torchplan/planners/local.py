@@ -1,0 +1,293 @@
+"""Local planning: checking many motions at once, shortcutting paths, densifying them.
+
+A *motion* is the space's geodesic from ``q0`` to ``q1``; it is valid when the configurations on
+it, spaced at most ``resolution`` apart in the space's metric, all are (the endpoints are checked
+by the caller). :func:`check_motions` flattens the (motion, step) pairs of many motions and checks
+them coarse to fine: first the steps whose index is a multiple of 8, then of 2, then the rest,
+dropping the motions already found blocked before each validity call, so a blocked motion costs a
+fraction of its steps. Validity calls see at most ``batch_size`` configurations.
+
+A *validity* here is ``validate(q (M, dof), problem (M,) int64 or None) -> (M,) bool``: the
+planners wrap the user's function (or a checker over stacked worlds) into that form.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Callable
+
+import torch
+
+from torchplan.planners.sampling import hash_uniform
+from torchplan.planners.space import ConfigSpace
+
+__all__ = ["BudgetExceeded", "check_motions", "interpolate_path", "path_cost", "shortcut_paths"]
+
+Validate = Callable[[torch.Tensor, "torch.Tensor | None"], torch.Tensor]
+
+
+class BudgetExceeded(Exception):
+    """Raised inside the planners when the time limit passes mid-way; never escapes them."""
+
+
+def _steps(space: ConfigSpace, q0, q1, resolution):
+    d = space.distance(q0, q1)
+    return torch.ceil(d / resolution).clamp(min=1).to(torch.int64)
+
+
+def check_motions(
+    space: ConfigSpace,
+    validate: Validate,
+    q0: torch.Tensor,
+    q1: torch.Tensor,
+    resolution: float,
+    *,
+    problem: torch.Tensor | None = None,
+    batch_size: int = 32768,
+    deadline: float | None = None,
+    stats: dict | None = None,
+) -> torch.Tensor:
+    """Whether each motion q0[e] -> q1[e] is valid (endpoints excluded, they are not checked).
+
+    Args:
+        space: the configuration space (metric and interpolation).
+        validate: ``(M, dof), (M,) or None -> (M,) bool``.
+        q0, q1: (E, dof) motion endpoints.
+        resolution: largest step between checked configurations, in the metric.
+        problem: (E,) int64 problem of each motion (stacked worlds), or None.
+        batch_size: most configurations per validity call.
+        deadline: ``time.perf_counter()`` value after which :class:`BudgetExceeded` is raised.
+        stats: if given, ``stats["states"]`` is increased by the configurations checked.
+
+    Returns:
+        (E,) bool.
+    """
+    e_count = q0.shape[0]
+    device = q0.device
+    valid = torch.ones(e_count, dtype=torch.bool, device=device)
+    if e_count == 0:
+        return valid
+    n = _steps(space, q0, q1, resolution)
+    inner = n - 1
+    csum = torch.cumsum(inner, 0)
+    total = int(csum[-1])
+    if total == 0:
+        return valid
+    first = csum - inner  # global offset of each motion's first inner step
+    pair_budget = max(8 * batch_size, 1)
+    if total <= pair_budget:
+        cuts = [0, e_count]
+    else:
+        marks = torch.arange(pair_budget, total, pair_budget, device=device)
+        cuts = sorted({0, *torch.searchsorted(csum, marks, right=True).tolist(), e_count})
+    checked = 0
+    for a, b in itertools.pairwise(cuts):
+        if b <= a:
+            continue
+        cnt = inner[a:b]
+        m = int(cnt.sum())
+        if m == 0:
+            continue
+        edge = torch.repeat_interleave(torch.arange(a, b, device=device), cnt, output_size=m)
+        step = torch.arange(m, device=device) - (first[edge] - first[a]) + 1
+        low = step & (-step)  # lowest set bit: coarse steps first
+        order = torch.cat(
+            [(low >= 8).nonzero(), ((low == 2) | (low == 4)).nonzero(), (low == 1).nonzero()]
+        )
+        order = order.squeeze(1)
+        for s in range(0, m, batch_size):
+            sel = order[s : s + batch_size]
+            e_sel = edge[sel]
+            keep = valid[e_sel]
+            e_sel, st = e_sel[keep], step[sel][keep]
+            if e_sel.numel() == 0:
+                continue
+            if deadline is not None and time.perf_counter() > deadline:
+                raise BudgetExceeded
+            t = st.to(q0.dtype) / n[e_sel].to(q0.dtype)
+            states = space.interpolate(q0[e_sel], q1[e_sel], t)
+            ok = validate(states, None if problem is None else problem[e_sel])
+            valid[e_sel[~ok]] = False
+            checked += e_sel.numel()
+    if stats is not None:
+        stats["states"] = stats.get("states", 0) + checked
+    return valid
+
+
+def path_cost(space: ConfigSpace, path: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    """Length of padded paths: path (Q, L, dof), lengths (Q,) -> (Q,) (0 for fewer than 2)."""
+    if path.shape[1] < 2:
+        return torch.zeros(path.shape[0], dtype=path.dtype, device=path.device)
+    seg = space.distance(path[:, :-1], path[:, 1:])
+    j = torch.arange(path.shape[1] - 1, device=path.device)[None, :]
+    return (seg * (j < (lengths[:, None] - 1))).sum(1)
+
+
+def _pad_to(path: torch.Tensor, lengths: torch.Tensor, width: int) -> torch.Tensor:
+    """Repeat each row's last state so that the padded width is ``width``."""
+    q, l, dof = path.shape
+    j = torch.arange(width, device=path.device)[None, :]
+    src = torch.minimum(j, (lengths[:, None] - 1).clamp(min=0)).clamp(max=l - 1)
+    return path.gather(1, src[..., None].expand(q, width, dof))
+
+
+def interpolate_path(
+    space: ConfigSpace, path: torch.Tensor, lengths: torch.Tensor, resolution: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Insert states so that consecutive ones are at most ``resolution`` apart.
+
+    Args:
+        path: (Q, L, dof) waypoints, each row padded after ``lengths`` by its last state.
+        lengths: (Q,) int64 waypoint counts.
+
+    Returns:
+        (Q, L', dof) densified paths (padded the same way) and their (Q,) lengths.
+    """
+    q, l, dof = path.shape
+    if l < 2 or q == 0:
+        return path, lengths
+    a, b = path[:, :-1], path[:, 1:]
+    n = _steps(space, a, b, resolution)
+    j = torch.arange(l - 1, device=path.device)[None, :]
+    n = torch.where(j < (lengths[:, None] - 1), n, torch.zeros_like(n))  # (Q, L-1)
+    new_len = n.sum(1) + (lengths > 0).to(torch.int64)
+    width = int(new_len.max())
+    # every output state: (row, segment, step within segment), plus each row's final waypoint
+    flat_n = n.reshape(-1)
+    total = int(flat_n.sum())
+    seg = torch.repeat_interleave(
+        torch.arange(flat_n.numel(), device=path.device), flat_n, output_size=total
+    )
+    start = torch.cumsum(flat_n, 0) - flat_n
+    k = torch.arange(total, device=path.device) - start[seg]
+    row, s = seg // (l - 1), seg % (l - 1)
+    t = k.to(path.dtype) / flat_n[seg].to(path.dtype)
+    states = space.interpolate(a[row, s], b[row, s], t)
+    per_row = n.sum(1)
+    row_start = torch.cumsum(per_row, 0) - per_row
+    pos = torch.arange(total, device=path.device) - row_start[row]
+    out = torch.zeros(q, width, dof, dtype=path.dtype, device=path.device)
+    out[row, pos] = states
+    last = (lengths - 1).clamp(min=0)
+    has = lengths > 0
+    rows_all = torch.arange(q, device=path.device)
+    out[rows_all[has], (new_len - 1)[has]] = path[rows_all[has], last[has]]
+    return _pad_to(out, new_len, width), new_len
+
+
+def _point_at(space, path, seg, i, t):
+    """States at fraction t (Q, A) of segments i (Q, A) of padded paths (Q, L, dof)."""
+    rows = torch.arange(path.shape[0], device=path.device)[:, None]
+    return space.interpolate(path[rows, i], path[rows, i + 1], t)
+
+
+def shortcut_paths(
+    space: ConfigSpace,
+    validate: Validate,
+    path: torch.Tensor,
+    lengths: torch.Tensor,
+    resolution: float,
+    *,
+    problem: torch.Tensor | None = None,
+    rounds: int = 24,
+    attempts: int = 32,
+    seed: int = 0,
+    batch_size: int = 32768,
+    deadline: float | None = None,
+    stats: dict | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Shorten valid paths by random shortcuts, many attempts checked in one batch per round.
+
+    Each round draws ``attempts`` shortcuts per path and checks all their motions at once; per
+    path the valid one that saves the most length is applied. Half the attempts join two random
+    waypoints (removing those between, so paths lose vertices), half join two points at random
+    arc lengths (cutting corners: the points become new waypoints).
+
+    Args:
+        path: (Q, L, dof) valid paths padded by repeating the last state; lengths (Q,).
+        problem: (Q,) int64 problem of each path (stacked worlds) or None.
+
+    Returns:
+        The shortened (Q, L', dof) paths (padded the same way) and their (Q,) lengths.
+    """
+    q, l, dof = path.shape
+    device, dtype = path.device, path.dtype
+    if q == 0 or rounds <= 0 or l < 3:
+        return path, lengths
+    width = l + rounds  # a corner cut adds at most one waypoint
+    path = _pad_to(path, lengths, width)
+    rows = torch.arange(q, device=device)
+    counter = torch.arange(q * attempts, device=device)
+    snapped = (torch.arange(attempts, device=device) % 2 == 0)[None, :]
+    pos = torch.arange(width, device=device)[None, :]
+    for rnd in range(rounds):
+        seg = space.distance(path[:, :-1], path[:, 1:])  # (Q, W-1)
+        seg = seg * (pos[:, :-1] < (lengths[:, None] - 1))
+        cum = torch.cat([torch.zeros(q, 1, dtype=dtype, device=device), seg.cumsum(1)], 1)
+        total = cum[:, -1:]
+        u = hash_uniform(seed, counter + rnd * q * attempts, 3, stream=7, dtype=dtype)
+        u = u.reshape(q, attempts, 3)
+        n_seg = (lengths - 1).clamp(min=1)[:, None]  # (Q, 1)
+        # waypoint shortcuts: segments a and b - 1 with a + 2 <= b (waypoint indices)
+        a = (u[..., 0] * (n_seg - 1).clamp(min=1)).long().minimum(n_seg - 1)
+        b = a + 2 + (u[..., 1] * (n_seg - a - 1).clamp(min=0)).long()
+        # corner cuts: two arc lengths, their segments and fractions
+        s1 = torch.minimum(u[..., 0], u[..., 2]) * total
+        s2 = torch.maximum(u[..., 0], u[..., 2]) * total
+        top = (lengths - 2).clamp(min=0)[:, None]
+        c1 = (torch.searchsorted(cum, s1, right=True) - 1).clamp(min=0).minimum(top)
+        c2 = (torch.searchsorted(cum, s2, right=True) - 1).clamp(min=0).minimum(top)
+        f1 = ((s1 - cum.gather(1, c1)) / seg.gather(1, c1).clamp(min=1e-12)).clamp(0, 1)
+        f2 = ((s2 - cum.gather(1, c2)) / seg.gather(1, c2).clamp(min=1e-12)).clamp(0, 1)
+        i1 = torch.where(snapped, a, c1)
+        i2 = torch.where(snapped, (b - 1).minimum(top), c2)
+        t1 = torch.where(snapped, torch.zeros_like(f1), f1)
+        t2 = torch.where(snapped, torch.ones_like(f2), f2)
+        p1 = _point_at(space, path, seg, i1, t1)
+        p2 = _point_at(space, path, seg, i2, t2)
+        along = (cum.gather(1, i2) + t2 * seg.gather(1, i2)) - (
+            cum.gather(1, i1) + t1 * seg.gather(1, i1)
+        )
+        saving = along - space.distance(p1, p2)
+        useful = (i2 > i1) & (saving > 1e-6 * total.clamp(min=1e-12))
+        useful &= ~snapped | (b <= n_seg)
+        cand = useful.nonzero()
+        if cand.shape[0] == 0:
+            continue
+        cq, ca = cand[:, 0], cand[:, 1]
+        ok = check_motions(
+            space,
+            validate,
+            p1[cq, ca],
+            p2[cq, ca],
+            resolution,
+            problem=None if problem is None else problem[cq],
+            batch_size=batch_size,
+            deadline=deadline,
+            stats=stats,
+        )
+        gain = torch.full((q, attempts), -1.0, dtype=dtype, device=device)
+        gain[cq[ok], ca[ok]] = saving[cq[ok], ca[ok]]
+        best_gain, best = gain.max(1)
+        apply = best_gain > 0
+        if not bool(apply.any()):
+            continue
+        pick = best[:, None]
+        b1, b2 = i1.gather(1, pick), i2.gather(1, pick)  # (Q, 1)
+        ins1 = (t1.gather(1, pick) > 0).long()
+        ins2 = (t2.gather(1, pick) < 1).long()
+        # new row: w[0..b1], p1 (if inside a segment), p2 (likewise), w[b2+1..]
+        head = b1 + 1 + ins1 + ins2
+        src = torch.where(pos <= b1, pos, pos - head + b2 + 1).clamp(0, width - 1)
+        new = path.gather(1, src[..., None].expand(q, width, dof))
+        q1, q2 = p1[rows, best], p2[rows, best]
+        new = torch.where((pos == b1 + 1)[..., None] & (ins1 > 0)[..., None], q1[:, None], new)
+        at2 = (pos == b1 + 1 + ins1) & (ins2 > 0)
+        new = torch.where(at2[..., None], q2[:, None], new)
+        new_len = (head + lengths[:, None] - b2 - 1)[:, 0]
+        new = _pad_to(new, new_len, width)
+        path = torch.where(apply[:, None, None], new, path)
+        lengths = torch.where(apply, new_len, lengths)
+    l_max = int(lengths.max())
+    return path[:, :l_max], lengths

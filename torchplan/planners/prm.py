@@ -1,0 +1,1180 @@
+"""The probabilistic roadmap (PRM) and lazy PRM, batched over queries and over problems.
+
+``tp.PRM(checker_or_validity, tp.PRMConfig(...))`` samples configurations, keeps the valid ones as
+milestones, links each to its k nearest neighbours (LSH or exact kNN on the space's embedding),
+and answers queries on that roadmap:
+
+- **non-lazy**: every roadmap edge is checked (all of them in large batches) when it is made;
+- **lazy** (Bohlin & Kavraki's lazy PRM, the paper's lazy variant): edges are not checked when
+  made; a query searches the roadmap, checks only the edges of the path it found, drops the
+  blocked ones and searches again, until a path is made of checked edges only. What was learnt
+  about edges stays in the roadmap for later queries.
+
+If a query is not solved, the roadmap grows in rounds (the samples double) until it is, or the
+sample budget or the time limit is spent. Paths are then shortcut (many random shortcuts checked
+in one batch per round) and optionally densified.
+
+Every step is a batched tensor operation on the space's device; the only Python loops are over
+rounds, lazy iterations, relaxation sweeps and chunks. :func:`plan_batch` plans many problems with
+different worlds at once: they share the samples and the kNN structure, each keeps the milestones
+and edges valid in its world, and their roadmaps form one block-diagonal graph searched in one
+pass.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import torch
+
+from torchplan.errors import (
+    InputError,
+    ShapeError,
+    check_finite,
+    check_positive_int,
+    check_tensor,
+    describe,
+)
+from torchplan.knn import knn_brute
+from torchplan.planners.graph import Graph, extract_paths, graph_from_edges, shortest_paths
+from torchplan.planners.local import (
+    BudgetExceeded,
+    check_motions,
+    interpolate_path,
+    path_cost,
+    shortcut_paths,
+)
+from torchplan.planners.space import ConfigSpace, space_from_robot
+
+__all__ = ["PRM", "PRMConfig", "PlanResult", "PlanStatus", "plan_batch"]
+
+TIMING_KEYS = ("sampling", "collision", "knn", "local_planning", "search", "smoothing", "total")
+
+
+class PlanStatus(enum.IntEnum):
+    """Why a query ended the way it did (``PlanResult.status`` holds these codes)."""
+
+    SOLVED = 0
+    START_OUT_OF_BOUNDS = 1
+    GOAL_OUT_OF_BOUNDS = 2
+    START_IN_COLLISION = 3
+    GOAL_IN_COLLISION = 4
+    NOT_CONNECTED = 5  # no path on the largest roadmap the sample budget allowed
+    TIME_LIMIT = 6  # the time limit passed before a path was found
+
+
+_STATUS_TEXT = {
+    PlanStatus.SOLVED: "solved",
+    PlanStatus.START_OUT_OF_BOUNDS: "start is outside the configuration space's bounds",
+    PlanStatus.GOAL_OUT_OF_BOUNDS: "goal is outside the configuration space's bounds",
+    PlanStatus.START_IN_COLLISION: "start is invalid (in collision)",
+    PlanStatus.GOAL_IN_COLLISION: "goal is invalid (in collision)",
+    PlanStatus.NOT_CONNECTED: "start and goal not connected within the sample budget",
+    PlanStatus.TIME_LIMIT: "time limit reached before start and goal were connected",
+}
+
+
+@dataclass(frozen=True)
+class PRMConfig:
+    """Settings of :class:`PRM` and :func:`plan_batch`. The defaults solve typical problems.
+
+    Attributes:
+        num_samples: samples drawn in the first round (>= 1). The paper's piano uses 50,000.
+        k: neighbours per milestone (>= 1); also how many milestones a start or goal links to.
+        lazy: lazy PRM (check edges only when a path uses them) instead of checking all edges.
+        seed: seed of the sampling (samples are a pure function of seed and sample number).
+        max_samples: total sample budget over all rounds; None = 32 x num_samples.
+        time_limit: seconds per ``plan`` / ``plan_batch`` call (> 0), None for no limit. Checked
+            between batches of work, so a call may overrun by one batch.
+        knn: "auto" (LSH when available, else exact), "lsh" (``torchplan.knn.LSHIndex``) or
+            "exact" (``knn_brute``).
+        lsh: an ``LSHConfig`` for the LSH index, None for its defaults.
+        resolution: largest step between checked configurations of a motion, in the space's
+            metric; None = the space's own resolution.
+        shortcut_rounds: rounds of batched shortcutting of found paths (0 disables).
+        shortcut_attempts: shortcuts tried per path and round.
+        path_resolution: if set, returned paths are densified so that consecutive states are at
+            most this far apart (the metric's units); None returns waypoints.
+        batch_size: most configurations per call of the validity function (memory bound).
+        search: graph search sweeps: "auto" (dense on CUDA, frontier elsewhere), "frontier" or
+            "dense".
+    """
+
+    num_samples: int = 4096
+    k: int = 15
+    lazy: bool = True
+    seed: int = 0
+    max_samples: int | None = None
+    time_limit: float | None = 30.0
+    knn: str = "auto"
+    lsh: object | None = None
+    resolution: float | None = None
+    shortcut_rounds: int = 24
+    shortcut_attempts: int = 32
+    path_resolution: float | None = None
+    batch_size: int = 32768
+    search: str = "auto"
+
+    def __post_init__(self) -> None:
+        check_positive_int(self.num_samples, "PRMConfig(num_samples)")
+        check_positive_int(self.k, "PRMConfig(k)")
+        check_positive_int(self.batch_size, "PRMConfig(batch_size)")
+        if self.max_samples is not None:
+            check_positive_int(self.max_samples, "PRMConfig(max_samples)")
+            if self.max_samples < self.num_samples:
+                raise InputError(
+                    f"PRMConfig(max_samples): expected >= num_samples = {self.num_samples}, got "
+                    f"{self.max_samples}"
+                )
+        for name in ("time_limit", "resolution", "path_resolution"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+                raise InputError(
+                    f"PRMConfig({name}): expected a positive number or None, got {value!r}"
+                )
+        for name in ("shortcut_rounds", "shortcut_attempts"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise InputError(f"PRMConfig({name}): expected an int >= 0, got {value!r}")
+        if self.knn not in ("auto", "lsh", "exact"):
+            raise InputError(f"PRMConfig(knn): expected 'auto', 'lsh' or 'exact', got {self.knn!r}")
+        if self.search not in ("auto", "frontier", "dense"):
+            raise InputError(
+                f"PRMConfig(search): expected 'auto', 'frontier' or 'dense', got {self.search!r}"
+            )
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
+            raise InputError(f"PRMConfig(seed): expected an int, got {self.seed!r}")
+
+    @property
+    def sample_budget(self) -> int:
+        return self.max_samples if self.max_samples is not None else 32 * self.num_samples
+
+    def to_dict(self) -> dict:
+        """Plain values (the LSH config as a dict), for saving."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        if out["lsh"] is not None and dataclasses.is_dataclass(out["lsh"]):
+            out["lsh"] = dataclasses.asdict(out["lsh"])
+        return out
+
+    @staticmethod
+    def from_dict(values: dict) -> PRMConfig:
+        values = dict(values)
+        if isinstance(values.get("lsh"), dict):
+            from torchplan.knn import LSHConfig
+
+            values["lsh"] = LSHConfig(**values["lsh"])
+        return PRMConfig(**values)
+
+
+@dataclass
+class PlanResult:
+    """Answers to a batch of queries; ``*batch`` is the queries' batch shape (``()`` for one).
+
+    Attributes:
+        success: (*batch) bool.
+        path: (*batch, L, dof) states from start to goal, each padded after its ``lengths``
+            by repeating its goal (a padded path is still a valid motion); a failed query holds
+            its start, length 0.
+        cost: (*batch) path length in the space's metric (``inf`` on failure).
+        timings: seconds spent in this call by phase: sampling, collision (milestone checks),
+            knn, local_planning (edge and path checks), search (graph search and path
+            extraction), smoothing (shortcuts and densifying), total.
+        status: (*batch) int64 :class:`PlanStatus` codes.
+        lengths: (*batch) int64 number of states of each path.
+        info: counts: rounds, samples, milestones, edges, lazy_iterations, checked_states.
+    """
+
+    success: torch.Tensor
+    path: torch.Tensor
+    cost: torch.Tensor
+    timings: dict[str, float]
+    status: torch.Tensor
+    lengths: torch.Tensor
+    info: dict = field(default_factory=dict)
+
+    def paths(self) -> list[torch.Tensor]:
+        """The paths unpadded, in row-major batch order: a list of (L_i, dof) tensors."""
+        flat = self.path.reshape(-1, *self.path.shape[-2:])
+        return [flat[i, :n] for i, n in enumerate(self.lengths.reshape(-1).tolist())]
+
+    @property
+    def messages(self) -> list[str]:
+        """One sentence per query (row-major batch order) saying how it ended."""
+        return [_STATUS_TEXT[PlanStatus(int(s))] for s in self.status.reshape(-1).tolist()]
+
+    def __repr__(self) -> str:
+        solved = int(self.success.sum())
+        total = self.success.numel()
+        t = ", ".join(f"{k}={v * 1e3:.1f}ms" for k, v in self.timings.items())
+        return f"PlanResult(solved {solved}/{total}, batch {tuple(self.success.shape)}, {t})"
+
+
+# --- validity functions ---------------------------------------------------------------------
+
+
+def _is_checker(obj) -> bool:
+    return hasattr(obj, "is_valid") and hasattr(obj, "robot")
+
+
+def _check_validity_output(out, name: str, shape: tuple[int, ...], device) -> torch.Tensor:
+    if not isinstance(out, torch.Tensor) or out.dtype != torch.bool or tuple(out.shape) != shape:
+        raise InputError(
+            f"{name}: the validity function must return a bool tensor of shape {shape}, got "
+            f"{describe(out)}"
+        )
+    if out.device != device:
+        raise InputError(
+            f"{name}: the validity function returned a tensor on {out.device}, expected {device}"
+        )
+    return out
+
+
+class _Validity:
+    """Wraps the user's validity into ``validate(q (M, dof), problem (M,) | None) -> (M,)``.
+
+    ``stacked`` validity functions take (P, M, dof) and answer (P, M): one row per world.
+    """
+
+    def __init__(self, fn: Callable, num_problems: int, stacked: bool, device, batch_size: int):
+        self.fn, self.num_problems, self.stacked = fn, num_problems, stacked
+        self.device, self.batch_size = device, batch_size
+
+    def _call(self, q: torch.Tensor) -> torch.Tensor:
+        out = self.fn(q)
+        return _check_validity_output(out, "validity", tuple(q.shape[:-1]), self.device)
+
+    def __call__(self, q: torch.Tensor, problem: torch.Tensor | None) -> torch.Tensor:
+        if not self.stacked:
+            return self._call(q)
+        p_count, m = self.num_problems, q.shape[0]
+        if m == 0:
+            return torch.zeros(0, dtype=torch.bool, device=q.device)
+        if problem is None:
+            raise AssertionError("stacked validity needs the problem of every configuration")
+        order = torch.argsort(problem, stable=True)
+        pb = problem[order]
+        counts = torch.bincount(pb, minlength=p_count)
+        width = int(counts.max())
+        start = torch.cumsum(counts, 0) - counts
+        pos = torch.arange(m, device=q.device) - start[pb]
+        packed = q[order[0]].expand(p_count, width, q.shape[1]).clone()  # filler: a real state
+        packed[pb, pos] = q[order]
+        ok = self._call(packed)[pb, pos]
+        out = torch.empty_like(ok)
+        out[order] = ok
+        return out
+
+    def all_problems(self, q: torch.Tensor) -> torch.Tensor:
+        """(M, dof) -> (P, M): validity of every configuration in every problem, in batches."""
+        outs = []
+        for s in range(0, q.shape[0], self.batch_size):
+            part = q[s : s + self.batch_size]
+            if self.stacked:
+                outs.append(self._call(part.expand(self.num_problems, *part.shape)))
+            else:
+                outs.append(self._call(part)[None])
+        if not outs:
+            return torch.zeros(self.num_problems, 0, dtype=torch.bool, device=q.device)
+        return torch.cat(outs, 1)
+
+
+# --- kNN ------------------------------------------------------------------------------------
+
+
+def _lsh_available() -> bool:
+    try:
+        from torchplan.knn import LSHIndex  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+class _Neighbours:
+    """kNN over the milestones' embedding: an LSH index or exact brute force."""
+
+    def __init__(self, points: torch.Tensor, method: str, lsh_config):
+        self.points = points
+        self.method = method
+        self.index = None
+        if method == "lsh" and points.shape[0] > 0:
+            from torchplan.knn import LSHConfig, LSHIndex
+
+            self.index = LSHIndex(points, lsh_config if lsh_config is not None else LSHConfig())
+
+    def all_knn(self, k: int):
+        n = self.points.shape[0]
+        k = min(k, n - 1)
+        if k < 1:
+            return torch.empty(n, 0, dtype=torch.int64, device=self.points.device)
+        if self.index is not None:
+            return self.index.all_knn(k).idx
+        return knn_brute(self.points, k).idx
+
+    def query(self, queries: torch.Tensor, k: int):
+        n = self.points.shape[0]
+        if n == 0 or queries.shape[0] == 0:
+            return torch.full((queries.shape[0], k), -1, dtype=torch.int64, device=queries.device)
+        if self.index is not None:
+            return self.index.query(queries, k).idx
+        return knn_brute(self.points, k, queries).idx
+
+
+# --- the roadmap engine ---------------------------------------------------------------------
+
+_UNKNOWN, _VALID, _INVALID = 0, 1, 2
+
+
+class _Timer:
+    def __init__(self, timings: dict, device: torch.device):
+        self.timings, self.device = timings, device
+
+    def __call__(self, key: str):
+        return _Phase(self.timings, key, self.device)
+
+
+class _Phase:
+    def __init__(self, timings, key, device):
+        self.timings, self.key, self.device = timings, key, device
+
+    def __enter__(self):
+        self.t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc):
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        self.timings[self.key] = self.timings.get(self.key, 0.0) + time.perf_counter() - self.t0
+        return False
+
+
+class _Roadmaps:
+    """Roadmaps of P problems that share samples and kNN candidates (P = 1 for :class:`PRM`).
+
+    Milestones are the samples valid in at least one problem (U of them); ``member[p, u]`` says
+    whether milestone u is valid in problem p. Vertex ``p * U + u`` of the block-diagonal graph
+    is milestone u in problem p. Undirected edges are stored once as (problem, u < v) with their
+    cost and check state (unknown / valid / invalid).
+    """
+
+    def __init__(self, space: ConfigSpace, validity: _Validity, config: PRMConfig):
+        self.space, self.validity, self.config = space, validity, config
+        self.num_problems = validity.num_problems
+        self.resolution = config.resolution if config.resolution is not None else space.resolution
+        self.method = config.knn
+        if self.method == "auto":
+            self.method = "lsh" if _lsh_available() else "exact"
+        if self.method == "lsh" and not _lsh_available():
+            raise InputError("PRMConfig(knn='lsh'): torchplan.knn.LSHIndex is not available")
+        device, dtype = space.device, space.dtype
+        self.samples_drawn = 0
+        self.rounds = 0
+        self.milestones = torch.empty(0, space.dof, dtype=dtype, device=device)
+        self.member = torch.empty(self.num_problems, 0, dtype=torch.bool, device=device)
+        self.eu = torch.empty(0, dtype=torch.int64, device=device)
+        self.ev = torch.empty(0, dtype=torch.int64, device=device)
+        self.ep = torch.empty(0, dtype=torch.int64, device=device)
+        self.cost = torch.empty(0, dtype=dtype, device=device)
+        self.state = torch.empty(0, dtype=torch.int8, device=device)
+        self.graph: Graph | None = None
+        self.entry_of: torch.Tensor | None = None
+        self.neighbours: _Neighbours | None = None
+        self.stats = {"states": 0}
+
+    # -- building --
+
+    @property
+    def num_milestones(self) -> int:
+        return self.milestones.shape[0]
+
+    def _candidate_k(self) -> int:
+        """kNN candidates per milestone: k, or more when problems keep only part of them."""
+        k = self.config.k
+        if self.num_problems == 1 or self.num_milestones == 0:
+            return k
+        frac = float(self.member.float().mean(1).min().clamp(min=1e-3))
+        return min(max(k, math.ceil(k / frac)), 4 * k)
+
+    def grow(self, count: int, timer: _Timer, deadline: float | None) -> None:
+        """Draw ``count`` more samples, keep the valid ones, relink, and (non-lazy) check edges."""
+        space, device = self.space, self.space.device
+        with timer("sampling"):
+            index = torch.arange(self.samples_drawn, self.samples_drawn + count, device=device)
+            q = space.sample(index, self.config.seed)
+        self.samples_drawn += count
+        with timer("collision"):
+            ok = self.validity.all_problems(q)  # (P, count)
+            keep = ok.any(0)
+            self.milestones = torch.cat([self.milestones, q[keep]])
+            self.member = torch.cat([self.member, ok[:, keep]], 1)
+        self.rounds += 1
+        with timer("knn"):
+            self.neighbours = _Neighbours(
+                space.embed(self.milestones), self.method, self.config.lsh
+            )
+            kc = self._candidate_k()
+            nbr = self.neighbours.all_knn(kc)
+        self._link(nbr)
+        if not self.config.lazy:
+            self.check_unknown_edges(timer, deadline)
+        self._build_graph()
+
+    def _link(self, nbr: torch.Tensor) -> None:
+        """Edges from the kNN lists (U, kc): symmetric, deduplicated, merged with the old ones."""
+        u_count, kc = nbr.shape
+        device = nbr.device
+        p_count = self.num_problems
+        self.graph, self.entry_of = None, None  # edge ids change: the old graph is stale
+        u = torch.arange(u_count, device=device)[:, None].expand(u_count, kc)
+        valid = nbr >= 0
+        if p_count == 1:
+            p = torch.zeros_like(u)[valid]
+            a, b = u[valid], nbr[valid]
+        else:  # per problem, the first k candidates valid in that problem
+            safe = nbr.clamp(min=0)
+            mask = self.member[:, u] & self.member[:, safe] & valid[None]  # (P, U, kc)
+            mask &= torch.cumsum(mask, -1) <= self.config.k
+            p, row, col = mask.nonzero(as_tuple=True)
+            a, b = row, nbr[row, col]
+        lo, hi = torch.minimum(a, b), torch.maximum(a, b)
+        keys = (p * u_count + lo) * u_count + hi
+        old_keys = (self.ep * u_count + self.eu) * u_count + self.ev
+        all_keys = torch.cat([old_keys, keys])
+        all_state = torch.cat(
+            [self.state, torch.zeros(keys.shape[0], dtype=torch.int8, device=device)]
+        )
+        uniq, inverse = torch.unique(all_keys, return_inverse=True)
+        state = torch.zeros(uniq.shape[0], dtype=torch.int8, device=device)
+        state.scatter_reduce_(0, inverse, all_state, "amax")
+        self.ep = uniq // (u_count * u_count)
+        rest = uniq % (u_count * u_count)
+        self.eu, self.ev = rest // u_count, rest % u_count
+        self.state = state
+        self.cost = self.space.distance(self.milestones[self.eu], self.milestones[self.ev])
+
+    def _build_graph(self) -> None:
+        """CSR over all problems' vertices, from every edge not known to be blocked."""
+        u_count = self.num_milestones
+        keep = (self.state != _INVALID).nonzero().squeeze(1)
+        base = self.ep[keep] * u_count
+        weight = self.cost[keep].clamp(min=1e-12)
+        graph = graph_from_edges(
+            self.num_problems * u_count, base + self.eu[keep], base + self.ev[keep], weight
+        )
+        graph = graph._replace(edge_id=keep[graph.edge_id])
+        entry_of = torch.full((self.state.shape[0], 2), -1, dtype=torch.int64, device=keep.device)
+        order = torch.argsort(graph.edge_id, stable=True)
+        entry_of[graph.edge_id[order].view(-1, 2)[:, 0]] = order.view(-1, 2)
+        self.graph, self.entry_of = graph, entry_of
+
+    def check_unknown_edges(self, timer: _Timer, deadline: float | None) -> None:
+        todo = (self.state == _UNKNOWN).nonzero().squeeze(1)
+        if todo.numel() == 0:
+            return
+        with timer("local_planning"):
+            ok = check_motions(
+                self.space,
+                self.validity,
+                self.milestones[self.eu[todo]],
+                self.milestones[self.ev[todo]],
+                self.resolution,
+                problem=self.ep[todo] if self.validity.stacked else None,
+                batch_size=self.config.batch_size,
+                deadline=deadline,
+                stats=self.stats,
+            )
+            self.set_edge_states(todo, ok)
+
+    def set_edge_states(self, edges: torch.Tensor, ok: torch.Tensor) -> None:
+        self.state[edges] = torch.where(ok, _VALID, _INVALID).to(torch.int8)
+        if self.graph is not None:
+            blocked = self.entry_of[edges[~ok]].reshape(-1)
+            blocked = blocked[blocked >= 0]
+            self.graph.weight[blocked] = float("inf")
+
+    # -- persistence --
+
+    def state_dict(self) -> dict:
+        return {
+            "samples_drawn": self.samples_drawn,
+            "rounds": self.rounds,
+            "milestones": self.milestones,
+            "member": self.member,
+            "edges": torch.stack([self.ep, self.eu, self.ev]),
+            "cost": self.cost,
+            "state": self.state,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        device = self.space.device
+        self.samples_drawn = int(state["samples_drawn"])
+        self.rounds = int(state["rounds"])
+        self.milestones = state["milestones"].to(device=device, dtype=self.space.dtype)
+        self.member = state["member"].to(device)
+        self.ep, self.eu, self.ev = state["edges"].to(device).unbind(0)
+        self.cost = state["cost"].to(device=device, dtype=self.space.dtype)
+        self.state = state["state"].to(device)
+        self.neighbours = _Neighbours(
+            self.space.embed(self.milestones), self.method, self.config.lsh
+        )
+        self._build_graph()
+
+
+# --- answering queries ----------------------------------------------------------------------
+
+
+class _Queries:
+    """The state of Q = P x B queries while they are answered: connections, status, paths."""
+
+    def __init__(self, maps: _Roadmaps, starts: torch.Tensor, goals: torch.Tensor):
+        # starts, goals: (P, B, dof), normalised
+        self.maps = maps
+        self.starts, self.goals = starts, goals
+        p_count, b_count, _ = starts.shape
+        device = starts.device
+        self.p_count, self.b_count = p_count, b_count
+        self.status = torch.full((p_count, b_count), -1, dtype=torch.int64, device=device)
+        self.solved_paths: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+        self.direct_cost = maps.space.distance(starts, goals)
+        self.direct_state = torch.zeros(p_count, b_count, dtype=torch.int8, device=device)
+        self.lazy_iterations = 0
+
+    def open(self) -> torch.Tensor:
+        return self.status < 0
+
+    def connect(self, timer: _Timer) -> None:
+        """Link every start and goal to k milestones valid in its problem (kNN on the roadmap)."""
+        maps, cfg = self.maps, self.maps.config
+        p_count, b_count = self.p_count, self.b_count
+        k, kc = cfg.k, maps._candidate_k()
+        space = maps.space
+        with timer("knn"):
+            qs = torch.cat([self.starts, self.goals], 1).reshape(-1, space.dof)
+            idx = maps.neighbours.query(space.embed(qs), kc)  # (P * 2B, kc)
+            idx = idx.reshape(p_count, 2 * b_count, kc)
+            if p_count > 1:
+                ok = (idx >= 0) & maps.member.gather(
+                    1, idx.clamp(min=0).reshape(p_count, -1)
+                ).reshape(idx.shape)
+                ok &= torch.cumsum(ok, -1) <= k
+                rank = torch.where(ok, torch.cumsum(ok, -1) - 1, k)  # kept ones first, in order
+                slot = torch.full(
+                    (p_count, 2 * b_count, k + 1), -1, dtype=torch.int64, device=idx.device
+                )
+                slot.scatter_(2, rank, torch.where(ok, idx, -1))
+                idx = slot[..., :k]
+            elif idx.shape[-1] < k:
+                pad = torch.full(
+                    (*idx.shape[:-1], k - idx.shape[-1]), -1, dtype=torch.int64, device=idx.device
+                )
+                idx = torch.cat([idx, pad], -1)
+        q_all = torch.cat([self.starts, self.goals], 1)
+        if maps.num_milestones > 0:
+            cost = space.distance(q_all[:, :, None, :], maps.milestones[idx.clamp(min=0)])
+            cost = cost.masked_fill(idx < 0, float("inf"))
+        else:
+            cost = torch.full(idx.shape, float("inf"), dtype=space.dtype, device=idx.device)
+        self.conn = idx  # (P, 2B, k) milestone index, -1 none
+        self.conn_cost = cost
+        self.conn_state = torch.zeros(idx.shape, dtype=torch.int8, device=idx.device)
+        self.conn_state[idx < 0] = _INVALID
+
+    def check_connections(self, timer: _Timer, deadline) -> None:
+        """Non-lazy: check every start/goal connection and the direct motions of open queries."""
+        maps, space = self.maps, self.maps.space
+        p_count, b_count, k = self.p_count, self.b_count, self.conn.shape[-1]
+        open_ = self.open()
+        need = (self.conn_state == _UNKNOWN) & open_.repeat(1, 2)[..., None]
+        pp, qq, jj = need.nonzero(as_tuple=True)
+        q_all = torch.cat([self.starts, self.goals], 1)
+        dp, db = ((self.direct_state == _UNKNOWN) & open_).nonzero(as_tuple=True)
+        q0 = torch.cat([q_all[pp, qq], self.starts[dp, db]])
+        q1 = torch.cat([maps.milestones[self.conn[pp, qq, jj]], self.goals[dp, db]])
+        problem = torch.cat([pp, dp])
+        with timer("local_planning"):
+            ok = check_motions(
+                space,
+                maps.validity,
+                q0,
+                q1,
+                maps.resolution,
+                problem=problem if maps.validity.stacked else None,
+                batch_size=maps.config.batch_size,
+                deadline=deadline,
+                stats=maps.stats,
+            )
+        n = pp.shape[0]
+        self.conn_state[pp, qq, jj] = torch.where(ok[:n], _VALID, _INVALID).to(torch.int8)
+        self.direct_state[dp, db] = torch.where(ok[n:], _VALID, _INVALID).to(torch.int8)
+        del p_count, b_count, k
+
+    def search_round(self, timer: _Timer, deadline) -> torch.Tensor:
+        """Lazy iterations on the current roadmap until every open query is solved or cut off.
+
+        Returns the (P, B) mask of open queries that have no path on this roadmap.
+        """
+        maps, space, cfg = self.maps, self.maps.space, self.maps.config
+        p_count, b_count = self.p_count, self.b_count
+        u_count = maps.num_milestones
+        device = self.starts.device
+        inf = float("inf")
+        k = self.conn.shape[-1]
+        v_count = p_count * u_count
+        cut_off = torch.zeros(p_count, b_count, dtype=torch.bool, device=device)
+        group = torch.arange(p_count, device=device).repeat_interleave(u_count)
+        heuristic = None
+        with timer("search"):
+            if b_count * v_count <= (1 << 24) and u_count > 0:
+                heuristic = space.distance(maps.milestones[None, None], self.goals[:, :, None, :])
+                heuristic = heuristic.permute(1, 0, 2).reshape(b_count, v_count)
+        vertex = torch.arange(p_count, device=device)[:, None, None] * u_count + self.conn
+        vertex = vertex.masked_fill(self.conn < 0, -1)  # (P, 2B, k) graph vertex of each link
+        while True:
+            active = self.open() & ~cut_off  # (P, B)
+            if not bool(active.any()):
+                break
+            if deadline is not None and time.perf_counter() > deadline:
+                raise BudgetExceeded
+            self.lazy_iterations += 1
+            with timer("search"):
+                usable = self.conn_state != _INVALID
+                c = self.conn_cost.masked_fill(~usable, inf)
+                sc = c[:, :b_count].masked_fill(~active[..., None], inf)  # (P, B, k)
+                tc = c[:, b_count:].masked_fill(~active[..., None], inf)
+                direct = self.direct_cost.masked_fill(
+                    (self.direct_state == _INVALID) | ~active, inf
+                )
+                sources = vertex[:, :b_count].permute(1, 0, 2).reshape(b_count, p_count * k)
+                source_cost = sc.permute(1, 0, 2).reshape(b_count, p_count * k)
+                targets = vertex[:, b_count:].permute(1, 0, 2)  # (B, P, k)
+                target_cost = tc.permute(1, 0, 2)
+                if v_count > 0:
+                    res = shortest_paths(
+                        maps.graph,
+                        sources,
+                        source_cost,
+                        targets=targets,
+                        target_cost=target_cost,
+                        direct_cost=direct.T,
+                        vertex_group=group,
+                        heuristic=heuristic,
+                        mode=cfg.search,
+                    )
+                    goal_cost, goal_slot = res.goal_cost.T, res.goal_slot.T  # (P, B)
+                else:
+                    goal_cost = direct
+                    goal_slot = torch.full((p_count, b_count), -1, dtype=torch.int64, device=device)
+                found = active & torch.isfinite(goal_cost)
+                cut_off |= active & ~found
+                fp, fb = found.nonzero(as_tuple=True)
+                if fp.numel() == 0:
+                    continue
+                slot = goal_slot[fp, fb]
+                via_graph = slot >= 0
+                end = torch.where(via_graph, targets[fb, fp, slot.clamp(min=0)], -1)
+                if v_count > 0:
+                    verts, entries, nv = extract_paths(maps.graph, res.pred, fb, end)
+                else:
+                    verts = torch.full((fp.numel(), 1), -1, dtype=torch.int64, device=device)
+                    entries = verts[:, :0]
+                    nv = torch.zeros(fp.numel(), dtype=torch.int64, device=device)
+                root = verts[:, 0]
+                # which start link leads to the root vertex, and which goal link leaves the end
+                s_slot = (vertex[fp, fb] == root[:, None]).to(torch.int64).argmax(-1)
+                g_slot = slot.clamp(min=0)
+                edge_ids = (
+                    torch.where(entries >= 0, maps.graph.edge_id[entries.clamp(min=0)], -1)
+                    if v_count > 0
+                    else entries
+                )
+            with timer("local_planning"):
+                self._check_path(fp, fb, via_graph, s_slot, g_slot, edge_ids, deadline)
+            # a path is done when every piece of it is known valid
+            g_ok = torch.where(
+                via_graph,
+                self.conn_state[fp, fb, s_slot] == _VALID,
+                self.direct_state[fp, fb] == _VALID,
+            )
+            g_ok &= torch.where(
+                via_graph, self.conn_state[fp, b_count + fb, g_slot] == _VALID, True
+            )
+            e_state = maps.state[edge_ids.clamp(min=0)]
+            g_ok &= ((e_state == _VALID) | (edge_ids < 0)).all(1)
+            if bool(g_ok.any()):
+                sel = g_ok.nonzero().squeeze(1)
+                self._record(fp[sel], fb[sel], via_graph[sel], verts[sel], nv[sel])
+        return cut_off & self.open()
+
+    def _check_path(self, fp, fb, via_graph, s_slot, g_slot, edge_ids, deadline) -> None:
+        maps, b_count = self.maps, self.b_count
+        stacked = maps.validity.stacked
+        # start link, goal link (graph paths) or the direct motion, and the roadmap edges
+        s_need = via_graph & (self.conn_state[fp, fb, s_slot] == _UNKNOWN)
+        g_need = via_graph & (self.conn_state[fp, b_count + fb, g_slot] == _UNKNOWN)
+        d_need = ~via_graph & (self.direct_state[fp, fb] == _UNKNOWN)
+        e_flat = edge_ids.reshape(-1)
+        e_flat = torch.unique(e_flat[e_flat >= 0])
+        e_need = e_flat[maps.state[e_flat] == _UNKNOWN]
+        si, gi, di = (
+            s_need.nonzero().squeeze(1),
+            g_need.nonzero().squeeze(1),
+            d_need.nonzero().squeeze(1),
+        )
+        m = maps.milestones
+        q0 = torch.cat(
+            [
+                self.starts[fp[si], fb[si]],
+                m[self.conn[fp[gi], b_count + fb[gi], g_slot[gi]]],
+                self.starts[fp[di], fb[di]],
+                m[maps.eu[e_need]],
+            ]
+        )
+        q1 = torch.cat(
+            [
+                m[self.conn[fp[si], fb[si], s_slot[si]]],
+                self.goals[fp[gi], fb[gi]],
+                self.goals[fp[di], fb[di]],
+                m[maps.ev[e_need]],
+            ]
+        )
+        problem = torch.cat([fp[si], fp[gi], fp[di], maps.ep[e_need]]) if stacked else None
+        if q0.shape[0] == 0:
+            return
+        ok = check_motions(
+            maps.space,
+            maps.validity,
+            q0,
+            q1,
+            maps.resolution,
+            problem=problem,
+            batch_size=maps.config.batch_size,
+            deadline=deadline,
+            stats=maps.stats,
+        )
+        ns, ng, nd = si.numel(), gi.numel(), di.numel()
+        as_state = lambda x: torch.where(x, _VALID, _INVALID).to(torch.int8)  # noqa: E731
+        self.conn_state[fp[si], fb[si], s_slot[si]] = as_state(ok[:ns])
+        self.conn_state[fp[gi], b_count + fb[gi], g_slot[gi]] = as_state(ok[ns : ns + ng])
+        self.direct_state[fp[di], fb[di]] = as_state(ok[ns + ng : ns + ng + nd])
+        maps.set_edge_states(e_need, ok[ns + ng + nd :])
+
+    def _record(self, fp, fb, via_graph, verts, nv) -> None:
+        """Store the waypoints of solved queries: start, milestones..., goal."""
+        m, u_count = self.maps.milestones, self.maps.num_milestones
+        nv = torch.where(via_graph, nv, 0)
+        length = nv + 2
+        width = int(length.max())
+        j = torch.arange(width, device=m.device)[None, :]
+        mid = verts.clamp(min=0)
+        mid = mid % max(u_count, 1)
+        states_mid = (
+            m[mid] if u_count > 0 else self.starts[fp, fb][:, None, :].expand(-1, mid.shape[1], -1)
+        )
+        path = self.goals[fp, fb][:, None, :].expand(-1, width, -1).clone()
+        path[:, 0] = self.starts[fp, fb]
+        take = (j >= 1) & (j <= nv[:, None])
+        src = (j - 1).clamp(min=0, max=mid.shape[1] - 1).expand(fp.shape[0], -1)
+        gathered = states_mid.gather(1, src[..., None].expand(-1, -1, m.shape[1]))
+        path = torch.where(take[..., None], gathered, path)
+        self.status[fp, fb] = PlanStatus.SOLVED
+        self.solved_paths.append((fp, fb, path, length))
+
+    def finish(self, failure: PlanStatus) -> None:
+        self.status[self.open()] = int(failure)
+
+
+def _broadcast_queries(
+    start, goal, space: ConfigSpace, name: str, lead: int
+) -> tuple[torch.Tensor, torch.Tensor, tuple]:
+    """Check and broadcast starts/goals to (..., dof); returns them and the batch shape."""
+    for arg, label in ((start, "start"), (goal, "goal")):
+        if not isinstance(arg, torch.Tensor):
+            raise InputError(f"{name}({label}): expected a tensor, got {describe(arg)}")
+        if arg.dim() < lead or arg.dim() > lead + 1 or arg.shape[-1] != space.dof:
+            shapes = "(dof,) or (B, dof)" if lead == 1 else "(P, dof) or (P, B, dof)"
+            raise ShapeError(
+                f"{name}({label}): expected shape {shapes} with dof = {space.dof}, "
+                f"got {describe(arg)}"
+            )
+        check_tensor(arg, f"{name}({label})", floating=True)
+        if arg.device != space.device:
+            raise InputError(
+                f"{name}({label}): expected a tensor on {space.device} like the planner, "
+                f"got {describe(arg)}"
+            )
+        check_finite(arg, f"{name}({label})")
+    if start.dim() == goal.dim() and start.shape != goal.shape:
+        raise ShapeError(f"{name}: start {describe(start)} and goal {describe(goal)} differ")
+    shape = start.shape if start.dim() >= goal.dim() else goal.shape
+    if lead == 2 and start.shape[0] != goal.shape[0]:
+        raise ShapeError(f"{name}: start {describe(start)} and goal {describe(goal)} differ in P")
+    if lead == 2 and start.dim() != goal.dim():
+        start = start[:, None] if start.dim() == 2 else start
+        goal = goal[:, None] if goal.dim() == 2 else goal
+    return start.expand(shape), goal.expand(shape), tuple(shape[:-1])
+
+
+def _solve(maps: _Roadmaps, starts: torch.Tensor, goals: torch.Tensor, timings: dict) -> tuple:
+    """Answer (P, B, dof) queries on the roadmaps, growing them as needed.
+
+    Returns (status, path, lengths, cost, info) with (P, B) leading shapes.
+    """
+    cfg, space, device = maps.config, maps.space, maps.space.device
+    timer = _Timer(timings, device)
+    t0 = time.perf_counter()
+    deadline = None if cfg.time_limit is None else t0 + cfg.time_limit
+    starts, goals = space.normalize(starts.to(space.dtype)), space.normalize(goals.to(space.dtype))
+    queries = _Queries(maps, starts, goals)
+    p_count, b_count = queries.p_count, queries.b_count
+    with timer("collision"):
+        in_s, in_g = space.contains(starts), space.contains(goals)
+        ends = torch.cat([starts, goals], 1).reshape(-1, space.dof)
+        if maps.validity.stacked:
+            prob = torch.arange(p_count, device=device).repeat_interleave(2 * b_count)
+            ok = maps.validity(ends, prob).reshape(p_count, 2 * b_count)
+        else:
+            ok = maps.validity.all_problems(ends)[0].reshape(p_count, 2 * b_count)
+        st = queries.status
+        st[~in_s] = PlanStatus.START_OUT_OF_BOUNDS
+        st[(st < 0) & ~in_g] = PlanStatus.GOAL_OUT_OF_BOUNDS
+        st[(st < 0) & ~ok[:, :b_count]] = PlanStatus.START_IN_COLLISION
+        st[(st < 0) & ~ok[:, b_count:]] = PlanStatus.GOAL_IN_COLLISION
+    failure = PlanStatus.NOT_CONNECTED
+    try:
+        if maps.rounds == 0 and bool(queries.open().any()):
+            maps.grow(cfg.num_samples, timer, deadline)
+        while bool(queries.open().any()):
+            queries.connect(timer)
+            if not cfg.lazy:
+                queries.check_connections(timer, deadline)
+            queries.search_round(timer, deadline)
+            if not bool(queries.open().any()):
+                break
+            budget = cfg.sample_budget - maps.samples_drawn
+            if budget <= 0:
+                break
+            if deadline is not None and time.perf_counter() > deadline:
+                raise BudgetExceeded
+            maps.grow(min(maps.samples_drawn, budget), timer, deadline)
+    except BudgetExceeded:
+        failure = PlanStatus.TIME_LIMIT
+        if maps.graph is None or maps.graph.num_vertices != maps.num_problems * maps.num_milestones:
+            maps._build_graph()  # a growth step was cut short: keep the roadmap consistent
+    queries.finish(failure)
+
+    # assemble the solved paths, shortcut and densify them
+    dof = space.dof
+    out_len = torch.zeros(p_count, b_count, dtype=torch.int64, device=device)
+    if queries.solved_paths:
+        width = max(p.shape[1] for _, _, p, _ in queries.solved_paths)
+        fp = torch.cat([x[0] for x in queries.solved_paths])
+        fb = torch.cat([x[1] for x in queries.solved_paths])
+        path = torch.cat([_pad_rows(x[2], x[3], width) for x in queries.solved_paths])
+        length = torch.cat([x[3] for x in queries.solved_paths])
+        with timer("smoothing"):
+            remaining = None if deadline is None else deadline
+            try:
+                if cfg.shortcut_rounds > 0:
+                    path, length = shortcut_paths(
+                        space,
+                        maps.validity,
+                        path,
+                        length,
+                        maps.resolution,
+                        problem=fp if maps.validity.stacked else None,
+                        rounds=cfg.shortcut_rounds,
+                        attempts=cfg.shortcut_attempts,
+                        seed=cfg.seed,
+                        batch_size=cfg.batch_size,
+                        deadline=remaining,
+                        stats=maps.stats,
+                    )
+            except BudgetExceeded:
+                pass  # the unshortened paths stay valid
+            if cfg.path_resolution is not None:
+                path, length = interpolate_path(space, path, length, cfg.path_resolution)
+        width = path.shape[1]
+        out_path = starts[:, :, None, :].expand(p_count, b_count, width, dof).clone()
+        out_path[fp, fb] = path
+        out_len[fp, fb] = length
+    else:
+        out_path = starts[:, :, None, :].clone()
+    cost = path_cost(space, out_path.reshape(-1, out_path.shape[2], dof), out_len.reshape(-1))
+    cost = cost.reshape(p_count, b_count)
+    success = queries.status == PlanStatus.SOLVED
+    cost = cost.masked_fill(~success, float("inf"))
+    info = {
+        "rounds": maps.rounds,
+        "samples": maps.samples_drawn,
+        "milestones": maps.num_milestones,
+        "edges": int(maps.state.shape[0]),
+        "lazy_iterations": queries.lazy_iterations,
+        "checked_states": maps.stats["states"],
+        "knn": maps.method,
+    }
+    timings["total"] = timings.get("total", 0.0) + time.perf_counter() - t0
+    return queries.status, out_path, out_len, cost, success, info
+
+
+def _pad_rows(path: torch.Tensor, length: torch.Tensor, width: int) -> torch.Tensor:
+    if path.shape[1] == width:
+        return path
+    j = torch.arange(width, device=path.device)[None, :]
+    src = torch.minimum(j, (length[:, None] - 1)).clamp(max=path.shape[1] - 1)
+    return path.gather(1, src[..., None].expand(-1, -1, path.shape[2]))
+
+
+def _timings() -> dict:
+    return {key: 0.0 for key in TIMING_KEYS}
+
+
+def _result(status, path, lengths, cost, success, timings, info, batch, dtype) -> PlanResult:
+    """Reshape (P, B, ...) outputs to the caller's batch shape and dtype."""
+    return PlanResult(
+        success=success.reshape(batch),
+        path=path.reshape(*batch, *path.shape[-2:]).to(dtype),
+        cost=cost.reshape(batch).to(dtype),
+        timings=timings,
+        status=status.reshape(batch),
+        lengths=lengths.reshape(batch),
+        info=info,
+    )
+
+
+# --- public entry points --------------------------------------------------------------------
+
+
+def _resolve(checker_or_validity, space: ConfigSpace | None, name: str):
+    """(validity function, space) from a CollisionChecker or a function plus a space."""
+    if _is_checker(checker_or_validity):
+        robot = checker_or_validity.robot
+        if space is None:
+            space = space_from_robot(robot)
+        elif space.dof != robot.dof:
+            raise InputError(f"{name}(space): dof {space.dof} differs from the robot's {robot.dof}")
+        return checker_or_validity.is_valid, space
+    if callable(checker_or_validity):
+        if space is None:
+            raise InputError(
+                f"{name}: a validity function needs a configuration space: pass "
+                "space=BoxSpace(...) or SE3Space(...)"
+            )
+        return checker_or_validity, space
+    raise InputError(
+        f"{name}: expected a CollisionChecker or a validity function (B, dof) -> (B,) bool, got "
+        f"{describe(checker_or_validity)}"
+    )
+
+
+class PRM:
+    """A roadmap planner on one world; build once, answer many queries.
+
+    Args:
+        checker_or_validity: a ``tp.CollisionChecker`` (its robot gives the space: joint limits,
+            continuous joints, free flyer) or any function ``q (B, dof) -> (B,) bool``.
+        config: :class:`PRMConfig`.
+        space: the configuration space; required with a validity function, optional with a
+            checker (default: :func:`space_from_robot`). Its device is the planner's device.
+
+    Example::
+
+        prm = tp.PRM(checker, tp.PRMConfig(num_samples=20_000, k=15, lazy=True, seed=0))
+        result = prm.plan(start, goal)        # (dof,) or (B, dof)
+        result.success, result.path, result.cost, result.timings
+    """
+
+    def __init__(
+        self,
+        checker_or_validity,
+        config: PRMConfig | None = None,
+        *,
+        space: ConfigSpace | None = None,
+    ) -> None:
+        config = PRMConfig() if config is None else config
+        if not isinstance(config, PRMConfig):
+            raise InputError(f"PRM(config): expected a PRMConfig, got {describe(config)}")
+        if space is not None and not isinstance(space, ConfigSpace):
+            raise InputError(f"PRM(space): expected a ConfigSpace, got {describe(space)}")
+        fn, space = _resolve(checker_or_validity, space, "PRM")
+        self.config, self.space = config, space
+        self._source = checker_or_validity
+        self._maps = _Roadmaps(
+            space, _Validity(fn, 1, False, space.device, config.batch_size), config
+        )
+
+    @property
+    def device(self) -> torch.device:
+        return self.space.device
+
+    @property
+    def num_milestones(self) -> int:
+        return self._maps.num_milestones
+
+    @property
+    def roadmap(self) -> dict:
+        """The roadmap: ``milestones`` (N, dof), ``edges`` (E, 2) int64 (u < v), ``cost`` (E,),
+        ``state`` (E,) int8 (0 unchecked, 1 valid, 2 blocked), ``graph`` (CSR :class:`Graph`)."""
+        m = self._maps
+        return {
+            "milestones": m.milestones,
+            "edges": torch.stack([m.eu, m.ev], 1),
+            "cost": m.cost,
+            "state": m.state,
+            "graph": m.graph,
+        }
+
+    def build(self, num_samples: int | None = None) -> dict[str, float]:
+        """Draw ``num_samples`` (default ``config.num_samples``) more samples into the roadmap.
+
+        Non-lazy roadmaps check all their new edges here. Returns the timings of the build.
+        """
+        count = self.config.num_samples if num_samples is None else num_samples
+        check_positive_int(count, "PRM.build(num_samples)")
+        timings = _timings()
+        t0 = time.perf_counter()
+        self._maps.grow(count, _Timer(timings, self.device), None)
+        timings["total"] = time.perf_counter() - t0
+        return timings
+
+    def plan(self, start: torch.Tensor, goal: torch.Tensor) -> PlanResult:
+        """Paths from ``start`` to ``goal``: (dof,) or (B, dof) each (broadcast together).
+
+        Builds the roadmap on first use and grows it while queries are unsolved and the budget
+        allows. Bad starts and goals are answered with a failure status, not an exception.
+        """
+        start, goal, batch = _broadcast_queries(start, goal, self.space, "PRM.plan", 1)
+        dtype = start.dtype
+        s = start.reshape(1, -1, self.space.dof)
+        g = goal.reshape(1, -1, self.space.dof)
+        timings = _timings()
+        out = _solve(self._maps, s, g, timings)
+        return _result(*out[:5], timings, out[5], batch, dtype)
+
+    def to(self, device=None, dtype=None) -> PRM:
+        """A copy of the planner (and its roadmap) on another device / dtype."""
+        state = self.state_dict()
+        space = self.space.to(device=device, dtype=dtype)
+        return PRM.from_state_dict(state, self._source, space=space)
+
+    def state_dict(self) -> dict:
+        """The roadmap, the space and the config as tensors and plain values (``torch.save``)."""
+        return {
+            "format": "torchplan.PRM",
+            "version": 1,
+            "config": self.config.to_dict(),
+            "space": self.space.state_dict(),
+            "roadmap": self._maps.state_dict(),
+        }
+
+    @classmethod
+    def from_state_dict(
+        cls,
+        state: dict,
+        checker_or_validity,
+        *,
+        config: PRMConfig | None = None,
+        space: ConfigSpace | None = None,
+    ) -> PRM:
+        """Rebuild a planner saved by :meth:`state_dict`, for the same world's validity.
+
+        ``config`` (default: the saved one) may change query settings; ``space`` (default: the
+        saved one) may move the planner to another device.
+        """
+        if not isinstance(state, dict) or state.get("format") != "torchplan.PRM":
+            raise InputError("PRM.from_state_dict: not a state saved by PRM.state_dict")
+        config = PRMConfig.from_dict(state["config"]) if config is None else config
+        space = ConfigSpace.from_state_dict(state["space"]) if space is None else space
+        prm = cls(checker_or_validity, config, space=space)
+        prm._maps.load_state_dict(state["roadmap"])
+        return prm
+
+    def save(self, path) -> None:
+        """``torch.save`` the :meth:`state_dict`."""
+        torch.save(self.state_dict(), path)
+
+    @classmethod
+    def load(cls, path, checker_or_validity, *, config=None, map_location=None) -> PRM:
+        """Load a planner saved by :meth:`save` (read with ``weights_only=True``)."""
+        state = torch.load(path, map_location=map_location, weights_only=True)
+        space = None
+        if map_location is not None:
+            space = ConfigSpace.from_state_dict(state["space"]).to(device=map_location)
+        return cls.from_state_dict(state, checker_or_validity, config=config, space=space)
+
+    def __repr__(self) -> str:
+        m = self._maps
+        return (
+            f"PRM({self.space!r}, milestones={m.num_milestones}, edges={m.state.shape[0]}, "
+            f"lazy={self.config.lazy}, knn={m.method})"
+        )
+
+
+def _stacked_checker(problems: Sequence):
+    """A validity (P, B, dof) -> (P, B) and space for problems with .robot and .world."""
+    import torchplan as tp
+
+    world_cls = tp.World
+    if not hasattr(world_cls, "stack"):
+        raise InputError("plan_batch(problems): tp.World.stack is not available yet")
+    robot = problems[0].robot
+    checker = tp.CollisionChecker(robot, world_cls.stack([p.world for p in problems]))
+    return checker
+
+
+def plan_batch(
+    problems,
+    starts: torch.Tensor | None = None,
+    goals: torch.Tensor | None = None,
+    *,
+    space: ConfigSpace | None = None,
+    config: PRMConfig | None = None,
+) -> PlanResult:
+    """Plan P problems with different worlds at once, batched along the problem axis.
+
+    Either:
+
+    - ``plan_batch(problems)``: a sequence of problems with ``.robot`` (the same robot),
+      ``.world``, ``.start`` and ``.goal`` (like ``tp.scenes`` problems); their worlds are
+      stacked with ``tp.World.stack`` into one checker; or
+    - ``plan_batch(validity, starts, goals, space=...)``: ``validity(q (P, M, dof)) -> (P, M)``
+      bool (problem p's world answers row p; a CollisionChecker on a stacked world works), with
+      ``starts``/``goals`` (P, dof) or (P, B, dof).
+
+    The problems share one sample sequence and one kNN structure; each keeps its own valid
+    milestones and edges, and one search runs over their block-diagonal roadmaps. The result's
+    batch shape is (P,) or (P, B).
+    """
+    config = PRMConfig() if config is None else config
+    if not isinstance(config, PRMConfig):
+        raise InputError(f"plan_batch(config): expected a PRMConfig, got {describe(config)}")
+    if isinstance(problems, Sequence) and not isinstance(problems, (str, bytes)):
+        if len(problems) == 0:
+            raise InputError("plan_batch(problems): expected at least one problem, got none")
+        if starts is None:
+            starts = torch.stack([torch.as_tensor(p.start) for p in problems])
+        if goals is None:
+            goals = torch.stack([torch.as_tensor(p.goal) for p in problems])
+        problems = _stacked_checker(problems)
+    fn, space = _resolve(problems, space, "plan_batch")
+    if starts is None or goals is None:
+        raise InputError(
+            "plan_batch: with a validity function, pass starts and goals (P, dof) or (P, B, dof)"
+        )
+    starts, goals, batch = _broadcast_queries(starts, goals, space, "plan_batch", 2)
+    p_count = starts.shape[0]
+    if p_count == 0:
+        raise InputError("plan_batch(starts): expected at least one problem, got P = 0")
+    dtype = starts.dtype
+    s = starts.reshape(p_count, -1, space.dof)
+    g = goals.reshape(p_count, -1, space.dof)
+    validity = _Validity(fn, p_count, True, space.device, config.batch_size)
+    maps = _Roadmaps(space, validity, config)
+    timings = _timings()
+    out = _solve(maps, s, g, timings)
+    return _result(*out[:5], timings, out[5], batch, dtype)
