@@ -1,0 +1,460 @@
+"""Batched collision checking of a sphere-approximated robot against a world.
+
+A configuration is valid when it is within the joint limits (continuous joints have none), every
+robot sphere clears the world by more than ``margin``, and, with ``self_collision``, every
+self-collision sphere pair is more than ``margin`` apart (surface to surface). Motions are
+checked by sampling each edge at a C-space resolution.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import torch
+
+from torchplan.collision._broadphase import SelfPairs, SphereGroups, WorldGrid
+from torchplan.errors import (
+    DeviceError,
+    DTypeError,
+    InputError,
+    ShapeError,
+    check_finite,
+    check_positive_int,
+    check_tensor,
+    describe,
+)
+from torchplan.world import World
+
+__all__ = ["CheckerConfig", "CollisionChecker", "MotionCheck"]
+
+_ROBOT_ATTRS = ("dof", "lower", "upper", "continuous", "spheres", "sphere_links")
+
+# Order in which motion checking visits the states of an edge, by index modulo 8: every 8th
+# state first, then the midpoints between those, and so on, so that colliding edges are found
+# (and dropped) after checking few of their states.
+_ROUND_ORDER = (0, 4, 2, 6, 1, 5, 3, 7)
+
+
+@dataclass(frozen=True)
+class CheckerConfig:
+    """How a :class:`CollisionChecker` trades memory and set-up time for speed.
+
+    Attributes:
+        chunk_size: configurations checked per batch (>= 1); bounds temporary memory, roughly
+            ``chunk_size * spheres * 100`` bytes.
+        broadphase: skip exact tests for spheres whose cell of the world's lower-bound grid
+            clears them, and for link pairs whose bounding spheres are apart. Exact either way;
+            only speed changes.
+        cull_resolution: cell size of that grid in metres (> 0); coarser cells are cheaper to
+            build and clear fewer spheres.
+        cull_max_cells: most cells for the grid over all stacked worlds (>= 1); the cell size
+            grows until the grid fits.
+        cull_padding: free space (metres, > 0) the grid keeps around the obstacles beyond the
+            largest sphere group's radius and the margin.
+        group_size: most spheres per bounding group of a link (>= 1), see ``_broadphase``.
+    """
+
+    chunk_size: int = 32_768
+    broadphase: bool = True
+    cull_resolution: float = 0.02
+    cull_max_cells: int = 4_000_000
+    cull_padding: float = 0.05
+    group_size: int = 4
+
+
+class MotionCheck(NamedTuple):
+    """Result of :meth:`CollisionChecker.check_motion` for E edges.
+
+    Attributes:
+        valid: (E,) bool, every sampled state of the edge is valid.
+        free_fraction: (E,) float in [0, 1], the edge parameter ``t`` of the last valid state
+            before the first invalid one (1 for a valid edge, 0 when ``q0`` is invalid), so
+            ``q0 + free_fraction * (q1 - q0)`` (the short way for continuous joints) was checked
+            free from ``q0`` on.
+    """
+
+    valid: torch.Tensor
+    free_fraction: torch.Tensor
+
+
+def _check_robot(robot: Any) -> None:
+    missing = [a for a in _ROBOT_ATTRS if not hasattr(robot, a)]
+    if missing:
+        raise InputError(
+            f"CollisionChecker(robot): expected a torchplan.Robot (or an object with "
+            f"{', '.join(_ROBOT_ATTRS)}), got {describe(robot)} without {', '.join(missing)}"
+        )
+
+
+class CollisionChecker:
+    """Validity, clearance and motion checks of a sphere robot in a world, batched.
+
+    robot: a :class:`torchplan.Robot` (``spheres(q) -> (B, S, 4)``, limits, self-collision
+    pairs); world: a :class:`torchplan.World`, moved to the robot's dtype (its device must
+    match); margin: extra clearance in metres required from obstacles and between self pairs
+    (may be negative to allow penetration); self_collision: check ``robot.self_collision_pairs``.
+
+    With a stacked world (``World.stack``, P worlds) every method takes configurations
+    (P, B, dof) and returns (P, B): row p is checked against world p.
+    """
+
+    def __init__(
+        self,
+        robot: Any,
+        world: World,
+        margin: float = 0.0,
+        self_collision: bool = True,
+        *,
+        config: CheckerConfig | None = None,
+    ) -> None:
+        _check_robot(robot)
+        if not isinstance(world, World):
+            raise InputError(
+                f"CollisionChecker(world): expected a torchplan.World, got {describe(world)}"
+            )
+        if (
+            isinstance(margin, bool)
+            or not isinstance(margin, (int, float))
+            or not math.isfinite(margin)
+        ):
+            raise InputError(
+                f"CollisionChecker(margin): expected a finite number of metres, got {margin!r}"
+            )
+        config = config or CheckerConfig()
+        if not isinstance(config, CheckerConfig):
+            raise InputError(
+                f"CollisionChecker(config): expected a CheckerConfig, got {describe(config)}"
+            )
+        check_positive_int(config.chunk_size, "CheckerConfig(chunk_size)")
+        check_positive_int(config.cull_max_cells, "CheckerConfig(cull_max_cells)")
+        check_positive_int(config.group_size, "CheckerConfig(group_size)")
+        for name in ("cull_resolution", "cull_padding"):
+            v = getattr(config, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise InputError(f"CheckerConfig({name}): expected a positive number, got {v!r}")
+        lower = robot.lower
+        device, dtype = lower.device, lower.dtype
+        if world.device != device:
+            raise DeviceError(
+                f"CollisionChecker: the robot is on {device} but the world on {world.device}; "
+                "move one with .to(device)"
+            )
+        self.robot = robot
+        self.world = world.to(dtype=dtype)
+        self.margin = float(margin)
+        self.self_collision = bool(self_collision)
+        self.config = config
+        self._device, self._dtype = device, dtype
+        self._dof = int(robot.dof)
+        self._limited = ~robot.continuous.to(device=device, dtype=torch.bool)
+        self._lower = lower
+        self._upper = robot.upper.to(device=device, dtype=dtype)
+        pairs = getattr(robot, "self_collision_pairs", None)
+        if pairs is None or not self.self_collision:
+            pairs = torch.zeros(0, 2, dtype=torch.long, device=device)
+        mid = torch.where(self._limited, (self._lower + self._upper) / 2, torch.zeros_like(lower))
+        with torch.no_grad():
+            spheres0 = robot.spheres(mid.unsqueeze(0))[0]
+        self._num_spheres = spheres0.shape[0]
+        self._groups = SphereGroups(robot.sphere_links.to(device), spheres0, config.group_size)
+        self._self = SelfPairs(pairs, device)
+        self._grid = None
+        if config.broadphase and not self.world.is_empty:
+            reach = float(self._groups.reach.max()) if self._groups.reach.numel() else 0.0
+            far = reach + max(self.margin, 0.0)
+            self._grid = WorldGrid(
+                self.world,
+                config.cull_resolution,
+                config.cull_max_cells,
+                pad=config.cull_padding + far,
+                far=far,
+            )
+
+    # ------------------------------------------------------------------ basics
+    @property
+    def device(self) -> torch.device:
+        return self._device
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self._dtype
+
+    @property
+    def batch_size(self) -> int | None:
+        """P when checking against a stacked world, else None."""
+        return self.world.batch_size
+
+    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None):
+        """A copy with the robot and the world on ``device`` and/or in ``dtype``."""
+        device = torch.device(device) if device is not None else self._device
+        dtype = dtype or self._dtype
+        if device == self._device and dtype == self._dtype:
+            return self
+        out = CollisionChecker.__new__(CollisionChecker)
+        out.__dict__.update(self.__dict__)
+        out.robot = self.robot.to(device=device, dtype=dtype)
+        out.world = self.world.to(device=device, dtype=dtype)
+        out._device, out._dtype = device, dtype
+        out._limited = self._limited.to(device)
+        out._lower = self._lower.to(device, dtype)
+        out._upper = self._upper.to(device, dtype)
+        out._grid = None if self._grid is None else self._grid.to(device, dtype)
+        out._self = self._self.to(device)
+        out._groups = self._groups.to(device, dtype)
+        return out
+
+    def __repr__(self) -> str:
+        return (
+            f"CollisionChecker(dof={self._dof}, spheres={self._num_spheres}, "
+            f"self_pairs={self._self.num_pairs}, margin={self.margin}, world={self.world})"
+        )
+
+    def _check_q(self, q: Any, name: str) -> torch.Tensor:
+        """Validate configurations: (B, dof), or (P, B, dof) with a stacked world."""
+        lead = "B" if self.batch_size is None else self.batch_size
+        shape = ("B", self._dof) if self.batch_size is None else (lead, "B", self._dof)
+        check_tensor(q, name, shape=shape, floating=True)
+        if q.device != self._device:
+            raise DeviceError(
+                f"{name}: the checker is on {self._device}, got {describe(q)}; use .to(device)"
+            )
+        if q.dtype != self._dtype:
+            raise DTypeError(
+                f"{name}: the checker is {self._dtype}, got {describe(q)}; convert the "
+                "configurations or use checker.to(dtype=...)"
+            )
+        return check_finite(q, name)
+
+    def _flatten(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(B, dof) or (P, B, dof) -> flat (N, dof) and the world index of each row (or None)."""
+        if self.batch_size is None:
+            return q, None
+        p, b = q.shape[:2]
+        widx = torch.arange(p, device=q.device).repeat_interleave(b)
+        return q.reshape(p * b, -1), widx
+
+    # ------------------------------------------------------------------ validity
+    def is_valid(self, q: torch.Tensor) -> torch.Tensor:
+        """Whether each configuration is within limits and collision-free.
+
+        q: (B, dof) (or (P, B, dof) with a stacked world), finite, the checker's dtype and
+        device. Out-of-limit configurations are invalid, not errors. Returns (B,) (or (P, B))
+        bool.
+        """
+        q = self._check_q(q, "CollisionChecker.is_valid(q)")
+        flat, widx = self._flatten(q)
+        return ~self._invalid(flat, widx).reshape(q.shape[:-1])
+
+    def _invalid(self, q: torch.Tensor, widx: torch.Tensor | None) -> torch.Tensor:
+        """Unchecked: (N, dof) and world indices (N,) or None -> (N,) bool invalid, chunked."""
+        n, step = q.shape[0], self.config.chunk_size
+        if n <= step:
+            return self._invalid_block(q, widx)
+        parts = [
+            self._invalid_block(q[i : i + step], None if widx is None else widx[i : i + step])
+            for i in range(0, n, step)
+        ]
+        return torch.cat(parts)
+
+    def _invalid_block(self, q: torch.Tensor, widx: torch.Tensor | None) -> torch.Tensor:
+        bad = ((q < self._lower) | (q > self._upper))[:, self._limited].any(-1)
+        if q.shape[0] == 0:
+            return bad
+        with torch.no_grad():
+            spheres = self.robot.spheres(q)  # (N, S, 4)
+            if self.self_collision:
+                bad |= self._self.colliding(spheres, self.margin)
+            if not self.world.is_empty:
+                bad |= self._world_colliding(spheres, widx)
+        return bad
+
+    def _world_colliding(self, spheres: torch.Tensor, widx: torch.Tensor | None) -> torch.Tensor:
+        n, s = spheres.shape[:2]
+        flat = spheres.reshape(-1, 4)
+        out = torch.zeros(n, dtype=torch.bool, device=spheres.device)
+        if self._grid is None:
+            hit = (
+                self._exact_world_distance(
+                    flat[:, :3], None if widx is None else widx.repeat_interleave(s)
+                )
+                - flat[:, 3]
+            )
+            out[torch.nonzero(hit <= self.margin).flatten() // s] = True
+            return out
+        groups, grid = self._groups, self._grid
+        g = groups.anchor.numel()
+        # groups whose bounding sphere may touch an obstacle ...
+        anchors = spheres[:, groups.anchor, :3].reshape(-1, 3)
+        group_world = None if widx is None else widx.repeat_interleave(g)
+        need = grid.lower_bound(anchors, group_world).view(n, g) <= groups.reach + self.margin
+        cfg, grp = torch.nonzero(need, as_tuple=True)
+        # ... then their spheres, by the same grid ...
+        idx = (cfg.unsqueeze(1) * s + groups.members[grp])[groups.member_mask[grp]]
+        points = flat[idx]
+        sphere_world = None if widx is None else widx[idx // s]
+        need = grid.lower_bound(points[:, :3], sphere_world) <= points[:, 3] + self.margin
+        idx, points = idx[need], points[need]
+        sphere_world = None if sphere_world is None else sphere_world[need]
+        # ... and exactly, for the few left
+        hit = self._exact_world_distance(points[:, :3], sphere_world) - points[:, 3] <= self.margin
+        out[idx[hit] // s] = True
+        return out
+
+    def _exact_world_distance(
+        self, points: torch.Tensor, widx: torch.Tensor | None
+    ) -> torch.Tensor:
+        """points (M, 3) each with its world -> (M,) exact world distances."""
+        if widx is None:
+            return self.world._distance(points.unsqueeze(0))[0]
+        # pack each world's points into the rows of a (P, M_max, 3) block, padded with copies
+        num_worlds = self.batch_size
+        order = torch.argsort(widx, stable=True)
+        counts = torch.bincount(widx, minlength=num_worlds)
+        width = int(counts.max()) if counts.numel() else 0
+        if width == 0:
+            return points.new_zeros(0)
+        start = torch.cumsum(counts, 0) - counts
+        sorted_w = widx[order]
+        rank = torch.arange(widx.numel(), device=widx.device) - start[sorted_w]
+        slot = sorted_w * width + rank
+        block = points[:1].expand(num_worlds * width, 3).clone()
+        block[slot] = points[order]
+        dist = self.world._distance(block.view(num_worlds, width, 3)).reshape(-1)
+        out = torch.empty_like(dist[: points.shape[0]])
+        out[order] = dist[slot]
+        return out
+
+    # ------------------------------------------------------------------ clearance
+    def distance(self, q: torch.Tensor) -> torch.Tensor:
+        """Signed clearance of each configuration, differentiable in q.
+
+        The minimum over robot spheres of (world distance - radius) and, with self-collision,
+        over self pairs of (centre distance - both radii); negative means penetration, in
+        metres. Joint limits are not part of it. q: (B, dof) (or (P, B, dof)); returns (B,)
+        (or (P, B)); +inf with an empty world and no self pairs.
+        """
+        q = self._check_q(q, "CollisionChecker.distance(q)")
+        squeeze = self.batch_size is None
+        q3 = q.unsqueeze(0) if squeeze else q
+        step = self.config.chunk_size
+        parts = [self._clearance(q3[:, i : i + step]) for i in range(0, q3.shape[1], step)]
+        out = torch.cat(parts, 1) if parts else q3.new_zeros(q3.shape[:2])
+        return out[0] if squeeze else out
+
+    def _clearance(self, q: torch.Tensor) -> torch.Tensor:
+        """(P, b, dof) -> (P, b), dense and differentiable."""
+        p, b = q.shape[:2]
+        spheres = self.robot.spheres(q.reshape(p * b, -1))
+        s = spheres.shape[1]
+        out = spheres.new_full((p * b,), float("inf"))
+        if not self.world.is_empty:
+            d = self.world._distance(spheres[..., :3].reshape(p, b * s, 3)).view(p * b, s)
+            out = torch.minimum(out, (d - spheres[..., 3]).amin(-1))
+        if self.self_collision:
+            out = torch.minimum(out, self._self.clearance(spheres))
+        return out.view(p, b)
+
+    # ------------------------------------------------------------------ motions
+    def _check_edges(self, q0, q1, resolution, name):
+        q0 = self._check_q(q0, f"{name}(q0)")
+        q1 = self._check_q(q1, f"{name}(q1)")
+        if q0.shape != q1.shape:
+            raise ShapeError(f"{name}: q0 and q1 differ in shape: {describe(q0)} vs {describe(q1)}")
+        if (
+            isinstance(resolution, bool)
+            or not isinstance(resolution, (int, float))
+            or not math.isfinite(resolution)
+            or resolution <= 0
+        ):
+            raise InputError(f"{name}(resolution): expected a positive number, got {resolution!r}")
+        a, widx = self._flatten(q0)
+        b, _ = self._flatten(q1)
+        delta = b - a
+        wrap = ~self._limited
+        if bool(wrap.any()):
+            short = torch.remainder(delta + math.pi, 2 * math.pi) - math.pi
+            delta = torch.where(wrap, short, delta)
+        steps = torch.ceil(delta.norm(dim=-1) / resolution).clamp_min(1).long()
+        return a, delta, steps, widx
+
+    def _states(self, a, delta, steps, widx, edges, index):
+        """States ``a + (index / steps) * delta`` of the given edges (flat lists)."""
+        t = (index.to(a.dtype) / steps[edges].to(a.dtype)).unsqueeze(-1)
+        states = a[edges] + t * delta[edges]
+        return states, (None if widx is None else widx[edges])
+
+    def is_motion_valid(
+        self, q0: torch.Tensor, q1: torch.Tensor, resolution: float = 0.05
+    ) -> torch.Tensor:
+        """Whether each straight edge ``q0 -> q1`` is valid at every sampled state.
+
+        Each edge is sampled at ``n = ceil(|Δq| / resolution)`` equal steps (Euclidean norm in
+        C-space, radians/metres; continuous joints move the short way), both ends included.
+        States are checked coarse-to-fine in rounds and an edge stops being checked at its
+        first invalid state. q0, q1: (E, dof) (or (P, E, dof)); returns (E,) (or (P, E)) bool.
+        """
+        a, delta, steps, widx = self._check_edges(q0, q1, resolution, "is_motion_valid")
+        num_edges = a.shape[0]
+        valid = torch.ones(num_edges, dtype=torch.bool, device=a.device)
+        alive = torch.arange(num_edges, device=a.device)
+        stride = len(_ROUND_ORDER)
+        for residue in _ROUND_ORDER:
+            if alive.numel() == 0:
+                break
+            # states residue, residue + stride, ... <= steps of each alive edge
+            count = torch.div(steps[alive] - residue, stride, rounding_mode="floor") + 1
+            count = count.clamp_min(0)
+            bad_edges = self._bad_edges(a, delta, steps, widx, alive, count, residue, stride)
+            valid[bad_edges] = False
+            keep = torch.ones(alive.numel(), dtype=torch.bool, device=a.device)
+            keep[torch.searchsorted(alive, bad_edges)] = False
+            alive = alive[keep]
+        return valid.reshape(q0.shape[:-1])
+
+    def _bad_edges(self, a, delta, steps, widx, alive, count, residue, stride):
+        """Edges (sorted unique ids) among ``alive`` with an invalid state in this round."""
+        bad = []
+        for edges, index in self._edge_chunks(alive, count, residue, stride):
+            states, w = self._states(a, delta, steps, widx, edges, index)
+            invalid = self._invalid(states, w)
+            bad.append(edges[invalid])
+        return torch.unique(torch.cat(bad)) if bad else alive[:0]
+
+    def _edge_chunks(self, edges, count, offset, stride):
+        """Yield (edge id per state, state index) for ``count`` states per edge, chunked."""
+        total = int(count.sum())
+        if total == 0:
+            return
+        rep = torch.repeat_interleave(edges, count, output_size=total)
+        first = torch.cumsum(count, 0) - count
+        within = torch.arange(total, device=edges.device) - torch.repeat_interleave(
+            first, count, output_size=total
+        )
+        index = offset + stride * within
+        step = self.config.chunk_size
+        for i in range(0, total, step):
+            yield rep[i : i + step], index[i : i + step]
+
+    def check_motion(
+        self, q0: torch.Tensor, q1: torch.Tensor, resolution: float = 0.05
+    ) -> MotionCheck:
+        """Validity of each edge and the fraction of it that is free before its first collision.
+
+        Samples like :meth:`is_motion_valid` but checks every state (in chunks). q0, q1:
+        (E, dof) (or (P, E, dof)); returns a :class:`MotionCheck` of (E,) (or (P, E)) tensors.
+        """
+        a, delta, steps, widx = self._check_edges(q0, q1, resolution, "check_motion")
+        num_edges = a.shape[0]
+        first_bad = (steps + 1).clone()
+        edges = torch.arange(num_edges, device=a.device)
+        for rep, index in self._edge_chunks(edges, steps + 1, 0, 1):
+            states, w = self._states(a, delta, steps, widx, rep, index)
+            invalid = self._invalid(states, w)
+            first_bad.scatter_reduce_(0, rep[invalid], index[invalid], reduce="amin")
+        valid = first_bad > steps
+        frac = (first_bad - 1).clamp_min(0).to(a.dtype) / steps.to(a.dtype)
+        frac = torch.where(valid, torch.ones_like(frac), frac)
+        lead = q0.shape[:-1]
+        return MotionCheck(valid.reshape(lead), frac.reshape(lead))
