@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ import torch
 from scipy.sparse.csgraph import dijkstra
 
 from torchplan.errors import InputError
-from torchplan.planners import extract_paths, graph_from_edges, shortest_paths
+from torchplan.planners import GraphSearch, extract_paths, graph_from_edges, shortest_paths
 
 
 def random_graph(v: int, e: int, seed: int, dtype=torch.float64):
@@ -164,3 +165,47 @@ def test_device(device):
         res = shortest_paths(graph, torch.tensor([[0], [5]], device=device), mode=mode)
         assert res.dist.device == device
         assert np.allclose(res.dist.cpu().numpy(), ref, rtol=1e-5)
+
+
+@pytest.mark.parametrize("use_heuristic", [False, True])
+def test_resumable_search_after_blocking_matches_a_fresh_dijkstra(use_heuristic):
+    x, u, v, weight = geometric_graph(500, 6, 8)
+    goals = torch.tensor([499, 250])
+    sources = torch.tensor([[0, 1], [10, 11]])
+    source_cost = torch.tensor([[0.0, 0.05], [0.0, 0.02]], dtype=torch.float64)
+    targets = goals[:, None, None]
+    h = (x[None] - x[goals][:, None]).norm(dim=-1) if use_heuristic else None
+    graph = graph_from_edges(500, u, v, weight.clone())
+    search = GraphSearch(graph, sources, source_cost, targets=targets, heuristic=h)
+    res = search.run()
+    g = torch.Generator().manual_seed(0)
+    alive = torch.ones(u.shape[0], dtype=torch.bool)
+    for step in range(6):
+        # block the edges of the current best paths (what lazy PRM does) plus a few random ones
+        ends = targets[:, 0, 0]
+        reach = torch.isfinite(res.goal_cost[:, 0])
+        _, entries, _ = extract_paths(graph, res.pred, torch.arange(2)[reach], ends[reach])
+        cut = graph.edge_id[entries[entries >= 0]]
+        cut = torch.cat([cut, torch.randint(0, u.shape[0], (5,), generator=g)])
+        alive[cut] = False
+        blocked = torch.isin(graph.edge_id, cut).nonzero().squeeze(1)
+        new_cost = source_cost.clone()
+        if step == 2:  # a start link turns out blocked
+            new_cost[0, 0] = float("inf")
+            source_cost = new_cost
+        search.update(blocked, source_cost=new_cost)
+        res = search.run()
+        # oracle: Dijkstra on the surviving edges from a super source
+        su = torch.cat([u[alive], torch.full((4,), 500)])
+        sv = torch.cat([v[alive], sources.reshape(-1)])
+        sw = torch.cat([weight[alive], source_cost.reshape(-1) + 1e-300])
+        keep = torch.isfinite(sw)
+        for r in range(2):
+            rows = torch.cat([torch.ones(alive.sum(), dtype=torch.bool), torch.arange(4) // 2 == r])
+            m = keep & rows
+            ref = dijkstra(scipy_matrix(501, su[m], sv[m], sw[m]), directed=False, indices=[500])[0]
+            expect = ref[int(goals[r])]
+            got = float(res.goal_cost[r, 0])
+            assert (math.isinf(expect) and math.isinf(got)) or got == pytest.approx(
+                expect, rel=1e-9
+            )

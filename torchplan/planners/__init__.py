@@ -13,6 +13,7 @@ Public API::
 
 from torchplan.planners.graph import (
     Graph,
+    GraphSearch,
     SearchResult,
     extract_paths,
     graph_from_edges,
@@ -28,6 +29,7 @@ __all__ = [
     "BoxSpace",
     "ConfigSpace",
     "Graph",
+    "GraphSearch",
     "PRMConfig",
     "PlanResult",
     "PlanStatus",

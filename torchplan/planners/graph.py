@@ -27,7 +27,14 @@ import torch
 
 from torchplan.errors import InputError, check_tensor, describe
 
-__all__ = ["Graph", "SearchResult", "extract_paths", "graph_from_edges", "shortest_paths"]
+__all__ = [
+    "Graph",
+    "GraphSearch",
+    "SearchResult",
+    "extract_paths",
+    "graph_from_edges",
+    "shortest_paths",
+]
 
 
 class Graph(NamedTuple):
@@ -133,6 +140,228 @@ def _goal_costs(flat, targets, target_cost, direct_cost, num_vertices):
     return best, slot
 
 
+def _check_search_args(graph, sources, source_cost, targets, target_cost, name):
+    check_tensor(sources, f"{name}(sources)", shape=("R", "S"), dtype=torch.int64)
+    r_count = sources.shape[0]
+    device, dtype = graph.weight.device, graph.weight.dtype
+    if source_cost is None:
+        source_cost = torch.zeros(sources.shape, dtype=dtype, device=device)
+    if source_cost.shape != sources.shape:
+        raise InputError(
+            f"{name}(source_cost): expected shape {tuple(sources.shape)} like sources, "
+            f"got {describe(source_cost)}"
+        )
+    if targets is not None:
+        check_tensor(targets, f"{name}(targets)", shape=(r_count, "G", "T"), dtype=torch.int64)
+        if target_cost is None:
+            target_cost = torch.zeros(targets.shape, dtype=dtype, device=device)
+    return source_cost, target_cost
+
+
+class GraphSearch:
+    """A resumable frontier search: run it, raise costs or block edges, run it again.
+
+    Takes the arguments of :func:`shortest_paths` (frontier sweeps). :meth:`update` blocks graph
+    entries and raises source / target / direct costs between runs, then repairs only what
+    depended on them (Ramalingam-Reps style): the vertices whose best path used a blocked entry
+    or a dearer source lose their distance, and their unaffected neighbours are queued again.
+    Vertices pruned by the target bound stay queued, so they are expanded once the bound rises.
+    This is what makes lazy PRM's search-check-search loop cheap. :meth:`update` assumes a
+    symmetric graph (every entry has its reverse), as roadmaps are.
+    """
+
+    def __init__(
+        self,
+        graph: Graph,
+        sources: torch.Tensor,
+        source_cost: torch.Tensor | None = None,
+        *,
+        targets: torch.Tensor | None = None,
+        target_cost: torch.Tensor | None = None,
+        direct_cost: torch.Tensor | None = None,
+        vertex_group: torch.Tensor | None = None,
+        heuristic: torch.Tensor | None = None,
+        delta: float | None = None,
+        max_pairs: int = 1 << 22,
+    ) -> None:
+        source_cost, target_cost = _check_search_args(
+            graph, sources, source_cost, targets, target_cost, "GraphSearch"
+        )
+        self.graph, self.sources, self.targets = graph, sources, targets
+        self.source_cost, self.target_cost, self.direct_cost = source_cost, target_cost, direct_cost
+        self.delta, self.max_pairs = delta, max_pairs
+        device, dtype = graph.weight.device, graph.weight.dtype
+        self.r_count, self.v_count = sources.shape[0], graph.num_vertices
+        self.groups = 1 if targets is None else targets.shape[1]
+        self.group = (
+            vertex_group
+            if vertex_group is not None
+            else torch.zeros(self.v_count, dtype=torch.int64, device=device)
+        )
+        self.h_flat = (
+            heuristic.reshape(-1).to(dtype)
+            if (heuristic is not None and targets is not None)
+            else None
+        )
+        self.degree = graph.indptr[1:] - graph.indptr[:-1]
+        n = self.r_count * self.v_count
+        self.dist = torch.full(
+            (self.r_count, self.v_count), float("inf"), dtype=dtype, device=device
+        )
+        self.pred = torch.full((self.r_count, self.v_count), -1, dtype=torch.int64, device=device)
+        self.dirty = torch.zeros(n, dtype=torch.bool, device=device)
+        self.sweeps = 0
+        init = self._init_cost()
+        seed = torch.isfinite(init)
+        self.dist.view(-1)[seed] = init[seed]
+        self.dirty[seed] = True
+        self._goals()
+
+    def _init_cost(self) -> torch.Tensor:
+        """(R * V,) cheapest start cost of every vertex (inf for non-sources)."""
+        flat = torch.full(
+            (self.r_count * self.v_count,),
+            float("inf"),
+            dtype=self.dist.dtype,
+            device=self.dist.device,
+        )
+        rows = torch.arange(self.r_count, device=flat.device)[:, None].expand_as(self.sources)
+        ok = (self.sources >= 0) & torch.isfinite(self.source_cost)
+        at = (rows * self.v_count + self.sources.clamp(min=0))[ok]
+        flat.scatter_reduce_(0, at, self.source_cost[ok].to(flat.dtype), "amin")
+        return flat
+
+    def _goals(self) -> None:
+        if self.targets is None:
+            self.goal_best = torch.empty(
+                self.r_count, 0, dtype=self.dist.dtype, device=self.dist.device
+            )
+            self.goal_slot = torch.empty(
+                self.r_count, 0, dtype=torch.int64, device=self.dist.device
+            )
+            return
+        self.goal_best, self.goal_slot = _goal_costs(
+            self.dist.view(-1), self.targets, self.target_cost, self.direct_cost, self.v_count
+        )
+
+    def result(self) -> SearchResult:
+        return SearchResult(self.dist, self.pred, self.goal_best, self.goal_slot, self.sweeps)
+
+    def run(self, max_sweeps: int | None = None) -> SearchResult:
+        """Sweep until no queued vertex can improve anything; returns the current result."""
+        flat, v_count = self.dist.view(-1), self.v_count
+        limit = max_sweeps if max_sweeps is not None else max(v_count, 1)
+        done = 0
+        while done < limit:
+            idx = self.dirty.nonzero().squeeze(1)
+            if idx.numel() == 0:
+                break
+            f = flat[idx]
+            if self.targets is not None:  # keep, but skip, what cannot beat its goal yet
+                if self.h_flat is not None:
+                    f = f + self.h_flat[idx]
+                row = idx // v_count
+                bound = self.goal_best.reshape(-1)[row * self.groups + self.group[idx % v_count]]
+                alive = f < bound
+                idx, f = idx[alive], f[alive]
+                if idx.numel() == 0:
+                    break
+            if self.delta is not None:
+                row = idx // v_count
+                fmin = torch.full((self.r_count,), float("inf"), dtype=f.dtype, device=f.device)
+                fmin.scatter_reduce_(0, row, f, "amin")
+                idx = idx[f <= fmin[row] + self.delta]
+            self.dirty[idx] = False
+            done += 1
+            _relax_frontier(
+                self.graph,
+                flat,
+                self.pred.view(-1),
+                self.dirty,
+                idx,
+                self.degree,
+                v_count,
+                self.max_pairs,
+            )
+            if self.targets is not None:
+                self._goals()
+        self.sweeps += done
+        return self.result()
+
+    def update(
+        self,
+        blocked: torch.Tensor | None = None,
+        *,
+        source_cost: torch.Tensor | None = None,
+        target_cost: torch.Tensor | None = None,
+        direct_cost: torch.Tensor | None = None,
+    ) -> None:
+        """Block graph entries (weights set to inf) and/or replace costs by higher ones.
+
+        Args:
+            blocked: (K,) int64 graph entries now blocked (both directions of an edge).
+            source_cost, target_cost, direct_cost: new costs, shaped as at construction.
+        """
+        graph, v_count = self.graph, self.v_count
+        if source_cost is not None:
+            self.source_cost = source_cost
+        if target_cost is not None:
+            self.target_cost = target_cost
+        if direct_cost is not None:
+            self.direct_cost = direct_cost
+        pred, dist = self.pred.view(-1), self.dist.view(-1)
+        init = self._init_cost()
+        lost = (pred < 0) & torch.isfinite(dist) & (dist < init)  # a root whose start got dearer
+        if blocked is not None and blocked.numel() > 0:
+            graph.weight[blocked] = float("inf")
+            cut = torch.zeros(graph.num_entries, dtype=torch.bool, device=dist.device)
+            cut[blocked] = True
+            lost |= (pred >= 0) & cut[pred.clamp(min=0)]
+        if bool(lost.any()):
+            affected = self._subtrees(lost)
+            dist[affected] = float("inf")
+            pred[affected] = -1
+            self.dirty[affected] = False
+            # unaffected neighbours of the affected vertices relax into them again
+            idx = affected.nonzero().squeeze(1)
+            u = idx % v_count
+            deg = self.degree[u]
+            n = int(deg.sum())
+            if n > 0:
+                owner = torch.repeat_interleave(
+                    torch.arange(idx.numel(), device=idx.device), deg, output_size=n
+                )
+                first = torch.cumsum(deg, 0) - deg
+                entry = graph.indptr[u][owner] + (torch.arange(n, device=idx.device) - first[owner])
+                nb = (idx // v_count)[owner] * v_count + graph.dst[entry]
+                nb = nb[~affected[nb] & torch.isfinite(dist[nb])]
+                self.dirty[nb] = True
+        seed = torch.isfinite(init) & (init < dist)
+        dist[seed] = init[seed]
+        pred[seed] = -1
+        self.dirty[seed] = True
+        self._goals()
+
+    def _subtrees(self, roots: torch.Tensor) -> torch.Tensor:
+        """(R * V,) bool: ``roots`` and every vertex whose predecessor chain reaches one."""
+        pred, v_count = self.pred.view(-1), self.v_count
+        row_base = (
+            torch.arange(self.r_count, device=pred.device).repeat_interleave(v_count) * v_count
+        )
+        parent = torch.where(pred >= 0, row_base + self.graph.src[pred.clamp(min=0)], -1)
+        flag = roots.clone()
+        anc = parent
+        while True:  # pointer jumping: after j rounds, flags have come down 2**j levels
+            has = anc >= 0
+            if not bool(has.any()):
+                break
+            safe = anc.clamp(min=0)
+            flag = flag | (has & flag[safe])
+            anc = torch.where(has, parent[safe], -1)
+            parent = anc
+        return flag
+
+
 def shortest_paths(
     graph: Graph,
     sources: torch.Tensor,
@@ -171,40 +400,40 @@ def shortest_paths(
     Returns:
         SearchResult.
     """
-    check_tensor(sources, "shortest_paths(sources)", shape=("R", "S"), dtype=torch.int64)
-    r_count = sources.shape[0]
-    v_count = graph.num_vertices
-    device, dtype = graph.weight.device, graph.weight.dtype
-    if source_cost is None:
-        source_cost = torch.zeros(sources.shape, dtype=dtype, device=device)
-    if source_cost.shape != sources.shape:
-        raise InputError(
-            f"shortest_paths(source_cost): expected shape {tuple(sources.shape)} like sources, "
-            f"got {describe(source_cost)}"
-        )
-    if targets is not None:
-        check_tensor(
-            targets, "shortest_paths(targets)", shape=(r_count, "G", "T"), dtype=torch.int64
-        )
-        if target_cost is None:
-            target_cost = torch.zeros(targets.shape, dtype=dtype, device=device)
+    device = graph.weight.device
     if mode == "auto":
         mode = "dense" if device.type == "cuda" else "frontier"
     if mode not in ("frontier", "dense"):
         raise InputError(
             f"shortest_paths(mode): expected 'auto', 'frontier' or 'dense', got {mode!r}"
         )
-    inf = float("inf")
-
-    dist = torch.full((r_count, v_count), inf, dtype=dtype, device=device)
+    if mode == "frontier":
+        search = GraphSearch(
+            graph,
+            sources,
+            source_cost,
+            targets=targets,
+            target_cost=target_cost,
+            direct_cost=direct_cost,
+            vertex_group=vertex_group,
+            heuristic=heuristic,
+            delta=delta,
+            max_pairs=max_pairs,
+        )
+        return search.run(max_sweeps)
+    source_cost, target_cost = _check_search_args(
+        graph, sources, source_cost, targets, target_cost, "shortest_paths"
+    )
+    r_count, v_count = sources.shape[0], graph.num_vertices
+    dtype = graph.weight.dtype
+    dist = torch.full((r_count, v_count), float("inf"), dtype=dtype, device=device)
     pred = torch.full((r_count, v_count), -1, dtype=torch.int64, device=device)
-    flat, pflat = dist.view(-1), pred.view(-1)
+    flat = dist.view(-1)
     rows = torch.arange(r_count, device=device)[:, None].expand_as(sources)
     ok = (sources >= 0) & torch.isfinite(source_cost)
-    start_flat = (rows * v_count + sources.clamp(min=0))[ok]
-    flat.scatter_reduce_(0, start_flat, source_cost[ok].to(dtype), "amin")
-
-    groups = 1 if targets is None else targets.shape[1]
+    flat.scatter_reduce_(
+        0, (rows * v_count + sources.clamp(min=0))[ok], source_cost[ok].to(dtype), "amin"
+    )
     group = (
         vertex_group
         if vertex_group is not None
@@ -213,50 +442,16 @@ def shortest_paths(
 
     def goals():
         if targets is None:
-            return torch.empty(r_count, 0, dtype=dtype, device=device), None
+            empty = torch.empty(r_count, 0, dtype=dtype, device=device)
+            return empty, torch.empty(r_count, 0, dtype=torch.int64, device=device)
         return _goal_costs(flat, targets, target_cost, direct_cost, v_count)
 
-    goal_best, goal_slot = goals()
-    if goal_slot is None:
-        goal_slot = torch.empty(r_count, 0, dtype=torch.int64, device=device)
     h_flat = (
         heuristic.reshape(-1).to(dtype) if (heuristic is not None and targets is not None) else None
     )
-    sweeps = 0
     limit = max_sweeps if max_sweeps is not None else max(v_count, 1)
-
-    if mode == "dense":
-        sweeps = _dense_sweeps(graph, dist, pred, goals, group, h_flat, targets is not None, limit)
-        goal_best, goal_slot = goals() if targets is not None else (goal_best, goal_slot)
-        return SearchResult(dist, pred, goal_best, goal_slot, sweeps)
-
-    dirty = torch.zeros(r_count * v_count, dtype=torch.bool, device=device)
-    dirty[start_flat] = True
-    degree = graph.indptr[1:] - graph.indptr[:-1]
-    while sweeps < limit:
-        idx = dirty.nonzero().squeeze(1)
-        if idx.numel() == 0:
-            break
-        if targets is not None:  # prune what cannot beat the best goal of its row and group
-            f = flat[idx] if h_flat is None else flat[idx] + h_flat[idx]
-            row = idx // v_count
-            bound = goal_best.reshape(-1)[row * groups + group[idx % v_count]]
-            alive = f < bound
-            dirty[idx[~alive]] = False
-            idx, f, row = idx[alive], f[alive], row[alive]
-            if idx.numel() == 0:
-                break
-        if delta is not None:
-            f = flat[idx] if (targets is None or h_flat is None) else f
-            row = idx // v_count
-            fmin = torch.full((r_count,), inf, dtype=dtype, device=device)
-            fmin.scatter_reduce_(0, row, f, "amin")
-            idx = idx[f <= fmin[row] + delta]
-        dirty[idx] = False
-        sweeps += 1
-        _relax_frontier(graph, flat, pflat, dirty, idx, degree, v_count, max_pairs)
-        if targets is not None:
-            goal_best, goal_slot = goals()
+    sweeps = _dense_sweeps(graph, dist, pred, goals, group, h_flat, targets is not None, limit)
+    goal_best, goal_slot = goals()
     return SearchResult(dist, pred, goal_best, goal_slot, sweeps)
 
 

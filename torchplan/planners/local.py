@@ -22,7 +22,14 @@ import torch
 from torchplan.planners.sampling import hash_uniform
 from torchplan.planners.space import ConfigSpace
 
-__all__ = ["BudgetExceeded", "check_motions", "interpolate_path", "path_cost", "shortcut_paths"]
+__all__ = [
+    "BudgetExceeded",
+    "check_motion_groups",
+    "check_motions",
+    "interpolate_path",
+    "path_cost",
+    "shortcut_paths",
+]
 
 Validate = Callable[[torch.Tensor, "torch.Tensor | None"], torch.Tensor]
 
@@ -63,17 +70,60 @@ def check_motions(
     Returns:
         (E,) bool.
     """
+    valid, _ = _check(
+        space, validate, q0, q1, resolution, problem, None, batch_size, deadline, stats
+    )
+    return valid
+
+
+def check_motion_groups(
+    space: ConfigSpace,
+    validate: Validate,
+    q0: torch.Tensor,
+    q1: torch.Tensor,
+    resolution: float,
+    group: torch.Tensor,
+    *,
+    problem: torch.Tensor | None = None,
+    batch_size: int = 32768,
+    deadline: float | None = None,
+    stats: dict | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Like :func:`check_motions`, but a group of motions is given up at its first failure.
+
+    The motions of a path form a group: once one of them is blocked the path is, and checking
+    its other motions would only be worth it for later queries. Those are left undecided.
+
+    Args:
+        group: (E,) int64 group of each motion.
+
+    Returns:
+        valid (E,) bool (checked in full and valid) and decided (E,) bool (found blocked, or
+        checked in full); ``decided & ~valid`` is blocked, ``~decided`` unknown.
+    """
+    valid, done = _check(
+        space, validate, q0, q1, resolution, problem, group, batch_size, deadline, stats
+    )
+    return valid & done, done | ~valid
+
+
+def _check(space, validate, q0, q1, resolution, problem, group, batch_size, deadline, stats):
+    """Core of the motion checks: returns (no failure found, every step checked) per motion."""
     e_count = q0.shape[0]
     device = q0.device
     valid = torch.ones(e_count, dtype=torch.bool, device=device)
     if e_count == 0:
-        return valid
+        return valid, valid.clone()
     n = _steps(space, q0, q1, resolution)
     inner = n - 1
     csum = torch.cumsum(inner, 0)
     total = int(csum[-1])
     if total == 0:
-        return valid
+        return valid, valid.clone()
+    seen = torch.zeros(e_count, dtype=torch.int64, device=device)
+    alive = None
+    if group is not None:
+        alive = torch.ones(int(group.max()) + 1, dtype=torch.bool, device=device)
     first = csum - inner  # global offset of each motion's first inner step
     pair_budget = max(8 * batch_size, 1)
     if total <= pair_budget:
@@ -99,7 +149,7 @@ def check_motions(
         for s in range(0, m, batch_size):
             sel = order[s : s + batch_size]
             e_sel = edge[sel]
-            keep = valid[e_sel]
+            keep = valid[e_sel] if alive is None else valid[e_sel] & alive[group[e_sel]]
             e_sel, st = e_sel[keep], step[sel][keep]
             if e_sel.numel() == 0:
                 continue
@@ -108,11 +158,15 @@ def check_motions(
             t = st.to(q0.dtype) / n[e_sel].to(q0.dtype)
             states = space.interpolate(q0[e_sel], q1[e_sel], t)
             ok = validate(states, None if problem is None else problem[e_sel])
-            valid[e_sel[~ok]] = False
+            bad = e_sel[~ok]
+            valid[bad] = False
+            if alive is not None:
+                alive[group[bad]] = False
+            seen.index_add_(0, e_sel, torch.ones_like(e_sel))
             checked += e_sel.numel()
     if stats is not None:
         stats["states"] = stats.get("states", 0) + checked
-    return valid
+    return valid, seen == inner
 
 
 def path_cost(space: ConfigSpace, path: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
@@ -196,13 +250,21 @@ def shortcut_paths(
     batch_size: int = 32768,
     deadline: float | None = None,
     stats: dict | None = None,
+    patience: int = 3,
+    min_gain: float = 1e-3,
+    coarse: float = 8.0,
+    finalists: int = 2,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Shorten valid paths by random shortcuts, many attempts checked in one batch per round.
 
     Each round draws ``attempts`` shortcuts per path and checks all their motions at once; per
     path the valid one that saves the most length is applied. Half the attempts join two random
     waypoints (removing those between, so paths lose vertices), half join two points at random
-    arc lengths (cutting corners: the points become new waypoints).
+    arc lengths (cutting corners: the points become new waypoints). Attempts are screened at
+    ``coarse`` times the resolution; only the ``finalists`` best survivors per path are checked at
+    the full resolution, so a round costs little more than checking two motions. A path stops
+    being worked on after ``patience`` rounds in a row that saved less than ``min_gain`` of its
+    length.
 
     Args:
         path: (Q, L, dof) valid paths padded by repeating the last state; lengths (Q,).
@@ -221,6 +283,7 @@ def shortcut_paths(
     counter = torch.arange(q * attempts, device=device)
     snapped = (torch.arange(attempts, device=device) % 2 == 0)[None, :]
     pos = torch.arange(width, device=device)[None, :]
+    stale = torch.zeros(q, dtype=torch.int64, device=device)
     for rnd in range(rounds):
         seg = space.distance(path[:, :-1], path[:, 1:])  # (Q, W-1)
         seg = seg * (pos[:, :-1] < (lengths[:, None] - 1))
@@ -251,26 +314,42 @@ def shortcut_paths(
         )
         saving = along - space.distance(p1, p2)
         useful = (i2 > i1) & (saving > 1e-6 * total.clamp(min=1e-12))
-        useful &= ~snapped | (b <= n_seg)
+        useful &= (~snapped | (b <= n_seg)) & (stale < patience)[:, None]
         cand = useful.nonzero()
         if cand.shape[0] == 0:
-            continue
+            break
+        # screen every attempt at a coarse resolution, then check the best few in full
         cq, ca = cand[:, 0], cand[:, 1]
+        kw = {"batch_size": batch_size, "deadline": deadline, "stats": stats}
         ok = check_motions(
             space,
             validate,
             p1[cq, ca],
             p2[cq, ca],
-            resolution,
+            coarse * resolution,
             problem=None if problem is None else problem[cq],
-            batch_size=batch_size,
-            deadline=deadline,
-            stats=stats,
+            **kw,
         )
         gain = torch.full((q, attempts), -1.0, dtype=dtype, device=device)
         gain[cq[ok], ca[ok]] = saving[cq[ok], ca[ok]]
+        top_gain, top = gain.topk(min(finalists, attempts), dim=1)
+        fq, fj = (top_gain > 0).nonzero(as_tuple=True)
+        fa = top[fq, fj]
+        ok = check_motions(
+            space,
+            validate,
+            p1[fq, fa],
+            p2[fq, fa],
+            resolution,
+            problem=None if problem is None else problem[fq],
+            **kw,
+        )
+        gain = torch.full((q, attempts), -1.0, dtype=dtype, device=device)
+        gain[fq[ok], fa[ok]] = saving[fq[ok], fa[ok]]
         best_gain, best = gain.max(1)
         apply = best_gain > 0
+        small = best_gain <= min_gain * total[:, 0]
+        stale = torch.where(small, stale + 1, torch.zeros_like(stale))
         if not bool(apply.any()):
             continue
         pick = best[:, None]

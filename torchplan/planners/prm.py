@@ -41,19 +41,36 @@ from torchplan.errors import (
     describe,
 )
 from torchplan.knn import knn_brute
-from torchplan.planners.graph import Graph, extract_paths, graph_from_edges, shortest_paths
+from torchplan.planners.graph import (
+    Graph,
+    GraphSearch,
+    extract_paths,
+    graph_from_edges,
+    shortest_paths,
+)
 from torchplan.planners.local import (
     BudgetExceeded,
+    check_motion_groups,
     check_motions,
     interpolate_path,
     path_cost,
     shortcut_paths,
 )
+from torchplan.planners.sampling import hash_uniform
 from torchplan.planners.space import ConfigSpace, space_from_robot
 
 __all__ = ["PRM", "PRMConfig", "PlanResult", "PlanStatus", "plan_batch"]
 
-TIMING_KEYS = ("sampling", "collision", "knn", "local_planning", "search", "smoothing", "total")
+TIMING_KEYS = (
+    "sampling",
+    "collision",
+    "knn",
+    "graph",
+    "local_planning",
+    "search",
+    "smoothing",
+    "total",
+)
 
 
 class PlanStatus(enum.IntEnum):
@@ -96,6 +113,9 @@ class PRMConfig:
         lsh: an ``LSHConfig`` for the LSH index, None for its defaults.
         resolution: largest step between checked configurations of a motion, in the space's
             metric; None = the space's own resolution.
+        focus_samples: extra samples drawn around each unsolved start and goal in every round
+            of a ``plan`` call (0 disables; at most half the round's samples in all), for starts
+            and goals in cramped places.
         shortcut_rounds: rounds of batched shortcutting of found paths (0 disables).
         shortcut_attempts: shortcuts tried per path and round.
         path_resolution: if set, returned paths are densified so that consecutive states are at
@@ -114,8 +134,9 @@ class PRMConfig:
     knn: str = "auto"
     lsh: object | None = None
     resolution: float | None = None
+    focus_samples: int = 256
     shortcut_rounds: int = 24
-    shortcut_attempts: int = 32
+    shortcut_attempts: int = 16
     path_resolution: float | None = None
     batch_size: int = 32768
     search: str = "auto"
@@ -139,7 +160,7 @@ class PRMConfig:
                 raise InputError(
                     f"PRMConfig({name}): expected a positive number or None, got {value!r}"
                 )
-        for name in ("shortcut_rounds", "shortcut_attempts"):
+        for name in ("focus_samples", "shortcut_rounds", "shortcut_attempts"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise InputError(f"PRMConfig({name}): expected an int >= 0, got {value!r}")
@@ -184,8 +205,9 @@ class PlanResult:
             its start, length 0.
         cost: (*batch) path length in the space's metric (``inf`` on failure).
         timings: seconds spent in this call by phase: sampling, collision (milestone checks),
-            knn, local_planning (edge and path checks), search (graph search and path
-            extraction), smoothing (shortcuts and densifying), total.
+            knn (index builds and queries), graph (edge lists and the CSR roadmap),
+            local_planning (edge and path checks), search (graph search and path extraction),
+            smoothing (shortcuts and densifying), total.
         status: (*batch) int64 :class:`PlanStatus` codes.
         lengths: (*batch) int64 number of states of each path.
         info: counts: rounds, samples, milestones, edges, lazy_iterations, checked_states.
@@ -374,6 +396,7 @@ class _Roadmaps:
             raise InputError("PRMConfig(knn='lsh'): torchplan.knn.LSHIndex is not available")
         device, dtype = space.device, space.dtype
         self.samples_drawn = 0
+        self.focus_drawn = 0
         self.rounds = 0
         self.milestones = torch.empty(0, space.dof, dtype=dtype, device=device)
         self.member = torch.empty(self.num_problems, 0, dtype=torch.bool, device=device)
@@ -401,12 +424,29 @@ class _Roadmaps:
         frac = float(self.member.float().mean(1).min().clamp(min=1e-3))
         return min(max(k, math.ceil(k / frac)), 4 * k)
 
-    def grow(self, count: int, timer: _Timer, deadline: float | None) -> None:
-        """Draw ``count`` more samples, keep the valid ones, relink, and (non-lazy) check edges."""
+    def grow(
+        self,
+        count: int,
+        timer: _Timer,
+        deadline: float | None,
+        focus: torch.Tensor | None = None,
+    ) -> None:
+        """Draw ``count`` more samples, keep the valid ones, relink, and (non-lazy) check edges.
+
+        ``focus`` (F, dof): configurations (unsolved starts and goals) around which
+        ``config.focus_samples`` extra samples each are drawn, at log-uniform distances from
+        twice the resolution to a tenth of the space's diameter: a start or goal in a cramped
+        spot then gets milestones it can reach.
+        """
         space, device = self.space, self.space.device
         with timer("sampling"):
             index = torch.arange(self.samples_drawn, self.samples_drawn + count, device=device)
             q = space.sample(index, self.config.seed)
+            per = self.config.focus_samples
+            if focus is not None and focus.shape[0] > 0:  # at most half the round's samples
+                per = min(per, max(8, count // (2 * focus.shape[0])))
+            if focus is not None and focus.shape[0] > 0 and per > 0:
+                q = torch.cat([q, self._focus_samples(focus, per)])
         self.samples_drawn += count
         with timer("collision"):
             ok = self.validity.all_problems(q)  # (P, count)
@@ -420,10 +460,26 @@ class _Roadmaps:
             )
             kc = self._candidate_k()
             nbr = self.neighbours.all_knn(kc)
-        self._link(nbr)
+        with timer("graph"):
+            self._link(nbr)
         if not self.config.lazy:
             self.check_unknown_edges(timer, deadline)
-        self._build_graph()
+        with timer("graph"):
+            self._build_graph()
+
+    def _focus_samples(self, focus: torch.Tensor, per: int) -> torch.Tensor:
+        space, dof = self.space, self.space.dof
+        n = focus.shape[0] * per
+        index = torch.arange(self.focus_drawn, self.focus_drawn + n, device=focus.device)
+        self.focus_drawn += n
+        u = hash_uniform(self.config.seed, index, 2 * dof + 1, stream=11, dtype=space.dtype)
+        noise = torch.sqrt(-2.0 * torch.log1p(-u[:, :dof])) * torch.cos(2 * math.pi * u[:, dof:-1])
+        lo, hi = (
+            math.log(2.0 * self.resolution),
+            math.log(max(0.1 * space.extent, 4.0 * self.resolution)),
+        )
+        scale = torch.exp(lo + u[:, -1] * (hi - lo))
+        return space.perturb(focus.repeat_interleave(per, 0), noise, scale)
 
     def _link(self, nbr: torch.Tensor) -> None:
         """Edges from the kNN lists (U, kc): symmetric, deduplicated, merged with the old ones."""
@@ -491,18 +547,22 @@ class _Roadmaps:
             )
             self.set_edge_states(todo, ok)
 
-    def set_edge_states(self, edges: torch.Tensor, ok: torch.Tensor) -> None:
+    def set_edge_states(self, edges: torch.Tensor, ok: torch.Tensor) -> torch.Tensor | None:
+        """Record check results; block the graph entries of invalid edges and return them."""
         self.state[edges] = torch.where(ok, _VALID, _INVALID).to(torch.int8)
-        if self.graph is not None:
-            blocked = self.entry_of[edges[~ok]].reshape(-1)
-            blocked = blocked[blocked >= 0]
-            self.graph.weight[blocked] = float("inf")
+        if self.graph is None:
+            return None
+        blocked = self.entry_of[edges[~ok]].reshape(-1)
+        blocked = blocked[blocked >= 0]
+        self.graph.weight[blocked] = float("inf")
+        return blocked
 
     # -- persistence --
 
     def state_dict(self) -> dict:
         return {
             "samples_drawn": self.samples_drawn,
+            "focus_drawn": self.focus_drawn,
             "rounds": self.rounds,
             "milestones": self.milestones,
             "member": self.member,
@@ -514,6 +574,7 @@ class _Roadmaps:
     def load_state_dict(self, state: dict) -> None:
         device = self.space.device
         self.samples_drawn = int(state["samples_drawn"])
+        self.focus_drawn = int(state.get("focus_drawn", 0))
         self.rounds = int(state["rounds"])
         self.milestones = state["milestones"].to(device=device, dtype=self.space.dtype)
         self.member = state["member"].to(device)
@@ -547,6 +608,11 @@ class _Queries:
 
     def open(self) -> torch.Tensor:
         return self.status < 0
+
+    def focus(self) -> torch.Tensor:
+        """(F, dof) starts and goals of the open queries."""
+        open_ = self.open()
+        return torch.cat([self.starts[open_], self.goals[open_]])
 
     def connect(self, timer: _Timer) -> None:
         """Link every start and goal to k milestones valid in its problem (kNN on the roadmap)."""
@@ -584,6 +650,34 @@ class _Queries:
         self.conn_cost = cost
         self.conn_state = torch.zeros(idx.shape, dtype=torch.int8, device=idx.device)
         self.conn_state[idx < 0] = _INVALID
+
+    def screen_connections(self, timer: _Timer, deadline, coarse: float = 8.0) -> None:
+        """Lazy: look at every start/goal link at ``coarse`` x the resolution, drop the blocked.
+
+        A configuration found invalid blocks its link at any resolution, so this only removes
+        links that are certainly blocked, at an eighth of the cost of checking them; the links
+        that pass stay unknown until a path uses them. It saves the lazy loop from discovering
+        a cluttered start's blocked links one search at a time.
+        """
+        maps = self.maps
+        need = (self.conn_state == _UNKNOWN) & self.open().repeat(1, 2)[..., None]
+        pp, qq, jj = need.nonzero(as_tuple=True)
+        if pp.numel() == 0:
+            return
+        q_all = torch.cat([self.starts, self.goals], 1)
+        with timer("local_planning"):
+            ok = check_motions(
+                maps.space,
+                maps.validity,
+                q_all[pp, qq],
+                maps.milestones[self.conn[pp, qq, jj]],
+                coarse * maps.resolution,
+                problem=pp if maps.validity.stacked else None,
+                batch_size=maps.config.batch_size,
+                deadline=deadline,
+                stats=maps.stats,
+            )
+        self.conn_state[pp[~ok], qq[~ok], jj[~ok]] = _INVALID
 
     def check_connections(self, timer: _Timer, deadline) -> None:
         """Non-lazy: check every start/goal connection and the direct motions of open queries."""
@@ -635,6 +729,12 @@ class _Queries:
                 heuristic = heuristic.permute(1, 0, 2).reshape(b_count, v_count)
         vertex = torch.arange(p_count, device=device)[:, None, None] * u_count + self.conn
         vertex = vertex.masked_fill(self.conn < 0, -1)  # (P, 2B, k) graph vertex of each link
+        mode = (
+            cfg.search
+            if cfg.search != "auto"
+            else ("dense" if device.type == "cuda" else "frontier")
+        )
+        search, blocked = None, None
         while True:
             active = self.open() & ~cut_off  # (P, B)
             if not bool(active.any()):
@@ -654,7 +754,7 @@ class _Queries:
                 source_cost = sc.permute(1, 0, 2).reshape(b_count, p_count * k)
                 targets = vertex[:, b_count:].permute(1, 0, 2)  # (B, P, k)
                 target_cost = tc.permute(1, 0, 2)
-                if v_count > 0:
+                if v_count > 0 and mode == "dense":
                     res = shortest_paths(
                         maps.graph,
                         sources,
@@ -664,8 +764,29 @@ class _Queries:
                         direct_cost=direct.T,
                         vertex_group=group,
                         heuristic=heuristic,
-                        mode=cfg.search,
+                        mode="dense",
                     )
+                elif v_count > 0 and search is None:
+                    search = GraphSearch(
+                        maps.graph,
+                        sources,
+                        source_cost,
+                        targets=targets,
+                        target_cost=target_cost,
+                        direct_cost=direct.T,
+                        vertex_group=group,
+                        heuristic=heuristic,
+                    )
+                    res = search.run()
+                elif v_count > 0:  # repair the last search: blocked edges, dearer links
+                    search.update(
+                        blocked,
+                        source_cost=source_cost,
+                        target_cost=target_cost,
+                        direct_cost=direct.T,
+                    )
+                    res = search.run()
+                if v_count > 0:
                     goal_cost, goal_slot = res.goal_cost.T, res.goal_slot.T  # (P, B)
                 else:
                     goal_cost = direct
@@ -694,7 +815,7 @@ class _Queries:
                     else entries
                 )
             with timer("local_planning"):
-                self._check_path(fp, fb, via_graph, s_slot, g_slot, edge_ids, deadline)
+                blocked = self._check_path(fp, fb, via_graph, s_slot, g_slot, edge_ids, deadline)
             # a path is done when every piece of it is known valid
             g_ok = torch.where(
                 via_graph,
@@ -711,16 +832,24 @@ class _Queries:
                 self._record(fp[sel], fb[sel], via_graph[sel], verts[sel], nv[sel])
         return cut_off & self.open()
 
-    def _check_path(self, fp, fb, via_graph, s_slot, g_slot, edge_ids, deadline) -> None:
+    def _check_path(
+        self, fp, fb, via_graph, s_slot, g_slot, edge_ids, deadline
+    ) -> torch.Tensor | None:
         maps, b_count = self.maps, self.b_count
         stacked = maps.validity.stacked
         # start link, goal link (graph paths) or the direct motion, and the roadmap edges
         s_need = via_graph & (self.conn_state[fp, fb, s_slot] == _UNKNOWN)
         g_need = via_graph & (self.conn_state[fp, b_count + fb, g_slot] == _UNKNOWN)
         d_need = ~via_graph & (self.direct_state[fp, fb] == _UNKNOWN)
-        e_flat = edge_ids.reshape(-1)
-        e_flat = torch.unique(e_flat[e_flat >= 0])
-        e_need = e_flat[maps.state[e_flat] == _UNKNOWN]
+        # roadmap edges to check, each in the group of the first path that uses it
+        owner = torch.arange(edge_ids.shape[0], device=edge_ids.device)[:, None].expand_as(edge_ids)
+        used = edge_ids >= 0
+        e_all, e_owner = edge_ids[used], owner[used]
+        e_uniq, inverse = torch.unique(e_all, return_inverse=True)
+        e_group = torch.full_like(e_uniq, edge_ids.shape[0])
+        e_group.scatter_reduce_(0, inverse, e_owner, "amin")
+        need = maps.state[e_uniq] == _UNKNOWN
+        e_need, e_group = e_uniq[need], e_group[need]
         si, gi, di = (
             s_need.nonzero().squeeze(1),
             g_need.nonzero().squeeze(1),
@@ -745,24 +874,29 @@ class _Queries:
         )
         problem = torch.cat([fp[si], fp[gi], fp[di], maps.ep[e_need]]) if stacked else None
         if q0.shape[0] == 0:
-            return
-        ok = check_motions(
+            return None
+        # a path is given up at its first blocked motion: the rest stays unknown
+        group = torch.cat([si, gi, di, e_group])
+        ok, decided = check_motion_groups(
             maps.space,
             maps.validity,
             q0,
             q1,
             maps.resolution,
+            group,
             problem=problem,
             batch_size=maps.config.batch_size,
             deadline=deadline,
             stats=maps.stats,
         )
+        state = torch.where(ok, _VALID, _INVALID).to(torch.int8)
+        state = torch.where(decided, state, torch.full_like(state, _UNKNOWN))
         ns, ng, nd = si.numel(), gi.numel(), di.numel()
-        as_state = lambda x: torch.where(x, _VALID, _INVALID).to(torch.int8)  # noqa: E731
-        self.conn_state[fp[si], fb[si], s_slot[si]] = as_state(ok[:ns])
-        self.conn_state[fp[gi], b_count + fb[gi], g_slot[gi]] = as_state(ok[ns : ns + ng])
-        self.direct_state[fp[di], fb[di]] = as_state(ok[ns + ng : ns + ng + nd])
-        maps.set_edge_states(e_need, ok[ns + ng + nd :])
+        self.conn_state[fp[si], fb[si], s_slot[si]] = state[:ns]
+        self.conn_state[fp[gi], b_count + fb[gi], g_slot[gi]] = state[ns : ns + ng]
+        self.direct_state[fp[di], fb[di]] = state[ns + ng : ns + ng + nd]
+        rest = slice(ns + ng + nd, None)
+        return maps.set_edge_states(e_need[decided[rest]], ok[rest][decided[rest]])
 
     def _record(self, fp, fb, via_graph, verts, nv) -> None:
         """Store the waypoints of solved queries: start, milestones..., goal."""
@@ -848,10 +982,12 @@ def _solve(maps: _Roadmaps, starts: torch.Tensor, goals: torch.Tensor, timings: 
     failure = PlanStatus.NOT_CONNECTED
     try:
         if maps.rounds == 0 and bool(queries.open().any()):
-            maps.grow(cfg.num_samples, timer, deadline)
+            maps.grow(cfg.num_samples, timer, deadline, focus=queries.focus())
         while bool(queries.open().any()):
             queries.connect(timer)
-            if not cfg.lazy:
+            if cfg.lazy:
+                queries.screen_connections(timer, deadline)
+            else:
                 queries.check_connections(timer, deadline)
             queries.search_round(timer, deadline)
             if not bool(queries.open().any()):
@@ -861,7 +997,7 @@ def _solve(maps: _Roadmaps, starts: torch.Tensor, goals: torch.Tensor, timings: 
                 break
             if deadline is not None and time.perf_counter() > deadline:
                 raise BudgetExceeded
-            maps.grow(min(maps.samples_drawn, budget), timer, deadline)
+            maps.grow(min(maps.samples_drawn, budget), timer, deadline, focus=queries.focus())
     except BudgetExceeded:
         failure = PlanStatus.TIME_LIMIT
         if maps.graph is None or maps.graph.num_vertices != maps.num_problems * maps.num_milestones:
@@ -912,6 +1048,7 @@ def _solve(maps: _Roadmaps, starts: torch.Tensor, goals: torch.Tensor, timings: 
     info = {
         "rounds": maps.rounds,
         "samples": maps.samples_drawn,
+        "focus_samples": maps.focus_drawn,
         "milestones": maps.num_milestones,
         "edges": int(maps.state.shape[0]),
         "lazy_iterations": queries.lazy_iterations,

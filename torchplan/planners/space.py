@@ -105,6 +105,14 @@ class ConfigSpace:
         """(..., dof) -> (...,) bool: within the bounds (wrapping coordinates always are)."""
         raise NotImplementedError
 
+    def perturb(self, q: torch.Tensor, noise: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        """Configurations near q: q (N, dof), standard normal noise (N, dof), scale (N,).
+
+        The step has an expected size of about ``scale`` in the metric; results stay inside the
+        bounds (clamped) and canonical.
+        """
+        raise NotImplementedError
+
     def normalize(self, q: torch.Tensor) -> torch.Tensor:
         """(..., dof) -> (..., dof): wrapping coordinates brought into their canonical range."""
         raise NotImplementedError
@@ -241,6 +249,10 @@ class BoxSpace(ConfigSpace):
         angles = q[..., cont]
         return torch.cat([x[..., ~cont], wc * torch.cos(angles), wc * torch.sin(angles)], dim=-1)
 
+    def perturb(self, q: torch.Tensor, noise: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        step = noise * (scale / math.sqrt(self.dof))[:, None] / self.weights
+        return self.normalize((q + step).clamp(min=self.lower, max=self.upper))
+
     def contains(self, q: torch.Tensor) -> torch.Tensor:
         inside = (q >= self.lower) & (q <= self.upper)
         return (inside | self.continuous).all(dim=-1) & torch.isfinite(q).all(dim=-1)
@@ -327,6 +339,21 @@ def matrix_to_euler(m: torch.Tensor) -> torch.Tensor:
     roll_cos = cy * r11 - sy * r01
     roll = torch.atan2(roll_sin, roll_cos)
     return torch.stack([_wrap(yaw), pitch, _wrap(roll)], dim=-1)
+
+
+def _quaternion_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Hamilton product of (w, x, y, z) quaternions."""
+    aw, ax, ay, az = a.unbind(-1)
+    bw, bx, by, bz = b.unbind(-1)
+    return torch.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        -1,
+    )
 
 
 def _quaternion_angle(qa: torch.Tensor, qb: torch.Tensor) -> torch.Tensor:
@@ -462,6 +489,18 @@ class SE3Space(ConfigSpace):
     def embed(self, q: torch.Tensor) -> torch.Tensor:
         rot = euler_to_matrix(q[..., 3:]).flatten(-2) * (self.rotation_weight / math.sqrt(2.0))
         return torch.cat([q[..., :3] * self.translation_weight, rot], dim=-1)
+
+    def perturb(self, q: torch.Tensor, noise: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        s = (scale / math.sqrt(6.0))[:, None]
+        xyz = (q[:, :3] + noise[:, :3] * s / self.translation_weight).clamp(
+            min=self.lower, max=self.upper
+        )
+        omega = noise[:, 3:] * s / self.rotation_weight  # rotation vector, body frame
+        angle = omega.norm(dim=-1, keepdim=True)
+        axis = omega / angle.clamp(min=1e-12)
+        dq = torch.cat([torch.cos(0.5 * angle), torch.sin(0.5 * angle) * axis], -1)
+        rot = _quaternion_multiply(euler_to_quaternion(q[:, 3:]), dq)
+        return torch.cat([xyz, matrix_to_euler(quaternion_to_matrix(rot))], -1)
 
     def contains(self, q: torch.Tensor) -> torch.Tensor:
         xyz = ((q[..., :3] >= self.lower) & (q[..., :3] <= self.upper)).all(-1)
