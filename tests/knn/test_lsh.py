@@ -1,0 +1,223 @@
+"""LSHIndex against the exact oracle: recall, exact distances, padding, determinism, bad input."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+import torch
+
+from torchplan.errors import InputError
+from torchplan.knn import KNNResult, LSHConfig, LSHIndex, knn_brute, knn_quality
+
+
+def uniform(n, dim, seed=0, dtype=torch.float32):
+    return torch.rand(n, dim, generator=torch.Generator().manual_seed(seed), dtype=dtype)
+
+
+def check_consistent(res: KNNResult, points, queries, k, exclude_self=False):
+    """Shapes, padding and that every returned distance is the true distance to its index."""
+    assert res.idx.shape == (queries.shape[0], k) and res.dists.shape == res.idx.shape
+    assert res.idx.dtype == torch.int64 and res.dists.dtype == points.dtype
+    valid = res.idx >= 0
+    assert torch.equal(torch.isinf(res.dists), ~valid)
+    d = (points[res.idx.clamp(min=0)] - queries[:, None]).square().sum(-1).sqrt()
+    torch.testing.assert_close(res.dists[valid], d[valid])
+    assert (res.dists[:, 1:] >= res.dists[:, :-1]).all()  # nearest first
+    # distinct indices per row
+    srt = torch.sort(res.idx, 1).values
+    assert not ((srt[:, 1:] == srt[:, :-1]) & (srt[:, 1:] >= 0)).any()
+    if exclude_self:
+        assert not (res.idx == torch.arange(queries.shape[0], device=res.idx.device)[:, None]).any()
+
+
+@pytest.mark.parametrize(("n", "dim"), list(itertools.product([50, 3000], [2, 7])))
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_all_knn_default_config(device, n, dim, dtype):
+    pts = uniform(n, dim, dtype=dtype).to(device)
+    k = 10
+    res = LSHIndex(pts).all_knn(k)
+    check_consistent(res, pts, pts, k, exclude_self=True)
+    q = knn_quality(res, knn_brute(pts, k))
+    assert q.recall >= 0.93, q.recall
+
+
+def test_default_recall_7d():
+    pts = uniform(20000, 7, seed=3)
+    res = LSHIndex(pts).all_knn(15)
+    q = knn_quality(res, knn_brute(pts, 15))
+    assert q.recall >= 0.95, q.recall
+    assert q.rmax_ratio < 1.05
+
+
+def test_query_external(device):
+    pts = uniform(4000, 5, seed=1).to(device)
+    qs = uniform(300, 5, seed=2).to(device)
+    index = LSHIndex(pts)
+    res = index.query(qs, 8)
+    check_consistent(res, pts, qs, 8)
+    assert knn_quality(res, knn_brute(pts, 8, qs)).recall >= 0.93
+    # queries far outside the data: nothing in their cells or probes, padded rows
+    far = qs + 100.0
+    res = index.query(far, 8)
+    assert (res.idx == -1).all() and torch.isinf(res.dists).all()
+
+
+def test_paper_mode_improves_with_tables():
+    pts = uniform(6000, 6, seed=4)
+    exact = knn_brute(pts, 15)
+    recalls = [
+        knn_quality(LSHIndex(pts, LSHConfig.paper(n, 8)).all_knn(15), exact).recall
+        for n in (2, 8, 32)
+    ]
+    assert recalls[0] < recalls[1] < recalls[2], recalls
+    multi = knn_quality(LSHIndex(pts, LSHConfig(num_tables=2)).all_knn(15), exact).recall
+    assert multi > recalls[1]  # 2 tables with probes beat 8 without
+
+
+def test_paper_mode_scans_only_the_own_bucket():
+    pts = uniform(3000, 4, seed=5)
+    index = LSHIndex(pts, LSHConfig.paper(1, 6))
+    res = index.all_knn(5)
+    t = index.tables[0]
+    bucket_of = torch.empty(3000, dtype=torch.int64)
+    bucket_of[t.perm] = t.bpos
+    valid = res.idx >= 0
+    same = bucket_of[res.idx.clamp(min=0)] == bucket_of[:, None]
+    assert same[valid].all()
+
+
+def test_weighted_metric():
+    pts = uniform(5000, 4, seed=6)
+    w = torch.tensor([1.0, 4.0, 0.5, 2.0])
+    res = LSHIndex(pts, weights=w).all_knn(10)
+    check_consistent(res, pts * w, pts * w, 10, exclude_self=True)
+    assert knn_quality(res, knn_brute(pts, 10, weights=w)).recall >= 0.93
+
+
+def test_spherical_columns():
+    gen = torch.Generator().manual_seed(7)
+    trans = torch.rand(4000, 3, generator=gen)
+    direction = torch.nn.functional.normalize(torch.randn(4000, 3, generator=gen), dim=1)
+    pts = torch.cat([trans, 0.3 * direction], 1)
+    cfg = LSHConfig(spherical=((3, 6),), num_tables=3)
+    res = LSHIndex(pts, cfg).all_knn(10)
+    check_consistent(res, pts, pts, 10, exclude_self=True)
+    assert knn_quality(res, knn_brute(pts, 10)).recall >= 0.8
+
+
+def test_deterministic_for_a_seed():
+    pts = uniform(3000, 5, seed=8)
+    a = LSHIndex(pts, LSHConfig(seed=1)).all_knn(7)
+    b = LSHIndex(pts, LSHConfig(seed=1)).all_knn(7)
+    c = LSHIndex(pts, LSHConfig(seed=2, num_tables=1, num_probes=0)).all_knn(7)
+    assert torch.equal(a.idx, b.idx) and torch.equal(a.dists, b.dists)
+    assert not torch.equal(a.idx, c.idx)
+
+
+def test_to_device_gives_same_result(device):
+    pts = uniform(2000, 4, seed=9)
+    index = LSHIndex(pts)
+    moved = index.to(device)
+    a, b = index.all_knn(5), moved.all_knn(5)
+    assert b.idx.device.type == device.type
+    assert knn_quality(b.to("cpu"), a).recall == 1.0
+
+
+@pytest.mark.parametrize("tile", [1, 3, 8])
+def test_tile_size_keeps_results_valid(tile):
+    pts = uniform(2500, 6, seed=10)
+    res = LSHIndex(pts, LSHConfig(tile_size=tile)).all_knn(6)
+    check_consistent(res, pts, pts, 6, exclude_self=True)
+    assert knn_quality(res, knn_brute(pts, 6)).recall > 0.85
+
+
+# ----------------------------------------------------------------- degenerate data
+
+
+def test_all_points_identical():
+    pts = torch.zeros(3000, 5)
+    res = LSHIndex(pts, LSHConfig(bucket_budget=32)).all_knn(10)
+    check_consistent(res, pts, pts, 10, exclude_self=True)
+    assert (res.dists == 0).all()  # any 10 others are exact neighbours
+
+
+def test_half_the_set_one_point():
+    gen = torch.Generator().manual_seed(11)
+    pts = torch.cat([torch.full((2000, 4), 0.5), torch.rand(2000, 4, generator=gen)])
+    res = LSHIndex(pts).all_knn(8)
+    check_consistent(res, pts, pts, 8, exclude_self=True)
+    q = knn_quality(res, knn_brute(pts, 8))
+    assert (res.dists[:2000] == 0).all()
+    assert q.recall >= 0.9
+
+
+def test_one_huge_bucket_is_bounded_and_local():
+    pts = uniform(20000, 3, seed=12)
+    cfg = LSHConfig.paper(1, 2, bucket_width=100.0, bucket_budget=64)
+    index = LSHIndex(pts, cfg)
+    assert index.stats.max_bucket[0] >= 15000  # (almost) everything in one cell
+    res = index.all_knn(5)
+    check_consistent(res, pts, pts, 5, exclude_self=True)
+    # the scanned window is ordered along a space-filling curve: far better than random picks
+    assert res.dists[:, -1].median() < 0.15
+
+
+def test_padding_when_buckets_are_small():
+    pts = uniform(500, 6, seed=13)
+    cfg = LSHConfig.paper(1, 10, bucket_width=0.05)  # cells hold ~1 point
+    res = LSHIndex(pts, cfg).all_knn(5)
+    check_consistent(res, pts, pts, 5, exclude_self=True)
+    assert (res.idx == -1).any()
+
+
+# ----------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize(
+    ("points", "kwargs", "match"),
+    [
+        (torch.rand(10), {}, r"shape \(N, D\)"),
+        (torch.randint(0, 3, (10, 2)), {}, "floating"),
+        (torch.rand(0, 3), {}, "non-empty"),
+        (torch.tensor([[float("inf"), 0.0]] * 4), {}, "NaN/inf"),
+        (torch.rand(10, 2), {"weights": torch.tensor([1.0])}, r"shape \(2,\)"),
+        (torch.rand(10, 2), {"config": LSHConfig(num_tables=0)}, "num_tables"),
+        (torch.rand(10, 2), {"config": LSHConfig(bucket_width=-1.0)}, "bucket_width"),
+        (torch.rand(10, 2), {"config": LSHConfig(spherical=((1, 5),))}, "spherical"),
+        (torch.rand(10, 2), {"config": "fast"}, "LSHConfig"),
+    ],
+)
+def test_bad_construction(points, kwargs, match):
+    with pytest.raises(InputError, match=match):
+        LSHIndex(points, **kwargs)
+
+
+def test_bad_queries():
+    index = LSHIndex(torch.rand(20, 3))
+    with pytest.raises(InputError, match=r"shape \(Q, 3\)"):
+        index.query(torch.rand(5, 2), 3)
+    with pytest.raises(InputError, match="dtype"):
+        index.query(torch.rand(5, 3, dtype=torch.float64), 3)
+    with pytest.raises(InputError, match="NaN"):
+        index.query(torch.full((2, 3), float("nan")), 3)
+    with pytest.raises(InputError, match="positive"):
+        index.query(torch.rand(5, 3), 0)
+    with pytest.raises(InputError, match=r"\[1, 19\]"):
+        index.all_knn(20)
+    if torch.cuda.is_available():
+        with pytest.raises(InputError, match="cuda"):
+            index.query(torch.rand(5, 3, device="cuda"), 3)
+
+
+def test_quality_of_exact_is_perfect():
+    pts = uniform(500, 3, seed=14)
+    exact = knn_brute(pts, 6)
+    q = knn_quality(exact, exact)
+    assert q.recall == 1.0 and q.rmax_ratio == pytest.approx(1.0) and q.incomplete == 0.0
+    assert q.histogram.tolist() == [0] * 6 + [500]
+    worse = KNNResult(exact.dists.clone(), exact.idx.clone())
+    worse.idx[:, -1] = -1
+    worse.dists[:, -1] = float("inf")
+    q = knn_quality(worse, exact)
+    assert q.recall == pytest.approx(5 / 6) and q.incomplete == 1.0

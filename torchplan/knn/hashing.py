@@ -1,0 +1,204 @@
+"""Locality-sensitive hash families, the universal hash of Eq. 6, exact bucket codes, Morton keys.
+
+One LSH table hashes a point ``x`` (D,) to an integer vector ``g(x)`` of G = M + Ms entries:
+
+- M p-stable entries for the weighted l2 metric (Eq. 4-5): ``h_i = floor((a_i . x^ + b_i) / W)``
+  with ``x^ = λ ⊙ x`` restricted to the Euclidean columns, ``a_i ~ N(0, I)``, ``b_i ~ U[0, W)``;
+- Ms sign entries per group of columns holding a unit vector (Eq. 7-8):
+  ``h = [r . x >= 0]`` with ``r ~ N(0, I)`` on that group; P[h(x) = h(y)] = 1 - θ(x, y) / π.
+
+Concatenating them is the composition of Sec. IV-D (translation + spherical joints). ``g`` is
+reduced to one int64 key by the universal hash ``k = Σ r_i g_i`` (Eq. 6, ``r_i ∈ [0, 32768)``),
+the key the cuckoo table stores. Because different ``g`` may share a key, every bucket also keeps
+an exact code of ``g`` (mixed radix over the observed range, in one or more int64 words) so that
+key collisions are filtered exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+__all__ = ["CodeLayout", "TableHash", "morton_keys", "universal_hash"]
+
+_WORD_LIMIT = 1 << 62
+
+
+@dataclass
+class TableHash:
+    """The hash functions of one table.
+
+    Attributes:
+        proj: (M, D) float, p-stable directions a_i, already multiplied by the metric weights λ and
+            zero on the sign-hashed columns, so that ``f = (x @ proj.T + offset) / width``.
+        offset: (M,) float, b_i ~ U[0, width).
+        width: bucket width W (in weighted units).
+        sign_proj: (Ms, D) float directions of the sign hashes (zero outside their group).
+        coeffs: (M + Ms,) int64 universal-hash coefficients r_i in [0, 32768).
+    """
+
+    proj: torch.Tensor
+    offset: torch.Tensor
+    width: float
+    sign_proj: torch.Tensor
+    coeffs: torch.Tensor
+
+    @classmethod
+    def draw(
+        cls,
+        dim: int,
+        num_hashes: int,
+        width: float,
+        weights: torch.Tensor | None,
+        spherical: tuple[tuple[int, int], ...],
+        sign_hashes: int,
+        generator: torch.Generator,
+        dtype: torch.dtype,
+    ) -> TableHash:
+        """Draw one table's hash functions on the CPU from ``generator``."""
+        euclid = torch.ones(dim, dtype=torch.float64)
+        for lo, hi in spherical:
+            euclid[lo:hi] = 0.0
+        w = torch.ones(dim, dtype=torch.float64) if weights is None else weights.double().cpu()
+        a = torch.randn(num_hashes, dim, generator=generator, dtype=torch.float64)
+        proj = a * euclid * w
+        offset = torch.rand(num_hashes, generator=generator, dtype=torch.float64) * width
+        rows = []
+        for lo, hi in spherical:
+            r = torch.zeros(sign_hashes, dim, dtype=torch.float64)
+            r[:, lo:hi] = torch.randn(
+                sign_hashes, hi - lo, generator=generator, dtype=torch.float64
+            )
+            rows.append(r)
+        sign_proj = torch.cat(rows) if rows else torch.zeros(0, dim, dtype=torch.float64)
+        g = num_hashes + sign_proj.shape[0]
+        coeffs = torch.randint(0, 32768, (g,), generator=generator, dtype=torch.int64)
+        return cls(proj.to(dtype), offset.to(dtype), float(width), sign_proj.to(dtype), coeffs)
+
+    @property
+    def num_pstable(self) -> int:
+        return self.proj.shape[0]
+
+    def to(self, device: torch.device | str) -> TableHash:
+        return TableHash(
+            self.proj.to(device),
+            self.offset.to(device),
+            self.width,
+            self.sign_proj.to(device),
+            self.coeffs.to(device),
+        )
+
+    def project(self, x: torch.Tensor) -> torch.Tensor:
+        """Continuous p-stable coordinates ``f = (a . x^ + b) / W``: (N, D) -> (N, M)."""
+        return torch.addmm(self.offset, x, self.proj.T) / self.width
+
+    def lsh(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``g(x)`` (N, G) int64 and the fractional positions ``f - floor(f)`` (N, M) in [0, 1)."""
+        f = self.project(x)
+        h = torch.floor(f)
+        frac = f - h
+        g = h.to(torch.int64)
+        if self.sign_proj.shape[0]:
+            s = (x @ self.sign_proj.T >= 0).to(torch.int64)
+            g = torch.cat([g, s], dim=1)
+        return g, frac
+
+
+def universal_hash(g: torch.Tensor, coeffs: torch.Tensor) -> torch.Tensor:
+    """Eq. 6: ``k = Σ r_i g_i``, (..., G) int64 -> (...,) int64 (no overflow for |g_i| < 2**40)."""
+    return (g * coeffs).sum(-1)
+
+
+@dataclass
+class CodeLayout:
+    """Exact, order-preserving packing of ``g`` vectors into int64 words.
+
+    Entry ``i`` is stored as ``g_i - low_i`` (in ``[0, radix_i)``) with stride ``stride_i`` in word
+    ``word_i``; consecutive entries share a word while the product of radices stays below 2**62.
+    Vectors outside the observed range have no code (no indexed point can match them).
+    """
+
+    low: torch.Tensor  # (G,) int64
+    radix: torch.Tensor  # (G,) int64
+    word: torch.Tensor  # (G,) int64
+    stride: torch.Tensor  # (G,) int64
+    num_words: int
+
+    @classmethod
+    def fit(cls, g: torch.Tensor) -> CodeLayout:
+        """The layout for the range of ``g`` (N, G); one host sync to size the words."""
+        low = g.amin(0)
+        radix = g.amax(0) - low + 1
+        radices = radix.tolist()
+        word, stride = [], []
+        w, s = 0, 1
+        for r in radices:
+            if s * r >= _WORD_LIMIT:
+                w, s = w + 1, 1
+            word.append(w)
+            stride.append(s)
+            s *= r
+        dev = g.device
+        return cls(
+            low,
+            radix,
+            torch.tensor(word, dtype=torch.int64, device=dev),
+            torch.tensor(stride, dtype=torch.int64, device=dev),
+            w + 1,
+        )
+
+    @property
+    def span(self) -> int:
+        """Number of distinct codes of the first word (the product of its radices)."""
+        total = 1
+        for r, w in zip(self.radix.tolist(), self.word.tolist()):
+            if w == 0:
+                total *= r
+        return total
+
+    def to(self, device: torch.device | str) -> CodeLayout:
+        return CodeLayout(
+            self.low.to(device),
+            self.radix.to(device),
+            self.word.to(device),
+            self.stride.to(device),
+            self.num_words,
+        )
+
+    def in_range(self, g: torch.Tensor) -> torch.Tensor:
+        """(..., G) -> (...,) bool: whether ``g`` lies in the indexed range."""
+        d = g - self.low
+        return ((d >= 0) & (d < self.radix)).all(-1)
+
+    def encode(self, g: torch.Tensor) -> torch.Tensor:
+        """(..., G) int64 -> (..., num_words) int64 codes (garbage where not ``in_range``)."""
+        terms = (g - self.low) * self.stride
+        if self.num_words == 1:
+            return terms.sum(-1, keepdim=True)
+        out = terms.new_zeros((*terms.shape[:-1], self.num_words))
+        return out.index_add_(-1, self.word, terms)
+
+    def delta(self, coord: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+        """Code change of adding ``step`` to entry ``coord``: (...,) -> (..., num_words)."""
+        out = torch.zeros((*coord.shape, self.num_words), dtype=torch.int64, device=coord.device)
+        return out.scatter_(-1, self.word[coord][..., None], (self.stride[coord] * step)[..., None])
+
+
+def morton_keys(frac: torch.Tensor, bits: int | None = None) -> torch.Tensor:
+    """Interleave the bits of fractional positions (N, M) in [0, 1) into one int64 per row.
+
+    Sorting a bucket by this key lays its points out along a Z-order curve of the cell, so a
+    window of consecutive positions is spatially local. At most 62 bits are used.
+    """
+    n, m = frac.shape
+    m_used = min(m, 62)
+    if bits is None:
+        bits = max(1, min(16, 62 // max(1, m_used)))
+    scale = float(1 << bits)
+    q = (frac[:, :m_used] * scale).to(torch.int64).clamp_(0, (1 << bits) - 1)
+    out = torch.zeros(n, dtype=torch.int64, device=frac.device)
+    for b in range(bits - 1, -1, -1):
+        for j in range(m_used):
+            out = (out << 1) | ((q[:, j] >> b) & 1)
+    return out

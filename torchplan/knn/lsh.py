@@ -1,0 +1,761 @@
+"""k-nearest neighbours by locality-sensitive hashing, after Pan, Lauterbach & Manocha (ICRA 2010).
+
+Build, per table (Algorithm 1): hash every point to ``g`` (p-stable + sign hashes), reduce ``g`` to
+a key with the universal hash, ``torch.sort`` the points by (exact code of ``g``, Morton key of
+the point's position inside its cell), find the buckets (runs of equal code) by a difference and
+a prefix sum, and store key -> bucket in a :class:`CuckooTable`.
+
+Query, per table: hash the query, look its key up (at most f probes), walk the (rarely longer
+than one) chain of buckets sharing that key to the one whose exact code matches, and scan a
+window of at most ``bucket_budget`` points of it centred on the query's Morton position — so an
+overfull bucket costs a bounded amount and its scanned part is the part nearest the query.
+Multi-probe LSH (Lv et al., VLDB 2007) adds the ``num_probes`` neighbouring buckets most likely
+to hold near points, ranked per query by the distance of its projections to the cell boundaries.
+Candidates of one table are distinct points; the per-table top k are merged across tables with
+duplicates removed.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import torch
+
+from torchplan.errors import InputError, check_positive_int
+from torchplan.knn.brute import (
+    KNNResult,
+    check_points,
+    check_queries,
+    check_weights,
+    empty_result,
+    knn_brute,
+)
+from torchplan.knn.cuckoo import CuckooTable
+from torchplan.knn.hashing import CodeLayout, TableHash, morton_keys, universal_hash
+
+__all__ = ["LSHConfig", "LSHIndex"]
+
+_NO_KEY = torch.iinfo(torch.int64).max  # marks probes of cells outside the indexed range
+
+
+@dataclass(frozen=True)
+class LSHConfig:
+    """Parameters of an :class:`LSHIndex`. The defaults aim at recall@15 >= 0.95 on planning data.
+
+    Attributes:
+        num_tables: L, the number of hash tables (>= 1).
+        num_hashes: M, p-stable hashes per table; None picks ``default_num_hashes(D)``.
+        bucket_width: W in weighted units; None sets ``width_factor`` times the median distance to
+            the ``k_hint``-th neighbour, estimated from a sample at build time.
+        width_factor: W / (k-th neighbour distance) when ``bucket_width`` is None.
+        num_probes: extra buckets probed per table (multi-probe LSH); 0 is the paper's scheme.
+        bucket_budget: C, at most this many points scanned in each probed bucket per query.
+        tile_size: queries that share one scan: a tile of this many queries, consecutive in a
+            table's order, scans the union of their probed windows (1: each query alone).
+        spherical: column ranges ``(lo, hi)`` of the points that hold unit vectors (spherical
+            joints); they are hashed by sign random projections (Sec. IV-D), not p-stable ones.
+        sign_hashes: sign projections per spherical range.
+        k_hint: the k that sizes the default bucket width.
+        seed: seed of every random choice (same seed, same device: same index and results).
+        memory_budget: bytes for one chunk of per-query candidate work.
+        cuckoo_load: load factor of the cuckoo tables.
+        cuckoo_subtables: sub-tables of each cuckoo table (>= 3).
+    """
+
+    num_tables: int = 2
+    num_hashes: int | None = None
+    bucket_width: float | None = None
+    width_factor: float = 3.0
+    num_probes: int = 32
+    bucket_budget: int = 64
+    tile_size: int = 8
+    spherical: tuple[tuple[int, int], ...] = ()
+    sign_hashes: int = 4
+    k_hint: int = 15
+    seed: int = 0
+    memory_budget: int = 1 << 28
+    cuckoo_load: float = 0.7
+    cuckoo_subtables: int = 3
+
+    @classmethod
+    def paper(
+        cls, num_tables: int, num_hashes: int, bucket_width: float | None = None, **kw
+    ) -> LSHConfig:
+        """The paper's scheme: L tables, M hashes, one bucket per table (no probes)."""
+        return cls(
+            num_tables=num_tables,
+            num_hashes=num_hashes,
+            bucket_width=bucket_width,
+            num_probes=0,
+            **kw,
+        )
+
+    def validate(self, dim: int) -> None:
+        """Raise InputError for out-of-range fields (``dim`` is the point dimension)."""
+        check_positive_int(self.num_tables, "LSHConfig(num_tables)")
+        if self.num_hashes is not None:
+            check_positive_int(self.num_hashes, "LSHConfig(num_hashes)")
+        if self.bucket_width is not None and not (
+            math.isfinite(self.bucket_width) and self.bucket_width > 0
+        ):
+            raise InputError(f"LSHConfig(bucket_width): expected > 0, got {self.bucket_width}")
+        if not (math.isfinite(self.width_factor) and self.width_factor > 0):
+            raise InputError(f"LSHConfig(width_factor): expected > 0, got {self.width_factor}")
+        if not isinstance(self.num_probes, int) or self.num_probes < 0:
+            raise InputError(f"LSHConfig(num_probes): expected an int >= 0, got {self.num_probes}")
+        check_positive_int(self.bucket_budget, "LSHConfig(bucket_budget)")
+        check_positive_int(self.tile_size, "LSHConfig(tile_size)")
+        check_positive_int(self.sign_hashes, "LSHConfig(sign_hashes)")
+        check_positive_int(self.k_hint, "LSHConfig(k_hint)")
+        check_positive_int(self.memory_budget, "LSHConfig(memory_budget)")
+        covered = set()
+        for rng in self.spherical:
+            if len(rng) != 2 or not (0 <= rng[0] < rng[1] <= dim):
+                raise InputError(
+                    f"LSHConfig(spherical): expected column ranges (lo, hi) with "
+                    f"0 <= lo < hi <= {dim}, got {rng}"
+                )
+            span = set(range(rng[0], rng[1]))
+            if span & covered:
+                raise InputError(f"LSHConfig(spherical): ranges overlap: {self.spherical}")
+            covered |= span
+
+
+def default_num_hashes(dim: int) -> int:
+    """M for D Euclidean dimensions: about D + 1, between 2 and 10."""
+    return max(2, min(10, dim + 1))
+
+
+@dataclass
+class _Table:
+    """One hash table: sorted points, buckets, key -> bucket-chain cuckoo table."""
+
+    hash: TableHash
+    layout: CodeLayout
+    perm: torch.Tensor  # (N,) point id at each sorted position
+    sec: torch.Tensor  # (N,) Morton key at each sorted position (non-decreasing in a bucket)
+    bpos: torch.Tensor  # (N,) bucket id of each sorted position
+    start: torch.Tensor  # (B,) first sorted position of each bucket
+    count: torch.Tensor  # (B,) points in each bucket
+    code: torch.Tensor  # (B, words) exact code of each bucket's g
+    chain: torch.Tensor  # (B,) bucket ids ordered by key
+    group_start: torch.Tensor  # (K,) first chain position of each unique key
+    group_size: torch.Tensor  # (K,) buckets sharing each unique key
+    cuckoo: CuckooTable  # unique key -> group index
+    max_group: int
+    max_count: int
+
+    def to(self, device: torch.device | str) -> _Table:
+        moved = {
+            name: getattr(self, name).to(device)
+            for name in (
+                "hash", "layout", "perm", "sec", "bpos", "start", "count", "code", "chain",
+                "group_start", "group_size", "cuckoo",
+            )
+        }  # fmt: skip
+        return _Table(**moved, max_group=self.max_group, max_count=self.max_count)
+
+
+@dataclass
+class _Stats:
+    """Build statistics (host numbers), for benchmarks and debugging."""
+
+    buckets: list[int] = field(default_factory=list)
+    max_bucket: list[int] = field(default_factory=list)
+    key_collisions: list[int] = field(default_factory=list)
+    cuckoo_rounds: list[int] = field(default_factory=list)
+
+
+class LSHIndex:
+    """Approximate k-nearest-neighbour index over fixed points, on the points' device.
+
+    Args:
+        points: (N, D) floating points (N >= 1), finite.
+        config: an :class:`LSHConfig` (defaults when None).
+        weights: (D,) positive metric weights λ; distances are ``||λ ⊙ (x - y)||``.
+
+    ``query(queries, k)`` and ``all_knn(k)`` return a :class:`KNNResult` whose ``idx`` index rows
+    of ``points``; rows are padded with idx -1 / dist inf where fewer than k candidates were found.
+    """
+
+    def __init__(
+        self,
+        points: torch.Tensor,
+        config: LSHConfig | None = None,
+        *,
+        weights: torch.Tensor | None = None,
+    ):
+        points = check_points(points, "LSHIndex(points)")
+        config = config or LSHConfig()
+        if not isinstance(config, LSHConfig):
+            raise InputError(f"LSHIndex(config): expected an LSHConfig, got {type(config)}")
+        config.validate(points.shape[1])
+        self.config = config
+        self.weights = check_weights(weights, "LSHIndex(weights)", points)
+        self.points = points
+        self._x = points if self.weights is None else points * self.weights
+        self.num_hashes = config.num_hashes or default_num_hashes(points.shape[1])
+        self.bucket_width = config.bucket_width or config.width_factor * estimate_knn_distance(
+            self._x, config.k_hint, seed=config.seed
+        )
+        self.stats = _Stats()
+        gen = torch.Generator().manual_seed(config.seed)
+        self.tables = [self._build_table(gen) for _ in range(config.num_tables)]
+
+    # ------------------------------------------------------------------ build
+    def _build_table(self, gen: torch.Generator) -> _Table:
+        cfg, x = self.config, self._x
+        n = x.shape[0]
+        th = TableHash.draw(
+            x.shape[1],
+            self.num_hashes,
+            self.bucket_width,
+            None,  # weights are already applied to self._x
+            cfg.spherical,
+            cfg.sign_hashes,
+            gen,
+            x.dtype,
+        ).to(x.device)
+        g, frac = th.lsh(x)
+        layout = CodeLayout.fit(g)
+        code = layout.encode(g)
+        key = universal_hash(g, th.coeffs)
+        sec = morton_keys(frac)
+        # Sort by (code words, Morton key): stable sorts from the least significant key up.
+        perm = torch.sort(sec, stable=True).indices
+        for w in range(code.shape[1] - 1, -1, -1):
+            perm = perm[torch.sort(code[perm, w], stable=True).indices]
+        code_sorted = code[perm]
+        new = torch.ones(n, dtype=torch.bool, device=x.device)
+        if n > 1:
+            new[1:] = (code_sorted[1:] != code_sorted[:-1]).any(1)
+        bpos = torch.cumsum(new, 0) - 1
+        start = torch.nonzero(new).squeeze(1)  # one host sync: the number of buckets
+        count = torch.diff(start, append=start.new_tensor([n]))
+        bucket_code = code_sorted[start]
+        bucket_key = key[perm[start]]
+        # Buckets grouped by key: a chain per unique key (length > 1 only on hash collisions).
+        key_sorted, chain = torch.sort(bucket_key, stable=True)
+        knew = torch.ones_like(key_sorted, dtype=torch.bool)
+        knew[1:] = key_sorted[1:] != key_sorted[:-1]
+        group_start = torch.nonzero(knew).squeeze(1)
+        group_size = torch.diff(group_start, append=group_start.new_tensor([chain.numel()]))
+        unique_keys = key_sorted[group_start]
+        cuckoo = CuckooTable.build(
+            unique_keys,
+            num_subtables=cfg.cuckoo_subtables,
+            load_factor=cfg.cuckoo_load,
+            seed=cfg.seed + len(self.stats.buckets),
+            check_unique=False,
+        )
+        max_group = int(group_size.max())
+        max_count = int(count.max())
+        st = self.stats
+        st.buckets.append(int(start.numel()))
+        st.max_bucket.append(max_count)
+        st.key_collisions.append(int(start.numel() - group_start.numel()))
+        st.cuckoo_rounds.append(cuckoo.rounds)
+        return _Table(
+            th, layout, perm, sec[perm], bpos, start, count, bucket_code, chain, group_start,
+            group_size, cuckoo, max_group, max_count,
+        )  # fmt: skip
+
+    # ------------------------------------------------------------------ public
+    @property
+    def device(self) -> torch.device:
+        return self.points.device
+
+    def __len__(self) -> int:
+        return self.points.shape[0]
+
+    def to(self, device: torch.device | str) -> LSHIndex:
+        """A copy of the index on ``device`` (same tables, so the same results)."""
+        other = object.__new__(LSHIndex)
+        other.config = self.config
+        other.weights = None if self.weights is None else self.weights.to(device)
+        other.points = self.points.to(device)
+        other._x = other.points if other.weights is None else other.points * other.weights
+        other.num_hashes = self.num_hashes
+        other.bucket_width = self.bucket_width
+        other.stats = self.stats
+        other.tables = [t.to(device) for t in self.tables]
+        return other
+
+    def query(self, queries: torch.Tensor, k: int) -> KNNResult:
+        """Approximate k nearest indexed points of each query.
+
+        Args:
+            queries: (Q, D) on the index's device, same dtype as the points.
+            k: neighbours per query (>= 1; rows are padded beyond what was found).
+        Returns:
+            KNNResult with (Q, k) dists and idx, nearest first.
+        """
+        queries = check_queries(queries, "LSHIndex.query(queries)", self.points)
+        k = check_positive_int(k, "LSHIndex.query(k)")
+        qx = queries if self.weights is None else queries * self.weights
+        return self._search(qx, k, self_ids=None)
+
+    def all_knn(self, k: int) -> KNNResult:
+        """Approximate k nearest neighbours of every indexed point, the point itself excluded.
+
+        Args:
+            k: 1 <= k < N.
+        Returns:
+            KNNResult with (N, k) dists and idx.
+        """
+        k = check_positive_int(k, "LSHIndex.all_knn(k)", upper=len(self) - 1)
+        ids = torch.arange(len(self), device=self.device)
+        return self._search(self._x, k, self_ids=ids)
+
+    # ------------------------------------------------------------------ search
+    def _search(self, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None) -> KNNResult:
+        q_count = qx.shape[0]
+        if q_count == 0:
+            return empty_result(0, k, self.points)
+        best_d = qx.new_full((q_count, k), float("inf"))
+        best_i = torch.full((q_count, k), -1, dtype=torch.int64, device=qx.device)
+        for table in self.tables:
+            d, i = self._search_table(table, qx, k, self_ids)
+            best_d, best_i = _merge(best_d, best_i, d, i, k)
+        return finalize(qx, self._x, best_i)
+
+    def _search_table(
+        self, t: _Table, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The k best candidates of every query in one table: (Q, k) squared dists and ids.
+
+        Queries are taken in tiles of ``tile_size`` consecutive queries in the table's order
+        (same or neighbouring cells). A tile scans the union of its members' probed windows, and
+        its distances are one batched matrix product; tiles of similar width are batched.
+        """
+        cfg = self.config
+        q_count = qx.shape[0]
+        tile = cfg.tile_size
+        p1 = 1 + (cfg.num_probes if t.hash.num_pstable else 0)
+        order = t.perm if self_ids is not None else _table_order(t, qx)
+        xs = self._x[t.perm]
+        members = max(tile, (cfg.memory_budget // (p1 * 160)) // tile * tile)
+        out_d = qx.new_full((q_count, k), float("inf"))
+        out_i = torch.full((q_count, k), -1, dtype=torch.int64, device=qx.device)
+        for s in range(0, q_count, members):
+            rows = order[s : s + members]
+            pad = (-rows.numel()) % tile
+            if pad:
+                rows = torch.cat([rows, rows.new_full((pad,), -1)])
+            nt = rows.numel() // tile
+            bucket, start, length = self._tile_probes(t, qx, rows, tile)  # (NT, T * P1)
+            home = bucket.view(nt, tile, -1)[:, :, 0]
+            start, length = _tile_windows(bucket, start, length)
+            width = length.sum(1)
+            by_width = torch.argsort(width)
+            widths = width[by_width].tolist()  # one host sync: plan the batches of tiles
+            per_col = (qx.shape[1] + tile + 3) * qx.element_size()
+            for lo, hi in _plan_batches(widths, cfg.memory_budget // per_col):
+                sel = by_width[lo:hi]
+                colpos = _expand_windows(start[sel], length[sel], -(-widths[hi - 1] // 8) * 8)
+                d, i = self._tile_topk(t, xs, qx, rows.view(nt, tile)[sel], home[sel], colpos, k,
+                                       self_ids)  # fmt: skip
+                rw = rows.view(nt, tile)[sel].reshape(-1)
+                keep = rw >= 0
+                out_d[rw[keep]] = d[keep]
+                out_i[rw[keep]] = i[keep]
+        return out_d, out_i
+
+    def _tile_probes(
+        self, t: _Table, qx: torch.Tensor, rows: torch.Tensor, tile: int
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Probed buckets of the members of each tile and the windows scanned in them.
+
+        Args:
+            rows: (NT * T,) query ids in tile order, -1 for padding.
+        Returns:
+            bucket, start, length: (NT, T * P1) int64, member-major (member j's own bucket at
+            column j * P1, then its probes by promise); bucket -1 / length 0 for empty cells.
+        """
+        budget = self.config.bucket_budget
+        code, key, ok, frac, moves = _probe_codes(t, qx[rows.clamp(min=0)], self.config.num_probes)
+        ok &= (rows >= 0)[:, None]
+        r, p1 = key.shape
+        nt = r // tile
+        # One cuckoo lookup per distinct key of a tile (members share most of their probes).
+        flat_key = torch.where(ok, key, _NO_KEY).view(nt, tile * p1)
+        skey, o = torch.sort(flat_key, dim=1)
+        first = skey != _NO_KEY
+        first[:, 1:] &= skey[:, 1:] != skey[:, :-1]
+        uniq = skey.view(-1)[first.view(-1)]
+        group, _ = t.cuckoo.lookup(uniq)  # -1 where the key is not indexed
+        group = torch.cat([group, group.new_full((1,), -1)])  # slot for out-of-range probes
+        run = torch.cumsum(first.view(-1), 0) - 1
+        run = torch.where(skey.view(-1) == _NO_KEY, uniq.numel(), run)
+        group = torch.empty_like(o).scatter_(1, o, group[run].view(nt, -1))
+        bucket = _walk_chain(t, code.view(nt, tile * p1, -1), group).view(r, p1)
+        b = bucket.clamp(min=0)
+        start = t.start[b]
+        count = torch.where(bucket >= 0, t.count[b], 0)
+        if t.max_count > budget and t.hash.num_pstable > 0:
+            # Only overfull buckets need the query's Morton position (one host sync).
+            row, col = torch.nonzero(count > budget).T
+            if row.numel():
+                pfrac = frac[row]
+                if moves is not None:
+                    tmpl, best, order = moves
+                    prb = (col - 1).clamp(min=0)
+                    chosen = tmpl[best[row, prb]].to(torch.bool) & (col > 0)[:, None]  # (B, 2M)
+                    side = order[row]  # side of each sorted position
+                    m = pfrac.shape[1]
+                    hit = torch.zeros_like(chosen).scatter_(1, side, chosen)  # by side
+                    down, up = hit[:, :m], hit[:, m:]
+                    # a moved coordinate sits on the boundary it crossed
+                    pfrac = torch.where(down, 1 - 1e-6, torch.where(up, 0.0, pfrac))
+                start[row, col] = _window_start(
+                    t, start[row, col], count[row, col], morton_keys(pfrac), budget
+                )
+        length = count.clamp(max=budget)
+        return bucket.view(nt, -1), start.view(nt, -1), length.view(nt, -1)
+
+    def _tile_topk(
+        self,
+        t: _Table,
+        xs: torch.Tensor,
+        qx: torch.Tensor,
+        rows: torch.Tensor,
+        home: torch.Tensor,
+        colpos: torch.Tensor,
+        k: int,
+        self_ids: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per member of each tile, the k nearest of the tile's columns.
+
+        ``xs`` (N, D) holds the weighted points in the table's sorted order.
+
+        Args:
+            rows: (NT, T) query ids (-1: padding); home: (NT, T) their own bucket.
+            colpos: (NT, C) sorted positions scanned by each tile (-1: padding).
+        Returns:
+            (NT * T, k) squared distances and point ids (approximate: matrix-product form).
+        """
+        nt, tile = rows.shape
+        width = colpos.shape[1]
+        valid = colpos >= 0
+        pts = xs[colpos.clamp(min=0)]  # (NT, C, D), windows are contiguous in xs
+        mem = qx[rows.clamp(min=0)]  # (NT, T, D)
+        centre = mem[:, :1, :]  # distances of nearby points, computed near the origin
+        a = mem - centre
+        b = pts - centre
+        col_term = b.square().sum(-1).masked_fill_(~valid, float("inf"))
+        d2 = torch.baddbmm(col_term[:, None, :], a, b.transpose(1, 2), alpha=-2.0)
+        d2 += a.square().sum(-1)[:, :, None]
+        if self.config.num_probes == 0:  # the paper's scheme: only the query's own bucket
+            other = t.bpos[colpos.clamp(min=0)][:, None, :] != home[:, :, None]
+            d2.masked_fill_(other, float("inf"))
+        d2 = d2.view(nt * tile, width)
+        extra = 1 if self_ids is not None else 0  # the point itself is among its candidates
+        kk = min(k + extra, width)
+        d, j = smallest_k(d2, kk)
+        tile_of = torch.arange(nt * tile, device=qx.device) // tile
+        i = torch.where(torch.isinf(d), -1, t.perm[colpos[tile_of[:, None], j].clamp(min=0)])
+        d = d.clamp_(min=0.0)
+        if extra:
+            i, d = _drop_self(i, d, rows.reshape(-1), k)
+        if i.shape[1] < k:
+            fill = k - i.shape[1]
+            d = torch.cat([d, d.new_full((d.shape[0], fill), float("inf"))], 1)
+            i = torch.cat([i, i.new_full((i.shape[0], fill), -1)], 1)
+        return d, i
+
+    def __repr__(self) -> str:
+        return (
+            f"LSHIndex(n={len(self)}, dim={self.points.shape[1]}, tables={len(self.tables)}, "
+            f"hashes={self.num_hashes}, width={self.bucket_width:.4g}, "
+            f"probes={self.config.num_probes}, device={self.device})"
+        )
+
+
+# ---------------------------------------------------------------------- helpers
+
+
+def estimate_knn_distance(x: torch.Tensor, k: int, *, seed: int = 0, sample: int = 256) -> float:
+    """Median distance from a point to its k-th nearest neighbour, estimated from a sample.
+
+    For large N the neighbours are searched in a random subset of m points and the j-th
+    neighbour there stands for the k-th of all N (j = k m / N, rounded, at least 1).
+    """
+    n = x.shape[0]
+    if n <= 1:
+        return 1.0
+    gen = torch.Generator().manual_seed(seed + 7919)
+    order = torch.randperm(n, generator=gen).to(x.device)
+    m = min(n, 65536)
+    if m == n:
+        j = min(k, n - 1)
+        qs = x[order[: min(sample, n)]]
+        d = knn_brute(x, j + 1, qs).dists[:, -1]  # the query itself is among the points
+    else:
+        j = max(1, round(k * m / n))
+        base = x[order[:m]]
+        qs = x[order[m : m + sample]]
+        if qs.shape[0] == 0:
+            qs = base[:sample]
+            j += 1
+        d = knn_brute(base, j, qs).dists[:, -1]
+    d = d[torch.isfinite(d)]
+    r = float(d.median()) if d.numel() else 0.0
+    if r <= 0.0:  # duplicated points: fall back on the spread of the data
+        spread = float((x.amax(0) - x.amin(0)).norm())
+        r = spread / max(1.0, n ** (1.0 / max(1, x.shape[1]))) if spread > 0 else 1.0
+    return r
+
+
+@lru_cache(maxsize=64)
+def _template(m: int, count: int) -> torch.Tensor:
+    """Perturbation sets over the 2M boundary distances sorted ascending, best expected first.
+
+    Position j < M is the j-th smallest distance; position 2M-1-j belongs to the same
+    coordinate (the distances to its two boundaries add up to 1), so a set may not hold both.
+    Expected squared distances follow Lv et al.: the j-th smallest is about (j+1) / (2(M+1)).
+    Returns an (S, 2M) 0/1 float64 indicator matrix of the ``count`` best sets.
+    """
+    expected = [(j + 1) / (2 * (m + 1)) for j in range(m)]
+    expected += [1 - expected[2 * m - 1 - j] for j in range(m, 2 * m)]
+    sets: list[tuple[float, tuple[int, ...]]] = []
+    for size in range(1, m + 1):
+        # the cheapest set of this size uses the smallest distances; stop once it cannot enter
+        if len(sets) >= count and sum(e * e for e in expected[:size]) > sets[count - 1][0]:
+            break
+        for comb in itertools.combinations(range(2 * m), size):
+            if not any(2 * m - 1 - a in comb for a in comb):
+                sets.append((sum(expected[a] ** 2 for a in comb), comb))
+        sets.sort()
+        sets = sets[:count]
+    table = torch.zeros(len(sets), 2 * m, dtype=torch.float64)
+    for i, (_, comb) in enumerate(sets):
+        table[i, list(comb)] = 1.0
+    return table
+
+
+def _probe_codes(
+    t: _Table, q: torch.Tensor, num_probes: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Exact codes, keys and in-range flags of each query's own cell and its probes.
+
+    Query-directed multi-probe (Lv et al. 2007): a probe moves some p-stable coordinates of
+    ``g`` by -1 or +1; its score is the sum of squared distances (in units of W) from the
+    query's projections to the boundaries it crosses, and each query takes its ``num_probes``
+    best. Candidate sets come from a fixed template over the *sorted* boundary distances, scored
+    per query by one matrix product. Code and key are linear in ``g``, so a probe's are the home
+    cell's plus the changes of the moved coordinates.
+
+    Returns code (Q, P1, words), key (Q, P1), ok (Q, P1), frac (Q, M), and what identifies the
+    probes' moves (template, chosen set per probe, side order) or None without probes.
+    """
+    g, frac = t.hash.lsh(q)
+    lay = t.layout
+    key = universal_hash(g, t.hash.coeffs)
+    code = lay.encode(g)
+    ok = lay.in_range(g)
+    m = t.hash.num_pstable
+    if num_probes == 0 or m == 0:
+        return code[:, None, :], key[:, None], ok[:, None], frac, None
+    nq = q.shape[0]
+    tmpl = _template(m, 2 * num_probes).to(device=q.device, dtype=torch.float64)  # (S, 2M)
+    dist = torch.cat([frac, 1 - frac], 1)  # to the lower (δ = -1) and upper (δ = +1) boundary
+    zs, order = torch.sort(dist, 1)  # order[q, j]: side of the j-th smallest distance
+    score = zs.square().to(torch.float64) @ tmpl.T  # (Q, S)
+    p = min(num_probes, tmpl.shape[0])
+    best = torch.topk(score, p, dim=1, largest=False, sorted=True).indices  # (Q, P)
+    coord = order % m  # (Q, 2M) coordinate of each sorted position
+    step = torch.where(order < m, -1, 1)  # its move
+    moved = g.gather(1, coord) + step - lay.low[coord]
+    side_bad = (moved < 0) | (moved >= lay.radix[coord])  # (Q, 2M): leaves the indexed range
+    dkey_side = step * t.hash.coeffs[coord]
+    dcode_side = step * lay.stride[coord]
+    exact = lay.num_words == 1 and lay.span < 2**52
+    # Per template set: changes of key and code and the number of out-of-range moves, for all
+    # sets at once as one matrix product (exact in float64 while the code span is < 2**52).
+    cols = [dkey_side, side_bad.to(torch.int64)] + ([dcode_side] if exact else [])
+    per_side = torch.stack(cols, 2).to(torch.float64)  # (Q, 2M, c)
+    c = per_side.shape[2]
+    per_set = (tmpl @ per_side.permute(1, 0, 2).reshape(2 * m, nq * c)).view(-1, nq, c)
+    per_set = per_set.permute(1, 0, 2).gather(1, best[:, :, None].expand(nq, p, c))  # (Q, P, c)
+    dkey = per_set[:, :, 0].round().to(torch.int64)
+    pok = ok[:, None] & (per_set[:, :, 1] < 0.5)
+    if exact:
+        pcode = code[:, None, :] + per_set[:, :, 2:3].round().to(torch.int64)
+    else:
+        chosen = tmpl.to(torch.bool)[best]  # (Q, P, 2M)
+        dcode = chosen * dcode_side[:, None, :]
+        if lay.num_words == 1:
+            pcode = code[:, None, :] + dcode.sum(-1, keepdim=True)
+        else:
+            pcode = code[:, None, :].repeat(1, p, 1)
+            pcode.scatter_add_(2, lay.word[coord][:, None, :].expand(nq, p, 2 * m), dcode)
+    return (
+        torch.cat([code[:, None, :], pcode], 1),
+        torch.cat([key[:, None], key[:, None] + dkey], 1),
+        torch.cat([ok[:, None], pok], 1),
+        frac,
+        (tmpl, best, order),
+    )
+
+
+def _resolve(t: _Table, code: torch.Tensor, key: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+    """Bucket id of each cell given by exact ``code`` (..., words) and key (...), or -1.
+
+    The cuckoo table maps the key to its chain of buckets; the bucket whose exact code matches
+    is the cell's (key collisions of the universal hash are filtered here).
+    """
+    group, found = t.cuckoo.lookup(key)
+    return _walk_chain(t, code, torch.where(found & ok, group, -1))
+
+
+def _walk_chain(t: _Table, code: torch.Tensor, group: torch.Tensor) -> torch.Tensor:
+    """The bucket of key group ``group`` (..., -1: none) whose exact code is ``code``, or -1."""
+    found = group >= 0
+    group = group.clamp(min=0)
+    first = t.group_start[group]
+    size = t.group_size[group]
+    bucket = torch.full_like(group, -1)
+    last = t.chain.numel() - 1
+    for j in range(t.max_group):  # chains longer than 1 only on universal-hash collisions
+        b = t.chain[(first + j).clamp(max=last)]
+        match = found & (size > j) & (t.code[b] == code).all(-1)
+        bucket = torch.where(match, b, bucket)
+    return bucket
+
+
+def _window_start(
+    t: _Table, start: torch.Tensor, count: torch.Tensor, target: torch.Tensor | None, budget: int
+) -> torch.Tensor:
+    """First position of the ``budget``-long window of each bucket centred on ``target``."""
+    if target is None:
+        return start
+    lo, hi = start.clone(), start + count
+    last = t.sec.numel() - 1
+    for _ in range(max(1, math.ceil(math.log2(t.max_count + 1)))):
+        active = lo < hi
+        mid = torch.div(lo + hi, 2, rounding_mode="floor")
+        right = t.sec[mid.clamp(max=last)] < target
+        lo = torch.where(active & right, mid + 1, lo)
+        hi = torch.where(active & ~right, mid, hi)
+    rank = lo - start
+    offset = (rank - budget // 2).clamp(min=0)
+    offset = torch.minimum(offset, (count - budget).clamp(min=0))
+    return start + offset
+
+
+def _merge(
+    d0: torch.Tensor, i0: torch.Tensor, d1: torch.Tensor, i1: torch.Tensor, k: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Merge two (Q, k) candidate lists (each duplicate-free) into the k best distinct."""
+    dup = ((i1[:, :, None] == i0[:, None, :]) & (i1[:, :, None] >= 0)).any(-1)
+    d1 = d1.masked_fill(dup, float("inf"))
+    d = torch.cat([d0, d1], 1)
+    i = torch.cat([i0, i1], 1)
+    best, j = torch.topk(d, k, dim=1, largest=False, sorted=False)
+    return best, torch.where(torch.isinf(best), -1, i.gather(1, j))
+
+
+def _table_order(t: _Table, qx: torch.Tensor) -> torch.Tensor:
+    """Queries sorted like the table's points: by own bucket (absent cells first), then Morton."""
+    code, key, ok, frac, _ = _probe_codes(t, qx, 0)
+    bucket = _resolve(t, code, key, ok)[:, 0]
+    order = torch.sort(morton_keys(frac), stable=True).indices
+    return order[torch.sort(bucket[order], stable=True).indices]
+
+
+def _tile_windows(
+    bucket: torch.Tensor, start: torch.Tensor, length: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """A tile's windows: its members' probes (NT, T * P1), each bucket kept once.
+
+    Returns (start, length) of the same shape, length 0 for repeats and empty probes.
+    """
+    srt, o = torch.sort(bucket, dim=1)
+    keep = srt >= 0
+    keep[:, 1:] &= srt[:, 1:] != srt[:, :-1]
+    return start.gather(1, o), torch.where(keep, length.gather(1, o), 0)
+
+
+def _plan_batches(widths: list[int], budget_cols: int) -> list[tuple[int, int]]:
+    """Split tiles sorted by width into batches: each batch pads to its widest tile, so keep
+    widths within a factor 1.25 and the padded size (tiles x width) within the budget."""
+    batches = []
+    lo, n = 0, len(widths)
+    while lo < n and widths[lo] == 0:
+        lo += 1
+    while lo < n:
+        hi = lo + 1
+        limit = max(widths[lo] * 1.25, widths[lo] + 8)
+        while hi < n and widths[hi] <= limit and (hi + 1 - lo) * widths[hi] <= budget_cols:
+            hi += 1
+        batches.append((lo, hi))
+        lo = hi
+    return batches
+
+
+def _expand_windows(start: torch.Tensor, length: torch.Tensor, width: int) -> torch.Tensor:
+    """Positions of each row's windows laid end to end: (NT, U) windows -> (NT, width), -1 pad."""
+    nt, u = length.shape
+    flat = length.reshape(-1)
+    ends = torch.cumsum(flat, 0)
+    total = int(ends[-1]) if flat.numel() else 0
+    out = start.new_full((nt, width), -1)
+    if total == 0:
+        return out
+    # window index of every output slot, without repeat_interleave: mark each window's first slot
+    nonempty = torch.nonzero(flat).squeeze(1)
+    marks = torch.zeros(total, dtype=torch.int64, device=start.device)
+    marks[(ends - flat)[nonempty]] = 1
+    window = nonempty[torch.cumsum(marks, 0) - 1]
+    slot = torch.arange(total, device=start.device)
+    pos = start.reshape(-1)[window] + (slot - (ends - flat)[window])
+    row = torch.div(window, u, rounding_mode="floor")
+    row_first = (ends.view(nt, u)[:, -1] - length.sum(1))[row]
+    out[row, slot - row_first] = pos
+    return out
+
+
+def smallest_k(d: torch.Tensor, k: int, group: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
+    """The k smallest entries of each row of ``d`` (R, W), ascending: values and column indices.
+
+    Same result as ``torch.topk(d, k, largest=False, sorted=True)``, faster on wide rows: the
+    k smallest entries lie in the k column groups (of ``group`` columns) with the smallest
+    minima, so a cheap pass of group minima narrows the search to k * group entries.
+    """
+    r, w = d.shape
+    if w % group or w < 4 * k * group:
+        return torch.topk(d, k, dim=1, largest=False, sorted=True)
+    mins = d.view(r, w // group, group).amin(2)
+    gi = torch.topk(mins, k, dim=1, largest=False, sorted=False).indices
+    cols = (gi[:, :, None] * group + torch.arange(group, device=d.device)).view(r, k * group)
+    v, j = torch.topk(d.gather(1, cols), k, dim=1, largest=False, sorted=True)
+    return v, cols.gather(1, j)
+
+
+def _drop_self(
+    idx: torch.Tensor, d: torch.Tensor, self_ids: torch.Tensor, k: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Remove each row's own id from its (R, k + 1) sorted candidates, keeping k."""
+    is_self = idx == self_ids[:, None]
+    # rows without themselves lose their last entry instead
+    is_self[:, -1] |= ~is_self.any(1)
+    keep = ~is_self
+    pos = torch.cumsum(keep, 1) - 1
+    out_i = idx.new_full((idx.shape[0], idx.shape[1] - 1), -1)
+    out_d = d.new_full((d.shape[0], d.shape[1] - 1), float("inf"))
+    r, c = torch.nonzero(keep).T
+    out_i[r, pos[r, c]] = idx[r, c]
+    out_d[r, pos[r, c]] = d[r, c]
+    return out_i[:, :k], out_d[:, :k]
+
+
+def finalize(qx: torch.Tensor, x: torch.Tensor, idx: torch.Tensor) -> KNNResult:
+    """Exact distances of the chosen neighbours, nearest first (ties by index order)."""
+    valid = idx >= 0
+    d = (x[idx.clamp(min=0)] - qx[:, None, :]).square_().sum(-1).sqrt_()
+    d = d.masked_fill_(~valid, float("inf"))
+    d, order = torch.sort(d, dim=1, stable=True)
+    return KNNResult(d, idx.gather(1, order))
