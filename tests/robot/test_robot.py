@@ -81,3 +81,43 @@ def test_wrong_device(panda_published):
     robot = panda_published.to(device="meta")
     with pytest.raises(DeviceError, match="meta"):
         robot.spheres(torch.zeros(2, 7))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_device_and_dtype(panda_published, device, dtype):
+    robot = panda_published.to(device=device, dtype=dtype)
+    assert robot.lower.device.type == device.type and robot.lower.dtype == dtype
+    assert panda_published.dtype == torch.float32  # .to returns a copy
+    q = robot.sample(16)
+    assert q.device.type == device.type and q.dtype == dtype
+    s = robot.spheres(q)
+    assert s.device.type == device.type and s.dtype == dtype
+    T = robot.forward_kinematics(q)
+    assert T.shape == (16, len(robot.link_names), 4, 4) and T.dtype == dtype
+    assert torch.allclose(robot.link_transforms(q), T, atol=1e-5)
+    ref = panda_published.to(dtype=torch.float64).spheres(q.double().cpu())
+    assert torch.allclose(s.double().cpu(), ref, atol=1e-5)
+    out = torch.empty_like(s)
+    assert robot.spheres(q, out=out) is out and torch.equal(out, s)
+    assert robot.self_collision_pairs.device.type == device.type
+
+
+def test_spheres_gradcheck(panda_published):
+    robot = panda_published.to(dtype=torch.float64)
+    q = robot.sample(3, torch.Generator().manual_seed(4)).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda x: robot.spheres(x)[..., :3], (q,))
+    assert torch.autograd.gradcheck(lambda x: robot.link_transforms(x), (q,))
+
+
+def test_within_limits_and_continuous(toy_urdf):
+    robot = Robot.from_urdf(toy_urdf, spheres=None)
+    q = torch.tensor([[0.0, 10.0, 0.0], [0.5, 0.0, 0.0], [0.0, 0.0, -1.6]])
+    assert robot.within_limits(q).tolist() == [True, False, False]
+
+
+def test_sphere_posing_is_deterministic_and_batch_independent(panda_published):
+    q = panda_published.sample(10, torch.Generator().manual_seed(8))
+    full = panda_published.spheres(q)
+    assert torch.equal(full, panda_published.spheres(q))
+    assert torch.allclose(full[3:4], panda_published.spheres(q[3:4]), atol=1e-6)
+    assert panda_published.spheres(q[:0]).shape == (0, 59, 4)

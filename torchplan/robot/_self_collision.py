@@ -134,7 +134,7 @@ def compute_self_collision_pairs(
                 spheres[:, pi, 3] + spheres[:, pj, 3]
             )
             touch = torch.zeros(n, len(candidates), dtype=spheres.dtype)
-            touch.index_reduce_(1, own, (gap < 0).to(spheres.dtype), "amax")
+            touch.scatter_reduce_(1, own.expand(n, -1), (gap < 0).to(spheres.dtype), "amax")
             hits += touch.sum(0).to(torch.int64)
             done += n
         kept = []

@@ -1,0 +1,34 @@
+"""``torchplan spherize``: fits, reports, writes a YAML that loads back; bad input exits 2."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from torchplan.cli import main as cli_main
+from torchplan.robot import Robot
+from torchplan.robot._spheres import read_sphere_file, write_sphere_yaml
+
+
+def test_spherize_writes_a_loadable_conservative_model(tmp_path, toy_urdf, capsys):
+    out = tmp_path / "toy_spheres.yml"
+    other = tmp_path / "one.yml"
+    write_sphere_yaml(other, {"arm": np.array([[0.15, 0.0, 0.0, 0.05]])})
+    argv = ["spherize", str(toy_urdf), "-o", str(out), "--spacing", "0.01"]
+    code = cli_main([*argv, "--compare", str(other), "--json", str(tmp_path / "r.json")])
+    text = capsys.readouterr().out
+    assert code == 0
+    assert "fitted" in text and "one.yml" in text and "bound_mm" in text
+    model = read_sphere_file(out)
+    assert set(model) == {"base", "slider", "arm", "tip", "follower"}
+    robot = Robot.from_urdf(toy_urdf, spheres=out)
+    assert robot.num_spheres == sum(len(v) for v in model.values())
+    assert out.read_text().startswith("# Sphere model of 'toy'")
+
+
+def test_spherize_bad_input(tmp_path, capsys):
+    assert cli_main(["spherize", str(tmp_path / "absent.urdf")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    empty = tmp_path / "empty.urdf"
+    empty.write_text('<robot name="e"><link name="a"/></robot>')
+    assert cli_main(["spherize", str(empty)]) == 2
+    assert "no collision geometry" in capsys.readouterr().err

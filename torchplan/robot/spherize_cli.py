@@ -1,0 +1,174 @@
+"""``torchplan spherize robot.urdf -o spheres.yml``: fit conservative spheres to a URDF's links.
+
+Prints, per link, the sphere count, the largest distance of the collision surface outside the
+spheres (sampled, and the certified bound over the whole surface), and the volume the spheres
+add outside the mesh; ``--compare`` measures other sphere models (a spherized URDF or a sphere
+YAML) against the same meshes, e.g. a published model::
+
+    torchplan spherize panda.urdf -o panda_spheres.yml --compare panda_spherized.urdf
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+def _parser(prog: str) -> argparse.ArgumentParser:
+    from torchplan.robot._fit import SphereFitConfig
+
+    d = SphereFitConfig()
+    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
+    p.add_argument("urdf", help="the robot's URDF (collision meshes or primitives)")
+    p.add_argument("-o", "--output", help="write the fitted spheres here (cuRobo-layout YAML)")
+    p.add_argument("--tolerance", type=float, default=d.tolerance, help="m (default %(default)s)")
+    p.add_argument("--offset", type=float, default=d.offset, help="m (default %(default)s)")
+    p.add_argument(
+        "--offset-fraction",
+        type=float,
+        default=d.offset_fraction,
+        help="offset cap as a fraction of a link's size (default %(default)s)",
+    )
+    p.add_argument("--spacing", type=float, default=None, help="surface sample spacing, m")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--no-cache", action="store_true", help="refit even if cached")
+    p.add_argument(
+        "--compare",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="also measure this sphere model (spherized .urdf or .yml); repeatable",
+    )
+    p.add_argument(
+        "--package-dir",
+        action="append",
+        default=[],
+        metavar="NAME=DIR",
+        help="where package://NAME/ points; repeatable",
+    )
+    p.add_argument("--header", default="", help="extra comment line(s) for the YAML header")
+    p.add_argument("--json", help="also write the per-link reports here")
+    return p
+
+
+def _row(model: str, link: str, report) -> dict:
+    return {
+        "model": model,
+        "link": link,
+        "spheres": report.num_spheres,
+        "protrusion_mm": 1e3 * report.max_protrusion,
+        "bound_mm": 1e3 * report.protrusion_bound,
+        "excess": report.excess_ratio,
+        "uncovered": report.uncovered_volume / report.mesh_volume
+        if report.mesh_volume > 0
+        else float("nan"),
+        "mesh_cm3": 1e6 * report.mesh_volume,
+    }
+
+
+def _total(model: str, rows: list[dict], reports: list) -> dict:
+    mesh = sum(r.mesh_volume for r in reports)
+    return {
+        "model": model,
+        "link": "(all)",
+        "spheres": sum(r.num_spheres for r in reports),
+        "protrusion_mm": max(row["protrusion_mm"] for row in rows),
+        "bound_mm": max(row["bound_mm"] for row in rows),
+        "excess": sum(r.excess_volume for r in reports) / mesh if mesh > 0 else float("nan"),
+        "uncovered": sum(r.uncovered_volume for r in reports) / mesh if mesh > 0 else float("nan"),
+        "mesh_cm3": 1e6 * mesh,
+    }
+
+
+def main(argv: list[str] | None = None, prog: str = "torchplan spherize") -> int:
+    from torchplan.bench._common import format_table
+    from torchplan.errors import InputError
+    from torchplan.robot._fit import SphereFitConfig, evaluate_spheres, fit_spheres
+    from torchplan.robot._spheres import read_sphere_file, write_sphere_yaml
+    from torchplan.robot._urdf import load_collision_mesh, parse_urdf
+
+    args = _parser(prog).parse_args(argv)
+    try:
+        package_dirs = dict(item.split("=", 1) for item in args.package_dir)
+    except ValueError:
+        print(f"{prog}: --package-dir expects NAME=DIR", file=sys.stderr)
+        return 2
+    try:
+        config = SphereFitConfig(
+            tolerance=args.tolerance,
+            offset=args.offset,
+            offset_fraction=args.offset_fraction,
+            spacing=args.spacing,
+            seed=args.seed,
+            cache=not args.no_cache,
+        )
+        desc = parse_urdf(args.urdf, package_dirs=package_dirs, what=prog)
+        meshes = {
+            link: load_collision_mesh(geoms, link, prog) for link, geoms in desc.collisions.items()
+        }
+        others = {path: read_sphere_file(path) for path in args.compare}
+    except InputError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    if not meshes:
+        print(f"{prog}: {args.urdf} has no collision geometry", file=sys.stderr)
+        return 2
+
+    rows, reports, model, total_rows = [], [], {}, []
+    start = time.perf_counter()
+    for link, mesh in meshes.items():
+        fit = fit_spheres(mesh, config)
+        model[link] = fit.spheres
+        reports.append(fit.report)
+        rows.append(_row("fitted", link, fit.report))
+    elapsed = time.perf_counter() - start
+    total_rows.append(_total("fitted", rows, reports))
+    all_rows = list(rows)
+    for path, spheres in others.items():
+        name = Path(path).name
+        o_rows, o_reports = [], []
+        for link, mesh in meshes.items():
+            report = evaluate_spheres(mesh, spheres.get(link, []), spacing=args.spacing)
+            o_reports.append(report)
+            o_rows.append(_row(name, link, report))
+        all_rows += o_rows
+        total_rows.append(_total(name, o_rows, o_reports))
+
+    print(
+        f"spheres of {desc.name!r} ({args.urdf}); tolerance {config.tolerance * 1e3:g} mm, "
+        f"offset {config.offset * 1e3:g} mm (at most {config.offset_fraction:g} of a link's "
+        f"size); fitted in {elapsed:.1f} s"
+    )
+    print(
+        "protrusion: largest distance of a surface sample outside the spheres; bound: certified "
+        "over the whole surface; excess: volume in spheres outside the mesh / mesh volume; "
+        "uncovered: mesh volume outside the spheres / mesh volume"
+    )
+    print(format_table(all_rows + total_rows))
+    if args.output:
+        header = "\n".join(
+            [
+                f"Sphere model of {desc.name!r}, fitted by torchplan spherize "
+                "(torchplan.robot.fit_spheres)",
+                f"from the collision geometry of {Path(args.urdf).name}.",
+                f"Conservative: every point of each link's collision surface lies within "
+                f"{config.tolerance * 1e3:g} mm of its spheres (certified bound, not sampled).",
+                f"offset {config.offset:g} m, offset_fraction {config.offset_fraction:g}, "
+                f"spheres {sum(len(v) for v in model.values())}.",
+                *([args.header] if args.header else []),
+            ]
+        )
+        write_sphere_yaml(args.output, model, header=header)
+        print(f"wrote {args.output}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(all_rows + total_rows, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
