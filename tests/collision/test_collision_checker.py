@@ -52,7 +52,9 @@ def test_hand_checked_configurations(arm):
 def test_is_valid_matches_naive_reference(device, broadphase, margin, self_collision):
     robot = FakeArm(device=device)
     world = arm_world(device=device)
-    config = CheckerConfig(broadphase=broadphase, chunk_size=700, cull_resolution=0.03)
+    config = CheckerConfig(
+        broadphase=broadphase, broadphase_min_spheres=1, chunk_size=700, cull_resolution=0.03
+    )
     checker = tp.CollisionChecker(robot, world, margin, self_collision, config=config)
     q = _random_q(robot, 4000, seed=1)
     got = checker.is_valid(q)

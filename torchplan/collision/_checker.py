@@ -8,6 +8,7 @@ checked by sampling each edge at a C-space resolution.
 
 from __future__ import annotations
 
+import inspect
 import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -45,8 +46,10 @@ class CheckerConfig:
         chunk_size: configurations checked per batch (>= 1); bounds temporary memory, roughly
             ``chunk_size * spheres * 100`` bytes.
         broadphase: skip exact tests for spheres whose cell of the world's lower-bound grid
-            clears them, and for link pairs whose bounding spheres are apart. Exact either way;
-            only speed changes.
+            clears them (see ``_broadphase``). Exact either way; only speed changes.
+        broadphase_min_spheres: the grid is built (once, typically 0.1-0.5 s) by the first call
+            that checks at least this many spheres at once (>= 1); smaller calls test every
+            sphere exactly, which is cheaper than building the grid for them.
         cull_resolution: cell size of that grid in metres (> 0); coarser cells are cheaper to
             build and clear fewer spheres.
         cull_max_cells: most cells for the grid over all stacked worlds (>= 1); the cell size
@@ -58,6 +61,7 @@ class CheckerConfig:
 
     chunk_size: int = 32_768
     broadphase: bool = True
+    broadphase_min_spheres: int = 65_536
     cull_resolution: float = 0.02
     cull_max_cells: int = 4_000_000
     cull_padding: float = 0.05
@@ -130,6 +134,7 @@ class CollisionChecker:
         check_positive_int(config.chunk_size, "CheckerConfig(chunk_size)")
         check_positive_int(config.cull_max_cells, "CheckerConfig(cull_max_cells)")
         check_positive_int(config.group_size, "CheckerConfig(group_size)")
+        check_positive_int(config.broadphase_min_spheres, "CheckerConfig(broadphase_min_spheres)")
         for name in ("cull_resolution", "cull_padding"):
             v = getattr(config, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
@@ -154,23 +159,42 @@ class CollisionChecker:
         pairs = getattr(robot, "self_collision_pairs", None)
         if pairs is None or not self.self_collision:
             pairs = torch.zeros(0, 2, dtype=torch.long, device=device)
+        # validated configurations need no second check (and NaN sync) inside the robot
+        try:
+            self._takes_check = "check" in inspect.signature(robot.spheres).parameters
+        except (TypeError, ValueError):  # pragma: no cover - builtins without a signature
+            self._takes_check = False
         mid = torch.where(self._limited, (self._lower + self._upper) / 2, torch.zeros_like(lower))
         with torch.no_grad():
-            spheres0 = robot.spheres(mid.unsqueeze(0))[0]
+            spheres0 = self._spheres(mid.unsqueeze(0))[0]
         self._num_spheres = spheres0.shape[0]
         self._groups = SphereGroups(robot.sphere_links.to(device), spheres0, config.group_size)
         self._self = SelfPairs(pairs, device)
-        self._grid = None
-        if config.broadphase and not self.world.is_empty:
-            reach = float(self._groups.reach.max()) if self._groups.reach.numel() else 0.0
-            far = reach + max(self.margin, 0.0)
-            self._grid = WorldGrid(
-                self.world,
-                config.cull_resolution,
-                config.cull_max_cells,
-                pad=config.cull_padding + far,
-                far=far,
-            )
+        self._grid = None  # built on the first large enough batch, see _world_grid
+
+    def _world_grid(self, num_spheres: int) -> WorldGrid | None:
+        """The world's lower-bound grid, built once a batch of ``num_spheres`` makes it pay."""
+        config = self.config
+        if self._grid is not None or not config.broadphase or self.world.is_empty:
+            return self._grid
+        if num_spheres < config.broadphase_min_spheres:
+            return None
+        reach = float(self._groups.reach.max()) if self._groups.reach.numel() else 0.0
+        far = reach + max(self.margin, 0.0)
+        self._grid = WorldGrid(
+            self.world,
+            config.cull_resolution,
+            config.cull_max_cells,
+            pad=config.cull_padding + far,
+            far=far,
+        )
+        return self._grid
+
+    def _spheres(self, q: torch.Tensor) -> torch.Tensor:
+        """The robot's spheres (N, S, 4) for validated configurations (N, dof)."""
+        if self._takes_check:
+            return self.robot.spheres(q, check=False)
+        return self.robot.spheres(q)
 
     # ------------------------------------------------------------------ basics
     @property
@@ -263,7 +287,7 @@ class CollisionChecker:
         if q.shape[0] == 0:
             return bad
         with torch.no_grad():
-            spheres = self.robot.spheres(q)  # (N, S, 4)
+            spheres = self._spheres(q)  # (N, S, 4)
             if self.self_collision:
                 bad |= self._self.colliding(spheres, self.margin)
             if not self.world.is_empty:
@@ -274,16 +298,13 @@ class CollisionChecker:
         n, s = spheres.shape[:2]
         flat = spheres.reshape(-1, 4)
         out = torch.zeros(n, dtype=torch.bool, device=spheres.device)
-        if self._grid is None:
-            hit = (
-                self._exact_world_distance(
-                    flat[:, :3], None if widx is None else widx.repeat_interleave(s)
-                )
-                - flat[:, 3]
-            )
-            out[torch.nonzero(hit <= self.margin).flatten() // s] = True
+        grid = self._world_grid(n * s)
+        if grid is None:
+            sphere_world = None if widx is None else widx.repeat_interleave(s)
+            clearance = self._exact_world_distance(flat[:, :3], sphere_world) - flat[:, 3]
+            out[torch.nonzero(clearance <= self.margin).flatten() // s] = True
             return out
-        groups, grid = self._groups, self._grid
+        groups = self._groups
         g = groups.anchor.numel()
         # groups whose bounding sphere may touch an obstacle ...
         anchors = spheres[:, groups.anchor, :3].reshape(-1, 3)
@@ -346,7 +367,7 @@ class CollisionChecker:
     def _clearance(self, q: torch.Tensor) -> torch.Tensor:
         """(P, b, dof) -> (P, b), dense and differentiable."""
         p, b = q.shape[:2]
-        spheres = self.robot.spheres(q.reshape(p * b, -1))
+        spheres = self._spheres(q.reshape(p * b, -1))
         s = spheres.shape[1]
         out = spheres.new_full((p * b,), float("inf"))
         if not self.world.is_empty:
