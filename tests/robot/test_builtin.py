@@ -45,7 +45,7 @@ def test_builtin_panda_spheres_are_conservative_for_shared_meshes(builtin_panda,
     assert set(model) == set(meshes)
     tolerance = SphereFitConfig().tolerance
     for link, mesh in meshes.items():
-        report = evaluate_spheres(mesh, model[link], spacing=0.006, volume_samples=0)
+        report = evaluate_spheres(mesh, model[link], volume_samples=0)
         assert report.protrusion_bound <= tolerance + 1e-6, link
 
 

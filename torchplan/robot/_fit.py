@@ -403,7 +403,7 @@ def _evaluate(V, F, spheres, spacing, volume_samples, seed) -> SphereReport:
         gap = np.minimum(gap, d.min(1))
     sampled = float(max(0.0, gap.max()))
     # only sub-triangles that might protrude beyond the sampled maximum need splitting
-    bound = certified_protrusion(P[T], spheres, tol=sampled + 1e-3 * h)
+    bound = certified_protrusion(P[T], spheres, levels=5, tol=sampled + 1e-3 * h)
     if volume_samples > 0:
         vol = _union_volume_samples(spheres, V, F, volume_samples, seed)
     else:
