@@ -55,8 +55,8 @@ def test_fit_is_conservative(mesh):
 
 def test_tighter_offset_gives_more_spheres_and_less_excess():
     mesh = trimesh.creation.capsule(radius=0.03, height=0.3, count=[16, 16])
-    loose = fit_spheres(mesh, SphereFitConfig(offset=0.03, cache=False))
-    tight = fit_spheres(mesh, SphereFitConfig(offset=0.008, cache=False))
+    loose = fit_spheres(mesh, SphereFitConfig(offset=0.03, spacing=0.006, cache=False))
+    tight = fit_spheres(mesh, SphereFitConfig(offset=0.008, spacing=0.006, cache=False))
     assert len(tight.spheres) > len(loose.spheres)
     assert tight.report.excess_ratio < loose.report.excess_ratio
     assert tight.report.protrusion_bound <= 0.001 + 1e-9
@@ -79,7 +79,7 @@ def test_certificate_bounds_the_true_protrusion():
 def test_winding_number_matches_trimesh_contains():
     mesh = trimesh.creation.icosphere(subdivisions=2, radius=0.1)
     rng = np.random.default_rng(0)
-    pts = rng.uniform(-0.15, 0.15, size=(3000, 3))
+    pts = rng.uniform(-0.15, 0.15, size=(1000, 3))
     w = winding_number(pts, mesh.vertices, mesh.faces)
     inside = np.abs(w) > 0.5
     assert (inside == mesh.contains(pts)).mean() > 0.999

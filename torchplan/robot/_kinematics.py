@@ -14,7 +14,8 @@ in float64:
 * **spheres**: the centre of a sphere fixed in body b is linear in b's 12 frame numbers, so all
   S spheres of all bodies are posed by a single GEMM ``(B, 12 n_bodies) @ (12 n_bodies, 4 S)``
   whose bias carries the radii (and the spheres of the fixed root body): the output is
-  ``(B, S, 4)`` directly, with no per-sphere 4x4 and no concatenation.
+  ``(B, S, 4)`` directly, with no per-sphere 4x4 and no concatenation. Without autograd the
+  batch runs in row blocks that stay in cache, each written straight into its output rows.
 
 ``link_transforms`` gives every link's 4x4 the same way (for tests, and for FK without
 pytorch-kinematics); ``pose_spheres`` gives the spheres. Both are differentiable with autograd.
@@ -205,6 +206,7 @@ class KinematicModel:
         }
         self.device = torch.device("cpu")
         self.dtype = torch.float32
+        self.chunk = 8192  # rows per block of pose_spheres (cpu cache); larger on cuda
         self._materialise()
 
     def sphere_order(self, sphere_links: np.ndarray) -> np.ndarray:
@@ -223,6 +225,7 @@ class KinematicModel:
         new.__dict__.update(self.__dict__)
         new.device = torch.device(device) if device is not None else self.device
         new.dtype = dtype if dtype is not None else self.dtype
+        new.chunk = 8192 if new.device.type == "cpu" else 1 << 20
         new._materialise()
         return new
 
@@ -268,10 +271,20 @@ class KinematicModel:
                 return result.reshape(B, S, 4).clone()
             flat.copy_(result)
             return out
-        X = self._frames(q, self.sphere_bodies)
+        if q.requires_grad and torch.is_grad_enabled():
+            X = self._frames(q, self.sphere_bodies)
+            if out is None:
+                return torch.addmm(bias, X.T, W).view(B, S, 4)
+            torch.addmm(bias, X.T, W, out=flat)
+            return out
+        # without autograd: row chunks, so each chunk's frames stay in cache, written straight
+        # into their (contiguous) rows of the output
         if out is None:
-            return torch.addmm(bias, X.T, W).view(B, S, 4)
-        torch.addmm(bias, X.T, W, out=flat)
+            out = q.new_empty((B, S, 4))
+            flat = out.view(B, 4 * S)
+        for s in range(0, B, self.chunk):
+            X = self._frames(q[s : s + self.chunk], self.sphere_bodies)
+            torch.addmm(bias, X.T, W, out=flat[s : s + self.chunk])
         return out
 
     def link_transforms(self, q: torch.Tensor) -> torch.Tensor:

@@ -465,11 +465,12 @@ class Robot:
     def sample(self, num: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """``num`` configurations (num, dof) uniform within the limits (continuous: [-pi, pi)).
 
-        Drawn on this robot's device with ``generator`` (on that device) when given.
+        Drawn with ``generator`` (on its own device) when given, returned on the robot's device.
         """
         check_positive_int(num, "Robot.sample(num)")
-        u = torch.rand((num, self.dof), generator=generator, device=self.device, dtype=self.dtype)
-        return self.lower + u * (self.upper - self.lower)
+        device = generator.device if generator is not None else self.device
+        u = torch.rand((num, self.dof), generator=generator, device=device, dtype=self.dtype)
+        return self.lower + u.to(self.device) * (self.upper - self.lower)
 
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None):
         """A copy on ``device`` and/or in floating ``dtype`` (constants rebuilt from float64)."""
