@@ -93,6 +93,27 @@ class LSHConfig:
             **kw,
         )
 
+    @classmethod
+    def auto(
+        cls,
+        points: torch.Tensor,
+        k: int = 15,
+        target_recall: float = 0.95,
+        *,
+        weights: torch.Tensor | None = None,
+        time_budget: float = 60.0,
+        seed: int = 0,
+    ) -> LSHConfig:
+        """Choose M, W, L, probes and tile size for ``target_recall`` from a sample of the data.
+
+        See :func:`torchplan.knn.autotune.auto_config`.
+        """
+        from torchplan.knn.autotune import auto_config
+
+        return auto_config(
+            points, k, target_recall, weights=weights, time_budget=time_budget, seed=seed
+        )
+
     def validate(self, dim: int) -> None:
         """Raise InputError for out-of-range fields (``dim`` is the point dimension)."""
         check_positive_int(self.num_tables, "LSHConfig(num_tables)")
@@ -312,15 +333,20 @@ class LSHIndex:
 
     # ------------------------------------------------------------------ search
     def _search(self, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None) -> KNNResult:
-        q_count = qx.shape[0]
-        if q_count == 0:
+        if qx.shape[0] == 0:
             return empty_result(0, k, self.points)
+        *_, best = self._search_tables(qx, k, self_ids)
+        return finalize(qx, self._x, best)
+
+    def _search_tables(self, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None):
+        """Yield the (Q, k) ids found after each table in turn (the autotuner reads prefixes)."""
+        q_count = qx.shape[0]
         best_d = qx.new_full((q_count, k), float("inf"))
         best_i = torch.full((q_count, k), -1, dtype=torch.int64, device=qx.device)
         for table in self.tables:
             d, i = self._search_table(table, qx, k, self_ids)
             best_d, best_i = _merge(best_d, best_i, d, i, k)
-        return finalize(qx, self._x, best_i)
+            yield best_i
 
     def _search_table(
         self, t: _Table, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None
