@@ -121,3 +121,14 @@ def test_sphere_posing_is_deterministic_and_batch_independent(panda_published):
     assert torch.equal(full, panda_published.spheres(q))
     assert torch.allclose(full[3:4], panda_published.spheres(q[3:4]), atol=1e-6)
     assert panda_published.spheres(q[:0]).shape == (0, 59, 4)
+
+
+def test_chunked_posing_matches_the_autograd_path(panda_published):
+    """Large no-grad batches are posed in row blocks; they must equal the one-shot path."""
+    robot = panda_published
+    q = robot.sample(robot._kin.chunk * 2 + 123, torch.Generator().manual_seed(9))
+    blocked = robot.spheres(q)
+    whole = robot.spheres(q.clone().requires_grad_(True)).detach()
+    assert torch.allclose(blocked, whole, atol=1e-6)
+    rows = torch.tensor([0, robot._kin.chunk, len(q) - 1])
+    assert torch.allclose(blocked[rows], _naive_spheres(robot, q[rows]), atol=1e-5)

@@ -229,13 +229,20 @@ class KinematicModel:
         new._materialise()
         return new
 
-    def _frames(self, q: torch.Tensor, bodies: list[int]) -> torch.Tensor:
-        """Feature-major frames (12 len(bodies), B) of the given moving bodies."""
+    def _frames(
+        self, q: torch.Tensor, bodies: list[int], buf: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Feature-major frames (12 len(bodies), B) of the given moving bodies.
+
+        With ``buf`` (12 len(bodies), >= B), no autograd: frames are written into it in place.
+        """
         B = q.shape[0]
         compose, root = self._t["compose"], self._t["root"]
-        qt = q.T  # (dof, B); rows are read one at a time
+        qt = q.T.contiguous()  # (dof, B): one row per joint
+        if buf is not None:
+            X = buf[:, :B]
         frames: dict[int, torch.Tensor] = {}
-        for b in bodies:
+        for n, b in enumerate(bodies):
             parent, drive = self.body_parent[b], self.body_drive[b]
             if parent == 0:
                 x1 = (compose[b] @ root).unsqueeze(1)  # (12, 1), broadcast over B
@@ -246,14 +253,31 @@ class KinematicModel:
                 theta = theta * drive.mult
             if drive.offset != 0.0:
                 theta = theta + drive.offset
+            if buf is None:
+                if drive.kind == "revolute":
+                    c, s = torch.cos(theta), torch.sin(theta)
+                    x, y = x1[0:3], x1[3:6]
+                    rest = x1[6:12].expand(6, B)
+                    frames[b] = torch.cat((x * c + y * s, y * c - x * s, rest), dim=0)
+                else:  # prismatic along the body's z
+                    z = x1[6:9]
+                    frames[b] = torch.cat((x1[0:9].expand(9, B), x1[9:12] + z * theta), dim=0)
+                continue
+            f = X[12 * n : 12 * n + 12]
             if drive.kind == "revolute":
                 c, s = torch.cos(theta), torch.sin(theta)
                 x, y = x1[0:3], x1[3:6]
-                rest = x1[6:12].expand(6, B)
-                frames[b] = torch.cat((x * c + y * s, y * c - x * s, rest), dim=0)
-            else:  # prismatic along the body's z
-                z = x1[6:9]
-                frames[b] = torch.cat((x1[0:9].expand(9, B), x1[9:12] + z * theta), dim=0)
+                torch.mul(x, c, out=f[0:3])
+                f[0:3].addcmul_(y, s)
+                torch.mul(y, c, out=f[3:6])
+                f[3:6].addcmul_(x, s, value=-1.0)
+                f[6:12].copy_(x1[6:12])
+            else:
+                f[0:9].copy_(x1[0:9])
+                torch.addcmul(x1[9:12], x1[6:9], theta, out=f[9:12])
+            frames[b] = f
+        if buf is not None:
+            return X
         return torch.cat([frames[b] for b in bodies], dim=0) if bodies else q.new_zeros((0, B))
 
     def pose_spheres(self, q: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
@@ -282,8 +306,9 @@ class KinematicModel:
         if out is None:
             out = q.new_empty((B, S, 4))
             flat = out.view(B, 4 * S)
+        buf = q.new_empty((12 * len(self.sphere_bodies), min(B, self.chunk)))
         for s in range(0, B, self.chunk):
-            X = self._frames(q[s : s + self.chunk], self.sphere_bodies)
+            X = self._frames(q[s : s + self.chunk], self.sphere_bodies, buf)
             torch.addmm(bias, X.T, W, out=flat[s : s + self.chunk])
         return out
 
