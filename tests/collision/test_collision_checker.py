@@ -236,3 +236,19 @@ def test_bad_input(arm):
         tp.CollisionChecker(arm, arm_world(), margin=float("nan"))
     with pytest.raises(InputError, match="chunk_size"):
         tp.CollisionChecker(arm, arm_world(), config=CheckerConfig(chunk_size=0))
+
+
+def test_self_pairs_that_are_not_whole_link_products():
+    # a hand-picked pair list: pairs in either order, several link pairs, gaps in each block
+    robot = FakeArm()
+    robot.self_collision_pairs = torch.tensor([[0, 6], [0, 8], [11, 0], [7, 5], [2, 9]])
+    world = tp.World(dtype=torch.float64)
+    checker = tp.CollisionChecker(robot, world)
+    q = _random_q(robot, 3000, seed=9, spill=0.0)
+    ref = naive_valid(robot, world, q)
+    assert torch.equal(checker.is_valid(q), ref)
+    assert 0.05 < (~ref).float().mean() < 0.5  # the elbow pair (5, 7) touches when folded
+    s = robot.spheres(q)
+    p = robot.self_collision_pairs
+    gap = (s[:, p[:, 0], :3] - s[:, p[:, 1], :3]).norm(dim=-1) - s[:, p[:, 0], 3] - s[:, p[:, 1], 3]
+    torch.testing.assert_close(checker.distance(q), gap.amin(-1))

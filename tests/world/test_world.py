@@ -94,3 +94,18 @@ def test_bad_stacks():
 def test_repr_names_the_contents():
     text = repr(tp.World(cuboids=[BOX], spheres=[[0, 0, 0, 1]]))
     assert "cuboids=1" in text and "spheres=1" in text and "float32" in text
+
+
+@pytest.mark.cuda
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_distances_keep_full_precision_when_tf32_is_allowed():
+    world = tp.World(cuboids=[BOX], cylinders=[[0, 0, 0.5, 0, 0, 0.38, 0.92, 0.2, 0.05]])
+    world = world.to("cuda")
+    pts = torch.rand(10_000, 3, device="cuda") - 0.5
+    exact = world.distance(pts)
+    before = torch.get_float32_matmul_precision()
+    try:
+        torch.set_float32_matmul_precision("high")
+        torch.testing.assert_close(world.distance(pts), exact, rtol=0, atol=1e-6)
+    finally:
+        torch.set_float32_matmul_precision(before)

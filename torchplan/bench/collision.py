@@ -32,7 +32,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from torchplan.bench._common import format_table, machine_info, progress, time_call, write_json
+from torchplan.bench._common import (
+    format_table,
+    machine_info,
+    progress,
+    sync,
+    time_call,
+    write_json,
+)
 
 __all__ = ["MeshOracle", "main", "panda_robots", "problem_states", "random_edges"]
 
@@ -156,7 +163,7 @@ def problem_states(shared: Path, scenario: str, index: int, joint_names) -> tupl
 def random_edges(robot, num: int, length: float, generator: torch.Generator):
     """``num`` edges from uniform configurations in random directions, ``length`` rad long."""
     q0 = robot.sample(num, generator=generator)
-    d = torch.randn(q0.shape, generator=generator, dtype=q0.dtype).to(q0.device)
+    d = torch.randn(q0.shape, generator=generator, dtype=q0.dtype, device=q0.device)
     q1 = q0 + length * d / d.norm(dim=1, keepdim=True)
     return q0, q1
 
@@ -291,10 +298,10 @@ def throughput(
         world = tp.World.from_moveit_scene(scene, device=device)
         start = time.perf_counter()
         checker = checkers[scenario] = tp.CollisionChecker(r, world)
-        build = time.perf_counter() - start
-        t, valid = time_call(
-            lambda c=checker: c.is_valid(q), repeat=repeat, warmup=1, device=device
-        )
+        checker.is_valid(q)  # the first large batch also builds the world grid
+        sync(device)
+        first = time.perf_counter() - start
+        t, valid = time_call(lambda c=checker: c.is_valid(q), repeat=repeat, device=device)
         rows.append(
             {
                 "device": device,
@@ -304,7 +311,7 @@ def throughput(
                 "median_s": t.median,
                 "per_s": configs / t.median,
                 "valid_fraction": float(valid.float().mean()),
-                "build_s": build,
+                "first_call_s": first,
             }
         )
     checker = checkers["bookshelf_thin"]
@@ -346,9 +353,12 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench collision")
     )
     parser.add_argument("--device", default="all", help="cpu, cuda, or all available")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
     parser.add_argument("--out", default="bench_out/collision.json", help="JSON output path")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     quick = args.quick
     configs = args.configs or (300 if quick else 10_000)
     batch = args.batch or (20_000 if quick else 100_000)
@@ -415,11 +425,16 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench collision")
             f"\nThroughput, float32, published spheres ({robots['published'].num_spheres}), "
             f"{torch.get_num_threads()} threads:"
         )
-        print(
-            format_table(
-                rows, ["device", "what", "scene", "batch", "median_s", "per_s", "valid_fraction"]
+        columns = ["device", "what", "scene", "batch", "median_s", "per_s", "valid_fraction"]
+        print(format_table(rows, [*columns, "first_call_s"]))
+        for device in devices:
+            mine = [r for r in rows if r["device"] == device]
+            fk = next(r["median_s"] for r in mine if r["what"].startswith("pytorch"))
+            valid = float(np.median([r["median_s"] for r in mine if r["what"] == "is_valid"]))
+            print(
+                f"  {device}: is_valid takes {valid:.3g} s for {batch:,} configurations (median "
+                f"over scenes, {batch / valid:,.0f}/s), {valid / fk:.2f} x pytorch-kinematics FK"
             )
-        )
     path = write_json(args.out, report)
     print(f"\nwrote {path}")
     return 0

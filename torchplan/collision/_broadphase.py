@@ -13,8 +13,8 @@ Exact either way: a broad phase only ever skips a test that cannot fail.
   is free after one gather. Every obstacle lies ``pad`` inside the grid box and the outermost
   cells hold at most ``pad``, so a point outside the grid may use its clamped cell: its true
   distance is at least ``pad``.
-* :class:`SelfPairs` needs none: testing every self pair densely, in a cache-friendly layout,
-  costs less than culling them.
+* :class:`SelfPairs` needs none: testing every self pair densely, in link-pair blocks laid out
+  for the cache, costs less than culling them.
 """
 
 from __future__ import annotations
@@ -22,6 +22,8 @@ from __future__ import annotations
 import math
 
 import torch
+
+from torchplan.world._geometry import exact_matmul
 
 __all__ = ["SelfPairs", "SphereGroups", "WorldGrid"]
 
@@ -113,8 +115,10 @@ class WorldGrid:
         self.dims = dims.to(device)  # (P, 3) cells per axis, each world's own
         self.shape = tuple(int(s) for s in shape)  # the common padded shape
         sx, sy, sz = self.shape
-        self._strides = torch.tensor([sy * sz, sz, 1], device=device)
+        self._float_strides = torch.tensor([[sy * sz], [sz], [1]], device=device, dtype=dtype)
         self._world_stride = sx * sy * sz
+        self._zero = torch.zeros(3, device=device, dtype=dtype)
+        self._top = (self.dims - 1).to(dtype)  # (P, 3) largest cell coordinate
         with torch.no_grad():
             self.bound = self._build(world, far).reshape(-1)  # (P * sx * sy * sz,)
 
@@ -160,17 +164,19 @@ class WorldGrid:
         return fine
 
     def lower_bound(self, points: torch.Tensor, world_index: torch.Tensor | None) -> torch.Tensor:
-        """points: (N, 3); world_index: (N,) int64 or None (all world 0). Returns (N,)."""
+        """points: (N, 3) (extra trailing columns are ignored); world_index: (N,) int64 or None
+        (all world 0). Returns (N,)."""
+        # cell coordinates in floating point (exact: cell counts are far below 2**24), clamped
+        # into each world's box, combined into a flat index by one matrix-vector product
+        inv_h = 1.0 / self.spacing
         if world_index is None:
-            origin, dims, base = self.origin[0], self.dims[0], None
-        else:
-            origin, dims = self.origin[world_index], self.dims[world_index]
-            base = world_index * self._world_stride
-        cell = ((points - origin) * (1.0 / self.spacing)).floor_().long()
-        cell = torch.minimum(cell.clamp_min_(0), dims - 1)
-        flat = cell @ self._strides
-        if base is not None:
-            flat += base
+            cell = (points[:, :3] - self.origin[0]).mul_(inv_h)
+            cell = torch.clamp(cell, self._zero, self._top[0]).floor_()
+            return self.bound[exact_matmul(cell, self._float_strides).squeeze(-1).long()]
+        cell = (points[:, :3] - self.origin[world_index]).mul_(inv_h)
+        cell = torch.clamp(cell, self._zero, self._top[world_index]).floor_()
+        flat = exact_matmul(cell, self._float_strides).squeeze(-1).long()
+        flat += world_index * self._world_stride
         return self.bound[flat]
 
     def to(self, device: torch.device, dtype: torch.dtype) -> WorldGrid:
@@ -179,53 +185,97 @@ class WorldGrid:
         out.origin = self.origin.to(device, dtype)
         out.dims = self.dims.to(device)
         out.bound = self.bound.to(device, dtype)
-        out._strides = self._strides.to(device)
+        out._float_strides = self._float_strides.to(device, dtype)
+        out._zero = self._zero.to(device, dtype)
+        out._top = self._top.to(device, dtype)
         return out
 
 
 class SelfPairs:
-    """The robot's self-collision sphere pairs, tested densely.
+    """The robot's self-collision sphere pairs, tested densely in link-pair blocks.
 
-    pairs: (Q, 2) int64 sphere indices. Testing every pair of every configuration is cheaper
-    here than any broad phase (a few ns per pair): centres are transposed to (3, S, n) so that
-    each pair's coordinates are contiguous rows, and configurations are taken in chunks that
-    keep the (Q, n) temporaries in cache.
+    pairs: (Q, 2) int64 sphere indices; sphere_links: (S,) int64; radii: (S,) (a sphere's
+    radius does not depend on the configuration). Testing every pair of every configuration
+    costs less here than culling them (about a nanosecond per pair): the pairs of each link pair
+    form a block ``A x B`` (pairs not asked for are masked out), centres are transposed to
+    (3, S, n) so that every sphere's coordinates are contiguous rows, and each block's squared
+    gaps come from broadcast differences of its two row sets, accumulated in place.
     """
 
-    def __init__(self, pairs: torch.Tensor, device: torch.device):
+    def __init__(self, pairs: torch.Tensor, sphere_links: torch.Tensor, radii: torch.Tensor):
+        device, dtype = radii.device, radii.dtype
         pairs = pairs.long().to(device)
-        self.first = pairs[:, 0].contiguous()
-        self.second = pairs[:, 1].contiguous()
+        links = sphere_links.long().to(device)
+        first, second = pairs[:, 0], pairs[:, 1]
+        swap = links[first] > links[second]
+        first, second = torch.where(swap, second, first), torch.where(swap, first, second)
+        self.first, self.second = first.contiguous(), second.contiguous()
+        self.blocks = []  # (rows of A, rows of B, radius sums (|A|, |B|, 1), pair mask)
+        keys = links[first] * (int(links.max()) + 1 if links.numel() else 1) + links[second]
+        for key in torch.unique(keys).tolist():  # once, at construction
+            sel = keys == key
+            a_rows, a_pos = torch.unique(first[sel], return_inverse=True)
+            b_rows, b_pos = torch.unique(second[sel], return_inverse=True)
+            mask = torch.zeros(a_rows.numel(), b_rows.numel(), 1, dtype=torch.bool, device=device)
+            mask[a_pos, b_pos] = True
+            rsum = (radii[a_rows][:, None] + radii[b_rows][None, :]).unsqueeze(-1)
+            self.blocks.append((_rows(a_rows), _rows(b_rows), rsum.to(dtype), mask))
+        self.largest = max((int(m.numel()) for *_, m in self.blocks), default=0)
+        self._limits: dict = {}
 
     @property
     def num_pairs(self) -> int:
         return self.first.numel()
 
-    def to(self, device: torch.device) -> SelfPairs:
-        return SelfPairs(torch.stack([self.first, self.second], 1), device)
+    def to(self, device: torch.device, dtype: torch.dtype) -> SelfPairs:
+        out = SelfPairs.__new__(SelfPairs)
+        out.first, out.second = self.first.to(device), self.second.to(device)
+        out.blocks = [
+            (_rows_to(a, device), _rows_to(b, device), r.to(device, dtype), m.to(device))
+            for a, b, r, m in self.blocks
+        ]
+        out.largest, out._limits = self.largest, {}
+        return out
 
-    def colliding(self, spheres: torch.Tensor, margin: float) -> torch.Tensor:
-        """(N, S, 4) spheres -> (N,) bool: some pair closer than ``margin`` (surface to surface).
+    def _negative_limits(self, margin: float) -> list[torch.Tensor]:
+        """Per block ``-(r_a + r_b + margin)^2`` for pairs that can touch, +1 for the others."""
+        if margin not in self._limits:
+            out = []
+            for _, _, rsum, mask in self.blocks:
+                reach = rsum + margin
+                out.append(torch.where(mask & (reach >= 0), -(reach * reach), 1.0))
+            self._limits = {margin: out}
+        return self._limits[margin]
 
-        Radii are taken from the first configuration: a sphere's radius does not depend on q.
+    def colliding(
+        self, spheres: torch.Tensor, margin: float, rows: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """(N, S, 4) spheres -> (n,) bool: some pair closer than ``margin`` (surface to surface).
+
+        rows: (n,) int64 configurations to test (all N when None).
         """
-        n = spheres.shape[0]
+        n = spheres.shape[0] if rows is None else rows.numel()
         if self.num_pairs == 0 or n == 0:
             return torch.zeros(n, dtype=torch.bool, device=spheres.device)
-        radii = spheres[0, :, 3]
-        reach = radii[self.first] + radii[self.second] + margin
-        limit = torch.where(reach >= 0, reach * reach, reach.new_tensor(-1.0)).unsqueeze(1)
+        limits = self._negative_limits(margin)
         budget = _SELF_CHUNK_ELEMENTS[spheres.device.type == "cuda"]
-        step = max(1, budget // self.num_pairs)
+        step = max(64, budget // max(self.largest, 1))
         out = []
         for i in range(0, n, step):
-            centres = spheres[i : i + step, :, :3].permute(2, 1, 0).contiguous()  # (3, S, n)
-            dist2 = None
-            for axis in range(3):
-                x = centres[axis]
-                d = x.index_select(0, self.first) - x.index_select(0, self.second)
-                dist2 = d * d if dist2 is None else dist2.addcmul_(d, d)
-            out.append((dist2 <= limit).any(0))
+            part = spheres[i : i + step] if rows is None else spheres[rows[i : i + step]]
+            centres = part[..., :3].permute(2, 1, 0).contiguous()  # (3, S, m)
+            m = centres.shape[2]
+            least = None
+            for (a_rows, b_rows, _, _), neg_limit in zip(self.blocks, limits):
+                xa, xb = centres[:, a_rows], centres[:, b_rows]  # (3, |A|, m), (3, |B|, m)
+                d = xa[0].unsqueeze(1) - xb[0].unsqueeze(0)
+                acc = torch.addcmul(neg_limit, d, d)
+                for axis in (1, 2):
+                    d = xa[axis].unsqueeze(1) - xb[axis].unsqueeze(0)
+                    acc.addcmul_(d, d)
+                low = acc.view(-1, m).amin(0)
+                least = low if least is None else torch.minimum(least, low)
+            out.append(least <= 0)
         return torch.cat(out)
 
     def clearance(self, spheres: torch.Tensor) -> torch.Tensor:
@@ -240,5 +290,16 @@ class SelfPairs:
         return ((a[..., :3] - b[..., :3]).norm(dim=-1) - a[..., 3] - b[..., 3]).amin(-1)
 
 
-# elements of the (pairs x configurations) temporaries per chunk: cache-sized on CPU
-_SELF_CHUNK_ELEMENTS = {False: 1 << 21, True: 1 << 26}
+def _rows(index: torch.Tensor) -> slice | torch.Tensor:
+    """A slice when the sorted indices are consecutive (a view, no copy), else the indices."""
+    lo, hi = int(index[0]), int(index[-1]) + 1
+    return slice(lo, hi) if hi - lo == index.numel() else index
+
+
+def _rows_to(rows: slice | torch.Tensor, device: torch.device):
+    return rows if isinstance(rows, slice) else rows.to(device)
+
+
+# elements of the largest block's (|A|, |B|, configurations) temporaries per chunk: about a
+# megabyte on CPU, so they stay in cache; large on CUDA, for occupancy
+_SELF_CHUNK_ELEMENTS = {False: 1 << 20, True: 1 << 26}

@@ -30,6 +30,9 @@ from torchplan.world import World
 
 __all__ = ["CheckerConfig", "CollisionChecker", "MotionCheck"]
 
+# elements of the dense temporaries per chunk of CollisionChecker.distance
+_DISTANCE_CHUNK_ELEMENTS = 1 << 23
+
 _ROBOT_ATTRS = ("dof", "lower", "upper", "continuous", "spheres", "sphere_links")
 
 # Order in which motion checking visits the states of an edge, by index modulo 8: every 8th
@@ -52,8 +55,8 @@ class CheckerConfig:
             sphere exactly, which is cheaper than building the grid for them.
         cull_resolution: cell size of that grid in metres (> 0); coarser cells are cheaper to
             build and clear fewer spheres.
-        cull_max_cells: most cells for the grid over all stacked worlds (>= 1); the cell size
-            grows until the grid fits.
+        cull_max_cells: most cells for the grid over all stacked worlds (1 to 2**24); the cell
+            size grows until the grid fits.
         cull_padding: free space (metres, > 0) the grid keeps around the obstacles beyond the
             largest sphere group's radius and the margin.
         group_size: most spheres per bounding group of a link (>= 1), see ``_broadphase``.
@@ -132,7 +135,7 @@ class CollisionChecker:
                 f"CollisionChecker(config): expected a CheckerConfig, got {describe(config)}"
             )
         check_positive_int(config.chunk_size, "CheckerConfig(chunk_size)")
-        check_positive_int(config.cull_max_cells, "CheckerConfig(cull_max_cells)")
+        check_positive_int(config.cull_max_cells, "CheckerConfig(cull_max_cells)", upper=1 << 24)
         check_positive_int(config.group_size, "CheckerConfig(group_size)")
         check_positive_int(config.broadphase_min_spheres, "CheckerConfig(broadphase_min_spheres)")
         for name in ("cull_resolution", "cull_padding"):
@@ -169,8 +172,9 @@ class CollisionChecker:
             spheres0 = self._spheres(mid.unsqueeze(0))[0]
         self._num_spheres = spheres0.shape[0]
         self._groups = SphereGroups(robot.sphere_links.to(device), spheres0, config.group_size)
-        self._self = SelfPairs(pairs, device)
+        self._self = SelfPairs(pairs, robot.sphere_links, spheres0[:, 3])
         self._grid = None  # built on the first large enough batch, see _world_grid
+        self._num_obstacles = sum(int(v.max()) for v in self.world.counts.values())
 
     def _world_grid(self, num_spheres: int) -> WorldGrid | None:
         """The world's lower-bound grid, built once a batch of ``num_spheres`` makes it pay."""
@@ -225,7 +229,7 @@ class CollisionChecker:
         out._lower = self._lower.to(device, dtype)
         out._upper = self._upper.to(device, dtype)
         out._grid = None if self._grid is None else self._grid.to(device, dtype)
-        out._self = self._self.to(device)
+        out._self = self._self.to(device, dtype)
         out._groups = self._groups.to(device, dtype)
         return out
 
@@ -288,10 +292,12 @@ class CollisionChecker:
             return bad
         with torch.no_grad():
             spheres = self._spheres(q)  # (N, S, 4)
-            if self.self_collision:
-                bad |= self._self.colliding(spheres, self.margin)
             if not self.world.is_empty:
                 bad |= self._world_colliding(spheres, widx)
+            if self.self_collision and self._self.num_pairs:
+                # only configurations not already invalid need the (costlier) self pairs
+                rows = torch.nonzero(~bad).flatten()
+                bad[rows] = self._self.colliding(spheres, self.margin, rows)
         return bad
 
     def _world_colliding(self, spheres: torch.Tensor, widx: torch.Tensor | None) -> torch.Tensor:
@@ -307,7 +313,7 @@ class CollisionChecker:
         groups = self._groups
         g = groups.anchor.numel()
         # groups whose bounding sphere may touch an obstacle ...
-        anchors = spheres[:, groups.anchor, :3].reshape(-1, 3)
+        anchors = spheres.index_select(1, groups.anchor).view(-1, 4)
         group_world = None if widx is None else widx.repeat_interleave(g)
         need = grid.lower_bound(anchors, group_world).view(n, g) <= groups.reach + self.margin
         cfg, grp = torch.nonzero(need, as_tuple=True)
@@ -315,7 +321,7 @@ class CollisionChecker:
         idx = (cfg.unsqueeze(1) * s + groups.members[grp])[groups.member_mask[grp]]
         points = flat[idx]
         sphere_world = None if widx is None else widx[idx // s]
-        need = grid.lower_bound(points[:, :3], sphere_world) <= points[:, 3] + self.margin
+        need = grid.lower_bound(points, sphere_world) <= points[:, 3] + self.margin
         idx, points = idx[need], points[need]
         sphere_world = None if sphere_world is None else sphere_world[need]
         # ... and exactly, for the few left
@@ -359,7 +365,9 @@ class CollisionChecker:
         q = self._check_q(q, "CollisionChecker.distance(q)")
         squeeze = self.batch_size is None
         q3 = q.unsqueeze(0) if squeeze else q
-        step = self.config.chunk_size
+        # dense temporaries per configuration: spheres x obstacles and self pairs
+        per_config = self._num_spheres * (self._num_obstacles + 1) + 4 * self._self.num_pairs
+        step = max(1, min(self.config.chunk_size, _DISTANCE_CHUNK_ELEMENTS // max(per_config, 1)))
         parts = [self._clearance(q3[:, i : i + step]) for i in range(0, q3.shape[1], step)]
         out = torch.cat(parts, 1) if parts else q3.new_zeros(q3.shape[:2])
         return out[0] if squeeze else out

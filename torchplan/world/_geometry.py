@@ -15,9 +15,26 @@ __all__ = [
     "box_distance",
     "capsule_distance",
     "cylinder_distance",
+    "exact_matmul",
     "quaternion_to_matrix",
     "sphere_distance",
 ]
+
+
+def exact_matmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a @ b`` (batched) at full precision, even where float32 matmuls may use TF32.
+
+    Distances and cell indices must not lose bits to TF32 (10-bit mantissa) on CUDA; there the
+    product is summed elementwise instead when ``torch.get_float32_matmul_precision()`` allows
+    reduced precision.
+    """
+    if (
+        a.device.type == "cuda"
+        and a.dtype == torch.float32
+        and torch.get_float32_matmul_precision() != "highest"
+    ):
+        return (a.unsqueeze(-1) * b.unsqueeze(-3)).sum(-2)
+    return a @ b
 
 
 def quaternion_to_matrix(quat: torch.Tensor) -> torch.Tensor:

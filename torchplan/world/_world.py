@@ -22,6 +22,7 @@ from torchplan.world._geometry import (
     box_distance,
     capsule_distance,
     cylinder_distance,
+    exact_matmul,
     quaternion_to_matrix,
     sphere_distance,
 )
@@ -224,7 +225,7 @@ class World:
         num_worlds, k = center.shape[:2]
         rot = quaternion_to_matrix(quat)  # (P, K, 3, 3), columns = local axes in the world
         proj = rot.permute(0, 2, 1, 3).reshape(num_worlds, 3, 3 * k)
-        offset = torch.einsum("pki,pkij->pkj", center, rot).reshape(num_worlds, 1, 3 * k)
+        offset = (center.unsqueeze(-1) * rot).sum(-2).reshape(num_worlds, 1, 3 * k)
         return proj, offset
 
     # ------------------------------------------------------------------ construction helpers
@@ -409,7 +410,7 @@ class World:
             if kind == "cuboids":
                 # the box's axis-aligned extent: |R| @ half_extents
                 rot = quaternion_to_matrix(rows[..., 3:7])
-                ext = (rot.abs() @ (rows[..., 7:10] / 2).unsqueeze(-1)).squeeze(-1)
+                ext = (rot.abs() * (rows[..., 7:10] / 2).unsqueeze(-2)).sum(-1)
                 lo, hi = rows[..., :3] - ext, rows[..., :3] + ext
             elif kind == "cylinders":
                 # per axis i: half_height |a_i| + radius sqrt(1 - a_i^2), a = the cylinder axis
@@ -502,11 +503,11 @@ class World:
         best = torch.full((num_worlds, m), float("inf"), dtype=points.dtype, device=points.device)
         if self._rows["cuboids"].shape[1]:
             proj, offset, half = self._box
-            local = (torch.bmm(points, proj) - offset).view(num_worlds, m, half.shape[1], 3)
+            local = (exact_matmul(points, proj) - offset).view(num_worlds, m, half.shape[1], 3)
             best = torch.minimum(best, box_distance(local, half.unsqueeze(1)).amin(-1))
         if self._rows["cylinders"].shape[1]:
             proj, offset, radius, half_height = self._cyl
-            local = (torch.bmm(points, proj) - offset).view(num_worlds, m, radius.shape[1], 3)
+            local = (exact_matmul(points, proj) - offset).view(num_worlds, m, radius.shape[1], 3)
             d = cylinder_distance(local, radius.unsqueeze(1), half_height.unsqueeze(1))
             best = torch.minimum(best, d.amin(-1))
         caps = self._rows["capsules"]
