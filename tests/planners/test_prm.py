@@ -16,6 +16,7 @@ from torchplan.planners import (
     PRMConfig,
     interpolate_path,
     plan_batch,
+    space_from_robot,
 )
 
 from .problems import (
@@ -52,7 +53,9 @@ def test_lazy_and_non_lazy_solve_a_narrow_passage():
     start, goal = torch.tensor([0.1, 0.5]), torch.tensor([0.9, 0.55])
     results = {}
     for lazy in (True, False):
-        prm = PRM(plan_world, PRMConfig(num_samples=1500, lazy=lazy, seed=0), space=space)
+        prm = PRM(
+            plan_world, PRMConfig(knn="exact", num_samples=1500, lazy=lazy, seed=0), space=space
+        )
         r = prm.plan(start, goal)
         assert bool(r.success) and r.status.item() == PlanStatus.SOLVED
         assert r.path.shape == (int(r.lengths), 2)
@@ -78,13 +81,13 @@ def test_determinism_for_a_seed():
     valid = discs_validity(centres, radii, margin=RES / 2)
     space = unit_square()
     start, goal = torch.tensor([0.05, 0.05]), torch.tensor([0.95, 0.95])
-    cfg = PRMConfig(num_samples=800, seed=3)
+    cfg = PRMConfig(knn="exact", num_samples=800, seed=3)
     a = PRM(valid, cfg, space=space)
     r1 = a.plan(start, goal)
     r2 = PRM(valid, cfg, space=space).plan(start, goal)
     assert bool(r1.success)
     assert torch.equal(r1.path, r2.path) and torch.equal(r1.cost, r2.cost)
-    other = PRM(valid, PRMConfig(num_samples=800, seed=4), space=space)
+    other = PRM(valid, PRMConfig(knn="exact", num_samples=800, seed=4), space=space)
     other.build()
     a_map = a.roadmap["milestones"]
     assert not torch.equal(other.roadmap["milestones"][:100], a_map[:100])
@@ -101,7 +104,7 @@ def test_batched_queries_share_one_roadmap():
     pts = torch.rand(400, 2, generator=g)
     free = pts[plan_world(pts)]
     starts, goals = free[:6], free[6:12]
-    prm = PRM(plan_world, PRMConfig(num_samples=1500, seed=0), space=space)
+    prm = PRM(plan_world, PRMConfig(knn="exact", num_samples=1500, seed=0), space=space)
     prm.build()
     milestones = prm.num_milestones
     r = prm.plan(starts, goals)
@@ -123,7 +126,7 @@ def test_free_flyer_rod_through_two_doors():
     boxes = rooms_boxes()
     plan_world = rod_validity(boxes, margin=ROD_SPEED * 0.04 / 2)
     true_world = rod_validity(boxes)
-    prm = PRM(plan_world, PRMConfig(num_samples=6000, seed=0), space=space)
+    prm = PRM(plan_world, PRMConfig(knn="exact", num_samples=6000, seed=0), space=space)
     r = prm.plan(ROD_START, ROD_GOAL)
     assert bool(r.success), r.messages
     assert_paths_valid(r, space, true_world, 0.005)
@@ -135,7 +138,7 @@ def test_save_load_round_trip(tmp_path):
     centres, radii = random_discs(25, seed=6)
     valid = discs_validity(centres, radii, margin=RES / 2)
     space = unit_square()
-    prm = PRM(valid, PRMConfig(num_samples=1000, seed=2), space=space)
+    prm = PRM(valid, PRMConfig(knn="exact", num_samples=1000, seed=2), space=space)
     prm.build()
     path = tmp_path / "roadmap.pt"
     prm.save(path)
@@ -158,7 +161,7 @@ def test_save_load_round_trip(tmp_path):
 def test_bad_starts_and_goals_get_a_status():
     space = unit_square()
     valid = discs_validity(torch.tensor([[0.5, 0.5]]), torch.tensor([0.1]))
-    prm = PRM(valid, PRMConfig(num_samples=500), space=space)
+    prm = PRM(valid, PRMConfig(knn="exact", num_samples=500), space=space)
     starts = torch.tensor([[1.5, 0.2], [0.2, 0.2], [0.5, 0.5], [0.2, 0.2], [0.1, 0.1]])
     goals = torch.tensor([[0.8, 0.8], [0.8, -0.1], [0.8, 0.8], [0.52, 0.5], [0.9, 0.9]])
     r = prm.plan(starts, goals)
@@ -177,7 +180,7 @@ def test_bad_starts_and_goals_get_a_status():
 def test_bad_input_raises_clear_errors():
     space = unit_square()
     valid = wall_validity()
-    prm = PRM(valid, PRMConfig(num_samples=200), space=space)
+    prm = PRM(valid, PRMConfig(knn="exact", num_samples=200), space=space)
     with pytest.raises(ShapeError, match=r"PRM.plan\(start\).*dof = 2"):
         prm.plan(torch.zeros(3), torch.zeros(2))
     with pytest.raises(ShapeError, match="goal"):
@@ -209,7 +212,7 @@ def test_bad_input_raises_clear_errors():
         PRM(42, space=space)
     with pytest.raises(InputError, match="PRMConfig"):
         PRM(valid, {"k": 3}, space=space)
-    bad = PRM(lambda q: torch.ones(q.shape[0]), PRMConfig(num_samples=50), space=space)
+    bad = PRM(lambda q: torch.ones(q.shape[0]), PRMConfig(knn="exact", num_samples=50), space=space)
     with pytest.raises(InputError, match="bool tensor of shape"):
         bad.plan(torch.tensor([0.1, 0.1]), torch.tensor([0.9, 0.9]))
     with pytest.raises(InputError, match="num_samples"):
@@ -220,7 +223,7 @@ def test_unsolvable_problems_fail_within_their_budget():
     space = unit_square()
     wall = walled_off_validity()
     start, goal = torch.tensor([0.1, 0.5]), torch.tensor([0.9, 0.5])
-    prm = PRM(wall, PRMConfig(num_samples=300, max_samples=1200), space=space)
+    prm = PRM(wall, PRMConfig(knn="exact", num_samples=300, max_samples=1200), space=space)
     r = prm.plan(start, goal)
     assert not bool(r.success) and r.status.item() == PlanStatus.NOT_CONNECTED
     assert r.info["samples"] == 1200 and r.info["rounds"] == 3  # 300, +300, +600
@@ -231,7 +234,11 @@ def test_unsolvable_problems_fail_within_their_budget():
         return wall(q)
 
     t0 = time.perf_counter()
-    slow_prm = PRM(slow, PRMConfig(num_samples=300, max_samples=10**7, time_limit=0.5), space=space)
+    slow_prm = PRM(
+        slow,
+        PRMConfig(knn="exact", num_samples=300, max_samples=10**7, time_limit=0.5),
+        space=space,
+    )
     r = slow_prm.plan(start, goal)
     elapsed = time.perf_counter() - t0
     assert r.status.item() == PlanStatus.TIME_LIMIT and not bool(r.success)
@@ -254,7 +261,9 @@ def test_plan_batch_with_a_different_world_per_problem():
     goals = torch.tensor([[0.95, 0.95], [0.95, 0.05], [0.95, 0.5]])
     free = stacked(torch.stack([starts, goals], 1))
     starts[~free[:, 0]] += 0.0  # the corners are free by construction
-    r = plan_batch(stacked, starts, goals, space=space, config=PRMConfig(num_samples=1500, seed=0))
+    r = plan_batch(
+        stacked, starts, goals, space=space, config=PRMConfig(knn="exact", num_samples=1500, seed=0)
+    )
     assert r.success.shape == (3,) and bool(r.success.all()), r.messages
     for p in range(3):
         true_world = discs_validity(*worlds[p])
@@ -267,7 +276,11 @@ def test_plan_batch_with_a_different_world_per_problem():
     many_s = torch.stack([starts, starts.flip(0)], 1)  # (P, B=2, dof)
     many_g = torch.stack([goals, goals.flip(0)], 1)
     r2 = plan_batch(
-        stacked, many_s, many_g, space=space, config=PRMConfig(num_samples=1500, seed=0)
+        stacked,
+        many_s,
+        many_g,
+        space=space,
+        config=PRMConfig(knn="exact", num_samples=1500, seed=0),
     )
     assert r2.success.shape == (3, 2)
     assert bool(r2.success[:, 0].all())
@@ -313,7 +326,7 @@ class _Checker:
 
 def test_a_checker_gives_the_space():
     checker = _Checker()
-    prm = PRM(checker, PRMConfig(num_samples=800, seed=0))
+    prm = PRM(checker, PRMConfig(knn="exact", num_samples=800, seed=0))
     assert isinstance(prm.space, BoxSpace) and bool(prm.space.continuous[0])
     start, goal = torch.tensor([0.0, 0.0]), torch.tensor([3.0, 0.5])
     r = prm.plan(start, goal)
@@ -329,7 +342,9 @@ def test_planner_on_every_device(device):
     start = torch.tensor([[0.05, 0.05], [0.95, 0.05]], device=device)
     goal = torch.tensor([[0.95, 0.95], [0.05, 0.95]], device=device)
     for search in ("frontier", "dense"):
-        prm = PRM(plan_world, PRMConfig(num_samples=800, seed=1, search=search), space=space)
+        prm = PRM(
+            plan_world, PRMConfig(knn="exact", num_samples=800, seed=1, search=search), space=space
+        )
         r = prm.plan(start, goal)
         assert r.path.device == device and r.success.device == device
         assert bool(r.success.all())
@@ -338,3 +353,91 @@ def test_planner_on_every_device(device):
     assert moved.device == torch.device("cpu") and moved.num_milestones == prm.num_milestones
     with pytest.raises(InputError, match="like the planner"):
         prm.plan(start.to("meta"), goal)
+
+
+def test_plan_batch_of_problems_with_stacked_worlds():
+    tp = pytest.importorskip("torchplan")
+    if not hasattr(tp.World, "stack"):
+        pytest.skip("tp.World.stack is not available")
+    from types import SimpleNamespace
+
+    body = torch.tensor([[-0.2, 0.0, 0.0, 0.06], [0.0, 0.0, 0.0, 0.06], [0.2, 0.0, 0.0, 0.06]])
+    robot = tp.Robot.free_flyer(body, [[0.0, 0.0, 0.0], [2.0, 2.0, 1.0]])
+    problems = []
+    for door_y in (0.5, 1.0, 1.5):  # a wall at x = 1 with a 0.5 m door at door_y
+        lo, hi = door_y - 0.25, door_y + 0.25
+        walls = [
+            [1.0, lo / 2, 0.5, 0, 0, 0, 1, 0.1, lo, 1.0],
+            [1.0, (hi + 2.0) / 2, 0.5, 0, 0, 0, 1, 0.1, 2.0 - hi, 1.0],
+        ]
+        problems.append(
+            SimpleNamespace(
+                robot=robot,
+                world=tp.World(cuboids=torch.tensor(walls)),
+                start=torch.tensor([0.3, 1.0, 0.5, 0.0, 0.0, 0.0]),
+                goal=torch.tensor([1.7, 1.0, 0.5, 0.0, 0.0, 0.0]),
+            )
+        )
+    r = plan_batch(problems, config=PRMConfig(knn="exact", num_samples=1500, seed=0))
+    assert r.success.shape == (3,) and bool(r.success.all()), r.messages
+    space = space_from_robot(robot)
+    # between two checked poses a sphere of radius r moves at most s = √2 x resolution, so it
+    # can dip into an obstacle by at most r - sqrt(r² - (s/2)²): check with that much slack
+    radius, step = 0.06, math.sqrt(2.0) * space.resolution
+    slack = radius - math.sqrt(max(radius**2 - (step / 2) ** 2, 0.0)) + 1e-4
+    for p, prob in enumerate(problems):
+        checker = tp.CollisionChecker(robot, prob.world, margin=-slack)
+        path = r.paths()[p]
+        # segments follow the SE(3) geodesic (slerp), so densify with the space, then check
+        dense, n = interpolate_path(space, path[None], torch.tensor([path.shape[0]]), 0.005)
+        dense = dense[0, : int(n[0])]
+        assert bool(checker.is_valid(dense).all())
+        crossing = dense[(dense[:, 0] - 1.0).abs() < 0.06]  # each path uses its own door
+        assert crossing.shape[0] > 0
+        assert float((crossing[:, 1] - (0.5, 1.0, 1.5)[p]).abs().max()) < 0.25
+
+
+def test_lsh_neighbours_when_available():
+    knn = pytest.importorskip("torchplan.knn")
+    if not hasattr(knn, "LSHIndex"):
+        pytest.skip("torchplan.knn.LSHIndex is not available")
+    space = unit_square()
+    centres, radii = random_discs(20, seed=8)
+    plan_world, true_world = (
+        discs_validity(centres, radii, margin=RES / 2),
+        discs_validity(centres, radii),
+    )
+    prm = PRM(plan_world, PRMConfig(knn="lsh", num_samples=1500, seed=0), space=space)
+    r = prm.plan(torch.tensor([0.05, 0.05]), torch.tensor([0.95, 0.95]))
+    assert r.info["knn"] == "lsh" and bool(r.success)
+    assert_paths_valid(r, space, true_world, RES / 10)
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        {"witness_penalty": 0.0},
+        {"witness_penalty": 3.0},
+        {"witness_penalty": 3.0, "learn_witnesses": True},
+    ],
+)
+def test_witness_pricing_keeps_paths_valid(settings):
+    space = unit_square()
+    centres, radii = random_discs(30, seed=9)
+    plan_world, true_world = (
+        discs_validity(centres, radii, margin=RES / 2),
+        discs_validity(centres, radii),
+    )
+    prm = PRM(plan_world, PRMConfig(knn="exact", num_samples=1500, seed=0, **settings), space=space)
+    r = prm.plan(
+        torch.tensor([[0.05, 0.05], [0.95, 0.05]]), torch.tensor([[0.95, 0.95], [0.05, 0.95]])
+    )
+    assert bool(r.success.all())
+    assert_paths_valid(r, space, true_world, RES / 10)
+    maps = prm._maps
+    if settings["witness_penalty"] == 0:
+        assert maps.witnesses.shape[0] == 0 and int(maps.suspect.sum()) == 0
+    else:  # witnesses are kept (about a quarter as many as milestones) and flag some edges
+        assert 0 < maps.witnesses.shape[0] <= 0.3 * maps.num_milestones  # a lottery of ~0.25
+        assert bool(plan_world(maps.witnesses).logical_not().all())
+        assert int((maps.suspect > 0).sum()) > 0

@@ -292,6 +292,7 @@ class GraphSearch:
         self,
         blocked: torch.Tensor | None = None,
         *,
+        raised: torch.Tensor | None = None,
         source_cost: torch.Tensor | None = None,
         target_cost: torch.Tensor | None = None,
         direct_cost: torch.Tensor | None = None,
@@ -300,6 +301,7 @@ class GraphSearch:
 
         Args:
             blocked: (K,) int64 graph entries now blocked (both directions of an edge).
+            raised: (K,) int64 graph entries whose ``graph.weight`` the caller has increased.
             source_cost, target_cost, direct_cost: new costs, shaped as at construction.
         """
         graph, v_count = self.graph, self.v_count
@@ -312,10 +314,12 @@ class GraphSearch:
         pred, dist = self.pred.view(-1), self.dist.view(-1)
         init = self._init_cost()
         lost = (pred < 0) & torch.isfinite(dist) & (dist < init)  # a root whose start got dearer
+        changed = [e for e in (blocked, raised) if e is not None and e.numel() > 0]
         if blocked is not None and blocked.numel() > 0:
             graph.weight[blocked] = float("inf")
+        if changed:  # a vertex reached through a dearer entry loses its distance
             cut = torch.zeros(graph.num_entries, dtype=torch.bool, device=dist.device)
-            cut[blocked] = True
+            cut[torch.cat(changed)] = True
             lost |= (pred >= 0) & cut[pred.clamp(min=0)]
         if bool(lost.any()):
             affected = self._subtrees(lost)

@@ -65,7 +65,9 @@ def check_motions(
         problem: (E,) int64 problem of each motion (stacked worlds), or None.
         batch_size: most configurations per validity call.
         deadline: ``time.perf_counter()`` value after which :class:`BudgetExceeded` is raised.
-        stats: if given, ``stats["states"]`` is increased by the configurations checked.
+        stats: if given, ``stats["states"]`` is increased by the configurations checked, and
+            if it holds a list under ``"blocked_states"``, the invalid configurations found are
+            appended to it.
 
     Returns:
         (E,) bool.
@@ -160,6 +162,8 @@ def _check(space, validate, q0, q1, resolution, problem, group, batch_size, dead
             ok = validate(states, None if problem is None else problem[e_sel])
             bad = e_sel[~ok]
             valid[bad] = False
+            if stats is not None and "blocked_states" in stats:  # where collisions were found
+                stats["blocked_states"].append(states[~ok])
             if alive is not None:
                 alive[group[bad]] = False
             seen.index_add_(0, e_sel, torch.ones_like(e_sel))

@@ -40,7 +40,7 @@ from torchplan.errors import (
     check_tensor,
     describe,
 )
-from torchplan.knn import knn_brute
+from torchplan.knn import KNNResult, knn_brute
 from torchplan.planners.graph import (
     Graph,
     GraphSearch,
@@ -116,6 +116,14 @@ class PRMConfig:
         focus_samples: extra samples drawn around each unsolved start and goal in every round
             of a ``plan`` call (0 disables; at most half the round's samples in all), for starts
             and goals in cramped places.
+        witness_penalty: samples invalid everywhere (up to a quarter as many as the valid
+            ones) are kept as witnesses of blocked space; an unchecked edge with one of its
+            milestone's nearest witnesses close to its middle costs ``1 + witness_penalty``
+            times its length in the search, so lazy PRM tries likely-free edges first (>= 0;
+            0 keeps no witnesses and treats edges alike). The roadmap itself is unchanged.
+        learn_witnesses: also make the configurations found in collision during lazy checks
+            witnesses. Fewer lazy iterations on most problems, more in narrow passages (whose
+            edges all pass near collisions), so off by default.
         shortcut_rounds: rounds of batched shortcutting of found paths (0 disables).
         shortcut_attempts: shortcuts tried per path and round.
         path_resolution: if set, returned paths are densified so that consecutive states are at
@@ -135,6 +143,8 @@ class PRMConfig:
     lsh: object | None = None
     resolution: float | None = None
     focus_samples: int = 256
+    witness_penalty: float = 3.0
+    learn_witnesses: bool = False
     shortcut_rounds: int = 24
     shortcut_attempts: int = 16
     path_resolution: float | None = None
@@ -152,6 +162,9 @@ class PRMConfig:
                     f"PRMConfig(max_samples): expected >= num_samples = {self.num_samples}, got "
                     f"{self.max_samples}"
                 )
+        wp = self.witness_penalty
+        if isinstance(wp, bool) or not isinstance(wp, (int, float)) or not wp >= 0:
+            raise InputError(f"PRMConfig(witness_penalty): expected a number >= 0, got {wp!r}")
         for name in ("time_limit", "resolution", "path_resolution"):
             value = getattr(self, name)
             if value is None:
@@ -169,6 +182,10 @@ class PRMConfig:
         if self.search not in ("auto", "frontier", "dense"):
             raise InputError(
                 f"PRMConfig(search): expected 'auto', 'frontier' or 'dense', got {self.search!r}"
+            )
+        if not isinstance(self.learn_witnesses, bool):
+            raise InputError(
+                f"PRMConfig(learn_witnesses): expected a bool, got {self.learn_witnesses!r}"
             )
         if not isinstance(self.seed, int) or isinstance(self.seed, bool):
             raise InputError(f"PRMConfig(seed): expected an int, got {self.seed!r}")
@@ -330,22 +347,30 @@ class _Neighbours:
 
             self.index = LSHIndex(points, lsh_config if lsh_config is not None else LSHConfig())
 
-    def all_knn(self, k: int):
+    def all_knn(self, k: int) -> KNNResult:
         n = self.points.shape[0]
         k = min(k, n - 1)
         if k < 1:
-            return torch.empty(n, 0, dtype=torch.int64, device=self.points.device)
+            device = self.points.device
+            return KNNResult(
+                torch.empty(n, 0, dtype=self.points.dtype, device=device),
+                torch.empty(n, 0, dtype=torch.int64, device=device),
+            )
         if self.index is not None:
-            return self.index.all_knn(k).idx
-        return knn_brute(self.points, k).idx
+            return self.index.all_knn(k)
+        return knn_brute(self.points, k)
 
-    def query(self, queries: torch.Tensor, k: int):
+    def query(self, queries: torch.Tensor, k: int, with_dists: bool = False):
         n = self.points.shape[0]
         if n == 0 or queries.shape[0] == 0:
-            return torch.full((queries.shape[0], k), -1, dtype=torch.int64, device=queries.device)
-        if self.index is not None:
-            return self.index.query(queries, k).idx
-        return knn_brute(self.points, k, queries).idx
+            idx = torch.full((queries.shape[0], k), -1, dtype=torch.int64, device=queries.device)
+            inf = torch.full(idx.shape, float("inf"), dtype=queries.dtype, device=queries.device)
+            res = KNNResult(inf, idx)
+        elif self.index is not None:
+            res = self.index.query(queries, k)
+        else:
+            res = knn_brute(self.points, k, queries)
+        return res if with_dists else res.idx
 
 
 # --- the roadmap engine ---------------------------------------------------------------------
@@ -405,6 +430,9 @@ class _Roadmaps:
         self.ep = torch.empty(0, dtype=torch.int64, device=device)
         self.cost = torch.empty(0, dtype=dtype, device=device)
         self.state = torch.empty(0, dtype=torch.int8, device=device)
+        self.suspect = torch.empty(0, dtype=torch.int8, device=device)  # witnesses near, <= 3
+        self.embed_length = torch.empty(0, dtype=dtype, device=device)
+        self.witnesses = torch.empty(0, space.dof, dtype=dtype, device=device)
         self.graph: Graph | None = None
         self.entry_of: torch.Tensor | None = None
         self.neighbours: _Neighbours | None = None
@@ -414,6 +442,7 @@ class _Roadmaps:
 
     @property
     def num_milestones(self) -> int:
+        """Samples valid in at least one problem (the vertices of each problem's graph)."""
         return self.milestones.shape[0]
 
     def _candidate_k(self) -> int:
@@ -442,17 +471,27 @@ class _Roadmaps:
         with timer("sampling"):
             index = torch.arange(self.samples_drawn, self.samples_drawn + count, device=device)
             q = space.sample(index, self.config.seed)
+            lottery = hash_uniform(self.config.seed, index, 1, stream=13)[:, 0]
             per = self.config.focus_samples
             if focus is not None and focus.shape[0] > 0:  # at most half the round's samples
                 per = min(per, max(8, count // (2 * focus.shape[0])))
             if focus is not None and focus.shape[0] > 0 and per > 0:
-                q = torch.cat([q, self._focus_samples(focus, per)])
+                near, near_index = self._focus_samples(focus, per)
+                q = torch.cat([q, near])
+                lottery = torch.cat(
+                    [lottery, hash_uniform(self.config.seed, near_index, 1, stream=14)[:, 0]]
+                )
         self.samples_drawn += count
         with timer("collision"):
             ok = self.validity.all_problems(q)  # (P, count)
             keep = ok.any(0)
             self.milestones = torch.cat([self.milestones, q[keep]])
             self.member = torch.cat([self.member, ok[:, keep]], 1)
+            if self.config.witness_penalty > 0:
+                # some samples invalid everywhere stay as witnesses of blocked space: up to a
+                # quarter as many as the valid ones, drawn by a counter-based lottery
+                share = min(1.0, 0.25 * int(keep.sum()) / max(int((~keep).sum()), 1))
+                self.witnesses = torch.cat([self.witnesses, q[~keep & (lottery < share)]])
         self.rounds += 1
         with timer("knn"):
             self.neighbours = _Neighbours(
@@ -461,7 +500,7 @@ class _Roadmaps:
             kc = self._candidate_k()
             nbr = self.neighbours.all_knn(kc)
         with timer("graph"):
-            self._link(nbr)
+            self._link(nbr.idx, nbr.dists)
         if not self.config.lazy:
             self.check_unknown_edges(timer, deadline)
         with timer("graph"):
@@ -479,40 +518,118 @@ class _Roadmaps:
             math.log(max(0.1 * space.extent, 4.0 * self.resolution)),
         )
         scale = torch.exp(lo + u[:, -1] * (hi - lo))
-        return space.perturb(focus.repeat_interleave(per, 0), noise, scale)
+        return space.perturb(focus.repeat_interleave(per, 0), noise, scale), index
 
-    def _link(self, nbr: torch.Tensor) -> None:
-        """Edges from the kNN lists (U, kc): symmetric, deduplicated, merged with the old ones."""
-        u_count, kc = nbr.shape
+    def _link(self, nbr: torch.Tensor, nbr_dist: torch.Tensor) -> None:
+        """Edges from the kNN lists (N, kc): per problem the first k candidates valid in it,
+        symmetric, deduplicated, merged with the old edges (their states kept).
+
+        An edge is *suspect* when one of its milestone's nearest witnesses lies inside the
+        ellipse ``d(u, w) + d(w, v) <= 1.25 d(u, v)`` around it (distances in the kNN
+        embedding): it likely crosses blocked space, and the search prices it up.
+        """
+        n_count, kc = nbr.shape
         device = nbr.device
-        p_count = self.num_problems
+        k = self.config.k
         self.graph, self.entry_of = None, None  # edge ids change: the old graph is stale
-        u = torch.arange(u_count, device=device)[:, None].expand(u_count, kc)
-        valid = nbr >= 0
-        if p_count == 1:
-            p = torch.zeros_like(u)[valid]
-            a, b = u[valid], nbr[valid]
-        else:  # per problem, the first k candidates valid in that problem
-            safe = nbr.clamp(min=0)
-            mask = self.member[:, u] & self.member[:, safe] & valid[None]  # (P, U, kc)
-            mask &= torch.cumsum(mask, -1) <= self.config.k
-            p, row, col = mask.nonzero(as_tuple=True)
-            a, b = row, nbr[row, col]
+        found = nbr >= 0
+        safe = nbr.clamp(min=0)
+        if self.num_problems == 1:
+            edge = found[None]
+        else:
+            edge = self.member[:, :, None] & self.member[:, safe] & found[None]  # (P, N, kc)
+            edge &= torch.cumsum(edge, -1) <= k
+        p, row, col = edge.nonzero(as_tuple=True)
+        a, b = row, nbr[row, col]
+        if self.config.witness_penalty > 0 and self.witnesses.shape[0] > 0 and kc > 0:
+            flag = self._suspects(nbr, nbr_dist)[row, col]
+        else:
+            flag = torch.zeros_like(a, dtype=torch.bool)
         lo, hi = torch.minimum(a, b), torch.maximum(a, b)
-        keys = (p * u_count + lo) * u_count + hi
-        old_keys = (self.ep * u_count + self.eu) * u_count + self.ev
+        keys = (p * n_count + lo) * n_count + hi
+        old_keys = (self.ep * n_count + self.eu) * n_count + self.ev
         all_keys = torch.cat([old_keys, keys])
-        all_state = torch.cat(
-            [self.state, torch.zeros(keys.shape[0], dtype=torch.int8, device=device)]
-        )
+        zeros = torch.zeros(keys.shape[0], dtype=torch.int8, device=device)
+        all_state = torch.cat([self.state, zeros])
+        all_flag = torch.cat([self.suspect, flag.to(torch.int8)])
         uniq, inverse = torch.unique(all_keys, return_inverse=True)
         state = torch.zeros(uniq.shape[0], dtype=torch.int8, device=device)
         state.scatter_reduce_(0, inverse, all_state, "amax")
-        self.ep = uniq // (u_count * u_count)
-        rest = uniq % (u_count * u_count)
-        self.eu, self.ev = rest // u_count, rest % u_count
-        self.state = state
+        sus = torch.zeros(uniq.shape[0], dtype=torch.int8, device=device)
+        sus.scatter_reduce_(0, inverse, all_flag, "amax")
+        self.ep = uniq // (n_count * n_count)
+        rest = uniq % (n_count * n_count)
+        self.eu, self.ev = rest // n_count, rest % n_count
+        self.state, self.suspect = state, sus
         self.cost = self.space.distance(self.milestones[self.eu], self.milestones[self.ev])
+        x = self.neighbours.points
+        self.embed_length = (x[self.eu] - x[self.ev]).square().sum(-1).sqrt()
+
+    def _suspects(self, nbr: torch.Tensor, nbr_dist: torch.Tensor, slots: int = 4) -> torch.Tensor:
+        """(N, kc) bool: candidate edges with one of the ``slots`` nearest witnesses of their
+        milestone inside their ellipse."""
+        x = self.neighbours.points
+        wx = self.space.embed(self.witnesses)
+        slots = min(slots, wx.shape[0])
+        near = _Neighbours(wx, self.method, self.config.lsh).query(x, slots, with_dists=True)
+        n_count, kc = nbr.shape
+        safe = nbr.clamp(min=0)
+        suspect = torch.zeros(n_count, kc, dtype=torch.bool, device=nbr.device)
+        step = max(1, (1 << 24) // max(1, kc * x.shape[1]))
+        for a in range(0, n_count, step):  # row chunks bound the (rows, kc, E) block
+            rows = slice(a, min(a + step, n_count))
+            xv = x[safe[rows]]  # (rows, kc, E)
+            for j in range(slots):
+                w = near.idx[rows, j]
+                xw = wx[w.clamp(min=0)]  # (rows, E)
+                d_wv = (xv - xw[:, None, :]).square().sum(-1).sqrt()
+                inside = near.dists[rows, j, None] + d_wv <= 1.25 * nbr_dist[rows]
+                suspect[rows] |= inside & (w >= 0)[:, None]
+        return suspect & (nbr >= 0)
+
+    def _penalty(self, edges: torch.Tensor) -> torch.Tensor:
+        """Search-weight factor of edges: (1 + witness_penalty) per witness near them (at most
+        three), 1 once they are known valid."""
+        count = self.suspect[edges].to(self.cost.dtype).clamp(max=3)
+        count = torch.where(self.state[edges] == _VALID, torch.zeros_like(count), count)
+        return (1.0 + self.config.witness_penalty) ** count
+
+    def add_witnesses(self, states: torch.Tensor) -> torch.Tensor | None:
+        """Configurations found invalid while checking: every unchecked edge with one of them
+        inside its ellipse gets dearer. Returns the graph entries whose weight rose."""
+        cfg = self.config
+        if not cfg.learn_witnesses or cfg.witness_penalty == 0 or states.shape[0] == 0:
+            return None
+        if self.graph is None:
+            return None
+        x = self.neighbours.points
+        xw = self.space.embed(states[:64])
+        d = torch.cdist(x, xw)  # (U, W)
+        # only edges with an endpoint within 1.25 x the longest edge can hold a witness
+        reach = 1.25 * float(self.embed_length.max()) if self.embed_length.numel() else 0.0
+        near = (d < reach).any(1)
+        cand = ((near[self.eu] | near[self.ev]) & (self.state == _UNKNOWN)).nonzero().squeeze(1)
+        if cand.numel() == 0:
+            return None
+        eu, ev = self.eu[cand], self.ev[cand]
+        inside = ((d[eu] + d[ev]) <= 1.25 * self.embed_length[cand, None]).sum(1)
+        hit = (inside > 0) & (self.suspect[cand] < 3)
+        edges, inside = cand[hit], inside[hit]
+        if edges.numel() == 0:
+            return None
+        self.suspect[edges] = (self.suspect[edges] + inside.clamp(max=3).to(torch.int8)).clamp(
+            max=3
+        )
+        entries = self.entry_of[edges].reshape(-1)
+        ok = entries >= 0
+        entries = entries[ok]
+        factor = self._penalty(edges).repeat_interleave(2)[ok]
+        self.graph.weight[entries] = torch.where(
+            torch.isinf(self.graph.weight[entries]),
+            self.graph.weight[entries],
+            self.cost[edges].repeat_interleave(2)[ok].clamp(min=1e-12) * factor,
+        )
+        return entries
 
     def _build_graph(self) -> None:
         """CSR over all problems' vertices, from every edge not known to be blocked."""
@@ -520,6 +637,7 @@ class _Roadmaps:
         keep = (self.state != _INVALID).nonzero().squeeze(1)
         base = self.ep[keep] * u_count
         weight = self.cost[keep].clamp(min=1e-12)
+        weight = weight * self._penalty(keep)
         graph = graph_from_edges(
             self.num_problems * u_count, base + self.eu[keep], base + self.ev[keep], weight
         )
@@ -569,6 +687,8 @@ class _Roadmaps:
             "edges": torch.stack([self.ep, self.eu, self.ev]),
             "cost": self.cost,
             "state": self.state,
+            "suspect": self.suspect,
+            "witnesses": self.witnesses,
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -581,9 +701,13 @@ class _Roadmaps:
         self.ep, self.eu, self.ev = state["edges"].to(device).unbind(0)
         self.cost = state["cost"].to(device=device, dtype=self.space.dtype)
         self.state = state["state"].to(device)
+        self.suspect = state["suspect"].to(device)
+        self.witnesses = state["witnesses"].to(device=device, dtype=self.space.dtype)
         self.neighbours = _Neighbours(
             self.space.embed(self.milestones), self.method, self.config.lsh
         )
+        x = self.neighbours.points
+        self.embed_length = (x[self.eu] - x[self.ev]).square().sum(-1).sqrt()
         self._build_graph()
 
 
@@ -624,7 +748,7 @@ class _Queries:
             qs = torch.cat([self.starts, self.goals], 1).reshape(-1, space.dof)
             idx = maps.neighbours.query(space.embed(qs), kc)  # (P * 2B, kc)
             idx = idx.reshape(p_count, 2 * b_count, kc)
-            if p_count > 1:
+            if kc > k or not bool(maps.member.all()):  # keep the first k valid in the problem
                 ok = (idx >= 0) & maps.member.gather(
                     1, idx.clamp(min=0).reshape(p_count, -1)
                 ).reshape(idx.shape)
@@ -734,7 +858,7 @@ class _Queries:
             if cfg.search != "auto"
             else ("dense" if device.type == "cuda" else "frontier")
         )
-        search, blocked = None, None
+        search, blocked, raised = None, None, None
         while True:
             active = self.open() & ~cut_off  # (P, B)
             if not bool(active.any()):
@@ -781,6 +905,7 @@ class _Queries:
                 elif v_count > 0:  # repair the last search: blocked edges, dearer links
                     search.update(
                         blocked,
+                        raised=raised,
                         source_cost=source_cost,
                         target_cost=target_cost,
                         direct_cost=direct.T,
@@ -815,7 +940,9 @@ class _Queries:
                     else entries
                 )
             with timer("local_planning"):
-                blocked = self._check_path(fp, fb, via_graph, s_slot, g_slot, edge_ids, deadline)
+                blocked, raised = self._check_path(
+                    fp, fb, via_graph, s_slot, g_slot, edge_ids, deadline
+                )
             # a path is done when every piece of it is known valid
             g_ok = torch.where(
                 via_graph,
@@ -834,7 +961,9 @@ class _Queries:
 
     def _check_path(
         self, fp, fb, via_graph, s_slot, g_slot, edge_ids, deadline
-    ) -> torch.Tensor | None:
+    ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """Check the unknown pieces of the found paths; returns the graph entries now blocked
+        and those made dearer by the collisions found."""
         maps, b_count = self.maps, self.b_count
         stacked = maps.validity.stacked
         # start link, goal link (graph paths) or the direct motion, and the roadmap edges
@@ -874,9 +1003,11 @@ class _Queries:
         )
         problem = torch.cat([fp[si], fp[gi], fp[di], maps.ep[e_need]]) if stacked else None
         if q0.shape[0] == 0:
-            return None
+            return None, None
         # a path is given up at its first blocked motion: the rest stays unknown
         group = torch.cat([si, gi, di, e_group])
+        if maps.config.learn_witnesses:
+            maps.stats["blocked_states"] = []
         ok, decided = check_motion_groups(
             maps.space,
             maps.validity,
@@ -896,7 +1027,10 @@ class _Queries:
         self.conn_state[fp[gi], b_count + fb[gi], g_slot[gi]] = state[ns : ns + ng]
         self.direct_state[fp[di], fb[di]] = state[ns + ng : ns + ng + nd]
         rest = slice(ns + ng + nd, None)
-        return maps.set_edge_states(e_need[decided[rest]], ok[rest][decided[rest]])
+        blocked = maps.set_edge_states(e_need[decided[rest]], ok[rest][decided[rest]])
+        found = maps.stats.pop("blocked_states", None)
+        raised = maps.add_witnesses(torch.cat(found)) if found else None
+        return blocked, raised
 
     def _record(self, fp, fb, via_graph, verts, nv) -> None:
         """Store the waypoints of solved queries: start, milestones..., goal."""
