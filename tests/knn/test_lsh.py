@@ -221,3 +221,14 @@ def test_quality_of_exact_is_perfect():
     worse.dists[:, -1] = float("inf")
     q = knn_quality(worse, exact)
     assert q.recall == pytest.approx(5 / 6) and q.incomplete == 1.0
+
+
+def test_multi_word_codes():
+    pts = uniform(3000, 6, seed=15)
+    index = LSHIndex(pts, LSHConfig(num_hashes=24, bucket_width=0.05, num_probes=8))
+    assert index.tables[0].layout.num_words > 1
+    res = index.all_knn(5)
+    check_consistent(res, pts, pts, 5, exclude_self=True)
+    # the same cells as a single-query scan, so at least as many neighbours found
+    alone = LSHIndex(pts, LSHConfig(num_hashes=24, bucket_width=0.05, num_probes=8, tile_size=1))
+    assert (res.idx >= 0).sum() >= (alone.all_knn(5).idx >= 0).sum()

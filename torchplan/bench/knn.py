@@ -246,18 +246,16 @@ def section_scaling(sizes, dim, threads, device, memory, log) -> list[dict]:
 def section_paper(n, dim, tables_paper, device, log) -> dict:
     """Fig. 4: common-neighbour histogram vs L for the paper's scheme; tables multi-probe needs."""
     from torchplan.knn import LSHConfig, LSHIndex, knn_brute, knn_quality
-    from torchplan.knn.lsh import finalize
 
     points = uniform_points(n, dim, seed=1, device=device)
     exact = knn_brute(points, K)
-    ids = torch.arange(n, device=device)
     out: dict[str, Any] = {"n": n, "d": dim, "paper": [], "multiprobe": []}
 
     def sweep(cfg, counts, key):
         index = LSHIndex(points, cfg)
-        for tables, found in enumerate(index._search_tables(index._x, K, ids), start=1):
+        for tables, res in enumerate(index.all_knn_by_tables(K), start=1):
             if tables in counts:
-                q = knn_quality(finalize(index._x, index._x, found), exact)
+                q = knn_quality(res, exact)
                 frac = float(q.histogram[K - 1 :].sum()) / n
                 out[key].append(
                     {

@@ -18,7 +18,7 @@ import torch
 
 from torchplan.errors import InputError, check_positive_int
 from torchplan.knn.brute import check_points, check_weights, knn_brute
-from torchplan.knn.lsh import LSHConfig, LSHIndex, default_num_hashes, finalize
+from torchplan.knn.lsh import LSHConfig, LSHIndex, default_num_hashes
 from torchplan.knn.quality import knn_quality
 
 __all__ = ["auto_config"]
@@ -78,10 +78,9 @@ def auto_config(
         index = LSHIndex(sub, cfg, weights=w)
         build_per_table = (time.perf_counter() - t0) / max_tables
         t0 = time.perf_counter()
-        ids = torch.arange(sub.shape[0], device=sub.device)
-        for tables, found in enumerate(index._search_tables(index._x, k, ids), start=1):
+        for tables, res in enumerate(index.all_knn_by_tables(k), start=1):
             elapsed = time.perf_counter() - t0 + build_per_table * tables
-            recall = knn_quality(finalize(index._x, index._x, found), exact).recall
+            recall = knn_quality(res, exact).recall
             if fallback is None or recall > fallback[0]:
                 fallback = (recall, replace(cfg, num_tables=tables))
             if best is not None and elapsed > best[0]:

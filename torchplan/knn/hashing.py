@@ -124,6 +124,7 @@ class CodeLayout:
     word: torch.Tensor  # (G,) int64
     stride: torch.Tensor  # (G,) int64
     num_words: int
+    span: int  # distinct codes of the first word (the product of its radices)
 
     @classmethod
     def fit(cls, g: torch.Tensor) -> CodeLayout:
@@ -132,13 +133,15 @@ class CodeLayout:
         radix = g.amax(0) - low + 1
         radices = radix.tolist()
         word, stride = [], []
-        w, s = 0, 1
+        w, s, span = 0, 1, 1
         for r in radices:
             if s * r >= _WORD_LIMIT:
                 w, s = w + 1, 1
             word.append(w)
             stride.append(s)
             s *= r
+            if w == 0:
+                span = s
         dev = g.device
         return cls(
             low,
@@ -146,16 +149,8 @@ class CodeLayout:
             torch.tensor(word, dtype=torch.int64, device=dev),
             torch.tensor(stride, dtype=torch.int64, device=dev),
             w + 1,
+            span,
         )
-
-    @property
-    def span(self) -> int:
-        """Number of distinct codes of the first word (the product of its radices)."""
-        total = 1
-        for r, w in zip(self.radix.tolist(), self.word.tolist()):
-            if w == 0:
-                total *= r
-        return total
 
     def to(self, device: torch.device | str) -> CodeLayout:
         return CodeLayout(
@@ -164,6 +159,7 @@ class CodeLayout:
             self.word.to(device),
             self.stride.to(device),
             self.num_words,
+            self.span,
         )
 
     def in_range(self, g: torch.Tensor) -> torch.Tensor:

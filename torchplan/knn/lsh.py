@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -52,6 +53,8 @@ class LSHConfig:
             the ``k_hint``-th neighbour, estimated from a sample at build time.
         width_factor: W / (k-th neighbour distance) when ``bucket_width`` is None.
         num_probes: extra buckets probed per table (multi-probe LSH); 0 is the paper's scheme.
+        query_probes: probes for ``query()`` (points that are not indexed, which share fewer
+            probes with their tile mates); None is twice ``num_probes``.
         bucket_budget: C, at most this many points scanned in each probed bucket per query.
         tile_size: queries that share one scan: a tile of this many queries, consecutive in a
             table's order, scans the union of their probed windows (1: each query alone).
@@ -70,6 +73,7 @@ class LSHConfig:
     bucket_width: float | None = None
     width_factor: float = 3.0
     num_probes: int = 32
+    query_probes: int | None = None
     bucket_budget: int = 64
     tile_size: int = 8
     spherical: tuple[tuple[int, int], ...] = ()
@@ -125,8 +129,12 @@ class LSHConfig:
             raise InputError(f"LSHConfig(bucket_width): expected > 0, got {self.bucket_width}")
         if not (math.isfinite(self.width_factor) and self.width_factor > 0):
             raise InputError(f"LSHConfig(width_factor): expected > 0, got {self.width_factor}")
-        if not isinstance(self.num_probes, int) or self.num_probes < 0:
-            raise InputError(f"LSHConfig(num_probes): expected an int >= 0, got {self.num_probes}")
+        for name in ("num_probes", "query_probes"):
+            value = getattr(self, name)
+            if value is None and name == "query_probes":
+                continue
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise InputError(f"LSHConfig({name}): expected an int >= 0, got {value!r}")
         check_positive_int(self.bucket_budget, "LSHConfig(bucket_budget)")
         check_positive_int(self.tile_size, "LSHConfig(tile_size)")
         check_positive_int(self.sign_hashes, "LSHConfig(sign_hashes)")
@@ -217,11 +225,21 @@ class LSHIndex:
         self.config = config
         self.weights = check_weights(weights, "LSHIndex(weights)", points)
         self.points = points
-        self._x = points if self.weights is None else points * self.weights
+        x = points if self.weights is None else points * self.weights
+        # Shift the Euclidean columns to their mean: distances in matrix-product form then
+        # lose little precision (the sign-hashed unit vectors stay as they are).
+        euclid = torch.ones(points.shape[1], dtype=torch.bool, device=points.device)
+        for lo, hi in config.spherical:
+            euclid[lo:hi] = False
+        self._shift = torch.where(euclid, x.mean(0), 0.0)
+        self._x = x - self._shift
         self.num_hashes = config.num_hashes or default_num_hashes(points.shape[1])
-        self.bucket_width = config.bucket_width or config.width_factor * estimate_knn_distance(
-            self._x, config.k_hint, seed=config.seed
-        )
+        knn_distance = estimate_knn_distance(self._x, config.k_hint, seed=config.seed)
+        self.bucket_width = config.bucket_width or config.width_factor * knn_distance
+        # Centre every tile too when float rounding of |x|^2 could rival neighbour distances.
+        extent = float(self._x.abs().amax()) if self._x.numel() else 0.0
+        eps = torch.finfo(points.dtype).eps
+        self._centre_tiles = eps * (2 * extent) ** 2 > 1e-4 * max(knn_distance, 1e-30) ** 2
         self.stats = _Stats()
         gen = torch.Generator().manual_seed(config.seed)
         self.tables = [self._build_table(gen) for _ in range(config.num_tables)]
@@ -298,7 +316,9 @@ class LSHIndex:
         other.config = self.config
         other.weights = None if self.weights is None else self.weights.to(device)
         other.points = self.points.to(device)
-        other._x = other.points if other.weights is None else other.points * other.weights
+        other._shift = self._shift.to(device)
+        other._x = self._x.to(device)
+        other._centre_tiles = self._centre_tiles
         other.num_hashes = self.num_hashes
         other.bucket_width = self.bucket_width
         other.stats = self.stats
@@ -317,7 +337,9 @@ class LSHIndex:
         queries = check_queries(queries, "LSHIndex.query(queries)", self.points)
         k = check_positive_int(k, "LSHIndex.query(k)")
         qx = queries if self.weights is None else queries * self.weights
-        return self._search(qx, k, self_ids=None)
+        cfg = self.config
+        probes = 2 * cfg.num_probes if cfg.query_probes is None else cfg.query_probes
+        return self._search(qx - self._shift, k, self_ids=None, probes=probes)
 
     def all_knn(self, k: int) -> KNNResult:
         """Approximate k nearest neighbours of every indexed point, the point itself excluded.
@@ -329,27 +351,37 @@ class LSHIndex:
         """
         k = check_positive_int(k, "LSHIndex.all_knn(k)", upper=len(self) - 1)
         ids = torch.arange(len(self), device=self.device)
-        return self._search(self._x, k, self_ids=ids)
+        return self._search(self._x, k, self_ids=ids, probes=self.config.num_probes)
+
+    def all_knn_by_tables(self, k: int) -> Iterator[KNNResult]:
+        """``all_knn(k)`` after 1, 2, ..., L tables: how quality grows with L (the paper's
+        Fig. 4) at the cost of one all-kNN pass."""
+        k = check_positive_int(k, "LSHIndex.all_knn_by_tables(k)", upper=len(self) - 1)
+        ids = torch.arange(len(self), device=self.device)
+        for best in self._search_tables(self._x, k, ids, self.config.num_probes):
+            yield finalize(self._x, self._x, best)
 
     # ------------------------------------------------------------------ search
-    def _search(self, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None) -> KNNResult:
+    def _search(
+        self, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None, probes: int
+    ) -> KNNResult:
         if qx.shape[0] == 0:
             return empty_result(0, k, self.points)
-        *_, best = self._search_tables(qx, k, self_ids)
+        *_, best = self._search_tables(qx, k, self_ids, probes)
         return finalize(qx, self._x, best)
 
-    def _search_tables(self, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None):
+    def _search_tables(self, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None, probes: int):
         """Yield the (Q, k) ids found after each table in turn (the autotuner reads prefixes)."""
         q_count = qx.shape[0]
         best_d = qx.new_full((q_count, k), float("inf"))
         best_i = torch.full((q_count, k), -1, dtype=torch.int64, device=qx.device)
         for table in self.tables:
-            d, i = self._search_table(table, qx, k, self_ids)
+            d, i = self._search_table(table, qx, k, self_ids, probes)
             best_d, best_i = _merge(best_d, best_i, d, i, k)
             yield best_i
 
     def _search_table(
-        self, t: _Table, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None
+        self, t: _Table, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None, probes: int
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The k best candidates of every query in one table: (Q, k) squared dists and ids.
 
@@ -360,9 +392,10 @@ class LSHIndex:
         cfg = self.config
         q_count = qx.shape[0]
         tile = cfg.tile_size
-        p1 = 1 + (cfg.num_probes if t.hash.num_pstable else 0)
+        p1 = 1 + (probes if t.hash.num_pstable else 0)
         order = t.perm if self_ids is not None else _table_order(t, qx)
         xs = self._x[t.perm]
+        xs_norm = xs.square().sum(1)
         members = max(tile, (cfg.memory_budget // (p1 * 160)) // tile * tile)
         out_d = qx.new_full((q_count, k), float("inf"))
         out_i = torch.full((q_count, k), -1, dtype=torch.int64, device=qx.device)
@@ -372,9 +405,7 @@ class LSHIndex:
             if pad:
                 rows = torch.cat([rows, rows.new_full((pad,), -1)])
             nt = rows.numel() // tile
-            bucket, start, length = self._tile_probes(t, qx, rows, tile)  # (NT, T * P1)
-            home = bucket.view(nt, tile, -1)[:, :, 0]
-            start, length = _tile_windows(bucket, start, length)
+            start, length, home = self._tile_probes(t, qx, rows, tile, probes)  # (NT, U), (NT, T)
             width = length.sum(1)
             by_width = torch.argsort(width)
             widths = width[by_width].tolist()  # one host sync: plan the batches of tiles
@@ -382,8 +413,8 @@ class LSHIndex:
             for lo, hi in _plan_batches(widths, cfg.memory_budget // per_col):
                 sel = by_width[lo:hi]
                 colpos = _expand_windows(start[sel], length[sel], -(-widths[hi - 1] // 8) * 8)
-                d, i = self._tile_topk(t, xs, qx, rows.view(nt, tile)[sel], home[sel], colpos, k,
-                                       self_ids)  # fmt: skip
+                d, i = self._tile_topk(t, (xs, xs_norm), qx, rows.view(nt, tile)[sel], home[sel],
+                                       colpos, k, self_ids)  # fmt: skip
                 rw = rows.view(nt, tile)[sel].reshape(-1)
                 keep = rw >= 0
                 out_d[rw[keep]] = d[keep]
@@ -391,56 +422,72 @@ class LSHIndex:
         return out_d, out_i
 
     def _tile_probes(
-        self, t: _Table, qx: torch.Tensor, rows: torch.Tensor, tile: int
+        self, t: _Table, qx: torch.Tensor, rows: torch.Tensor, tile: int, probes: int
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Probed buckets of the members of each tile and the windows scanned in them.
+        """The windows each tile scans: its members' probed cells, each cell once.
 
         Args:
             rows: (NT * T,) query ids in tile order, -1 for padding.
         Returns:
-            bucket, start, length: (NT, T * P1) int64, member-major (member j's own bucket at
-            column j * P1, then its probes by promise); bucket -1 / length 0 for empty cells.
+            start, length: (NT, U) windows (length 0 for repeats and empty cells), and the own
+            bucket of every member (NT, T) (-1 if its cell holds no indexed point).
         """
         budget = self.config.bucket_budget
-        code, key, ok, frac, moves = _probe_codes(t, qx[rows.clamp(min=0)], self.config.num_probes)
+        code, key, ok, frac, moves = _probe_codes(t, qx[rows.clamp(min=0)], probes)
         ok &= (rows >= 0)[:, None]
-        r, p1 = key.shape
-        nt = r // tile
-        # One cuckoo lookup per distinct key of a tile (members share most of their probes).
-        flat_key = torch.where(ok, key, _NO_KEY).view(nt, tile * p1)
-        skey, o = torch.sort(flat_key, dim=1)
+        r, p1, words = code.shape
+        nt, u = r // tile, tile * p1
+        # Cells are the same exactly when their codes are: sort each tile's probes by code and
+        # look up every distinct cell once (members share most of their probes).
+        by = code[..., 0] if words == 1 else key  # multi-word codes: group by key, then bucket
+        skey, o = torch.sort(torch.where(ok, by, _NO_KEY).view(nt, u), dim=1)
         first = skey != _NO_KEY
         first[:, 1:] &= skey[:, 1:] != skey[:, :-1]
-        uniq = skey.view(-1)[first.view(-1)]
-        group, _ = t.cuckoo.lookup(uniq)  # -1 where the key is not indexed
-        group = torch.cat([group, group.new_full((1,), -1)])  # slot for out-of-range probes
+        all_entries = torch.arange(nt, device=qx.device)[:, None] * u + o  # sorted layout
+        entry = all_entries[first]  # (E,) flat ids of the distinct cells
+        group, found = t.cuckoo.lookup(key.view(-1)[entry])
+        group = torch.where(found, group, -1)
+        # run of every sorted entry -> its distinct cell (the padding slot E for no cell)
         run = torch.cumsum(first.view(-1), 0) - 1
-        run = torch.where(skey.view(-1) == _NO_KEY, uniq.numel(), run)
-        group = torch.empty_like(o).scatter_(1, o, group[run].view(nt, -1))
-        bucket = _walk_chain(t, code.view(nt, tile * p1, -1), group).view(r, p1)
+        run = torch.where(skey.view(-1) == _NO_KEY, entry.numel(), run)
+        if words == 1:
+            bucket = _walk_chain(t, code.view(-1, words)[entry], group)
+            sorted_bucket = torch.cat([bucket, bucket.new_full((1,), -1)])[run]
+        else:  # entries sharing a key may be different cells: resolve them all, dedupe buckets
+            grp = torch.cat([group, group.new_full((1,), -1)])[run]
+            sorted_bucket = _walk_chain(t, code.view(-1, words)[all_entries.view(-1)], grp)
+            srt, o2 = torch.sort(sorted_bucket.view(nt, u), dim=1)
+            first = srt >= 0
+            first[:, 1:] &= srt[:, 1:] != srt[:, :-1]
+            entry = all_entries.gather(1, o2)[first]
+            bucket = srt[first]
+        # own bucket of each member (its probe 0), for the paper's scheme
+        home = torch.empty_like(o).view(-1)
+        home[all_entries.view(-1)] = sorted_bucket
+        home = home.view(r, p1)[:, 0].view(nt, tile)
         b = bucket.clamp(min=0)
         start = t.start[b]
         count = torch.where(bucket >= 0, t.count[b], 0)
         if t.max_count > budget and t.hash.num_pstable > 0:
             # Only overfull buckets need the query's Morton position (one host sync).
-            row, col = torch.nonzero(count > budget).T
-            if row.numel():
+            big = torch.nonzero(count > budget).squeeze(1)
+            if big.numel():
+                row = torch.div(entry[big], p1, rounding_mode="floor")
+                col = entry[big] % p1
                 pfrac = frac[row]
                 if moves is not None:
-                    tmpl, best, order = moves
-                    prb = (col - 1).clamp(min=0)
-                    chosen = tmpl[best[row, prb]].to(torch.bool) & (col > 0)[:, None]  # (B, 2M)
-                    side = order[row]  # side of each sorted position
+                    tmpl, order = moves
+                    chosen = tmpl[(col - 1).clamp(min=0)].to(torch.bool) & (col > 0)[:, None]
                     m = pfrac.shape[1]
-                    hit = torch.zeros_like(chosen).scatter_(1, side, chosen)  # by side
-                    down, up = hit[:, :m], hit[:, m:]
+                    hit = torch.zeros_like(chosen).scatter_(1, order[row], chosen)  # by side
                     # a moved coordinate sits on the boundary it crossed
-                    pfrac = torch.where(down, 1 - 1e-6, torch.where(up, 0.0, pfrac))
-                start[row, col] = _window_start(
-                    t, start[row, col], count[row, col], morton_keys(pfrac), budget
-                )
-        length = count.clamp(max=budget)
-        return bucket.view(nt, -1), start.view(nt, -1), length.view(nt, -1)
+                    pfrac = torch.where(hit[:, :m], 1 - 1e-6, torch.where(hit[:, m:], 0.0, pfrac))
+                start[big] = _window_start(t, start[big], count[big], morton_keys(pfrac), budget)
+        out_start = torch.zeros(nt, u, dtype=torch.int64, device=qx.device)
+        out_len = torch.zeros(nt, u, dtype=torch.int64, device=qx.device)
+        out_start[first] = start
+        out_len[first] = count.clamp(max=budget)
+        return out_start, out_len, home
 
     def _tile_topk(
         self,
@@ -455,7 +502,8 @@ class LSHIndex:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Per member of each tile, the k nearest of the tile's columns.
 
-        ``xs`` (N, D) holds the weighted points in the table's sorted order.
+        ``xs`` holds the (shifted, weighted) points in the table's sorted order (N, D) and their
+        squared norms (N,).
 
         Args:
             rows: (NT, T) query ids (-1: padding); home: (NT, T) their own bucket.
@@ -463,15 +511,21 @@ class LSHIndex:
         Returns:
             (NT * T, k) squared distances and point ids (approximate: matrix-product form).
         """
+        xs, xs_norm = xs
         nt, tile = rows.shape
         width = colpos.shape[1]
         valid = colpos >= 0
-        pts = xs[colpos.clamp(min=0)]  # (NT, C, D), windows are contiguous in xs
-        mem = qx[rows.clamp(min=0)]  # (NT, T, D)
-        centre = mem[:, :1, :]  # distances of nearby points, computed near the origin
-        a = mem - centre
-        b = pts - centre
-        col_term = b.square().sum(-1).masked_fill_(~valid, float("inf"))
+        flat = colpos.clamp(min=0).view(-1)
+        b = xs.index_select(0, flat).view(nt, width, -1)  # (NT, C, D): windows contiguous in xs
+        a = qx.index_select(0, rows.clamp(min=0).view(-1)).view(nt, tile, -1)  # (NT, T, D)
+        if self._centre_tiles:  # distances of nearby points, computed near the origin
+            centre = a[:, :1, :]
+            a = a - centre
+            b = b - centre
+            col_term = b.square().sum(-1)
+        else:
+            col_term = xs_norm.index_select(0, flat).view(nt, width)
+        col_term.masked_fill_(~valid, float("inf"))
         d2 = torch.baddbmm(col_term[:, None, :], a, b.transpose(1, 2), alpha=-2.0)
         d2 += a.square().sum(-1)[:, :, None]
         if self.config.num_probes == 0:  # the paper's scheme: only the query's own bucket
@@ -570,12 +624,13 @@ def _probe_codes(
     Query-directed multi-probe (Lv et al. 2007): a probe moves some p-stable coordinates of
     ``g`` by -1 or +1; its score is the sum of squared distances (in units of W) from the
     query's projections to the boundaries it crosses, and each query takes its ``num_probes``
-    best. Candidate sets come from a fixed template over the *sorted* boundary distances, scored
-    per query by one matrix product. Code and key are linear in ``g``, so a probe's are the home
-    cell's plus the changes of the moved coordinates.
+    best. The probes follow a fixed template over the query's *sorted* boundary distances,
+    ranked by their expected score (re-ranking by the exact score gained no recall in our
+    measurements). Code and key are linear in ``g``, so a probe's are the home cell's plus the
+    changes of the moved coordinates, all probes at once as one matrix product.
 
     Returns code (Q, P1, words), key (Q, P1), ok (Q, P1), frac (Q, M), and what identifies the
-    probes' moves (template, chosen set per probe, side order) or None without probes.
+    probes' moves (template (P, 2M) over sorted sides, side order (Q, 2M)) or None.
     """
     g, frac = t.hash.lsh(q)
     lay = t.layout
@@ -586,33 +641,30 @@ def _probe_codes(
     if num_probes == 0 or m == 0:
         return code[:, None, :], key[:, None], ok[:, None], frac, None
     nq = q.shape[0]
-    tmpl = _template(m, 2 * num_probes).to(device=q.device, dtype=torch.float64)  # (S, 2M)
+    tmpl = _template(m, num_probes).to(device=q.device, dtype=torch.float64)  # (P, 2M)
+    p = tmpl.shape[0]
     dist = torch.cat([frac, 1 - frac], 1)  # to the lower (δ = -1) and upper (δ = +1) boundary
-    zs, order = torch.sort(dist, 1)  # order[q, j]: side of the j-th smallest distance
-    score = zs.square().to(torch.float64) @ tmpl.T  # (Q, S)
-    p = min(num_probes, tmpl.shape[0])
-    best = torch.topk(score, p, dim=1, largest=False, sorted=True).indices  # (Q, P)
+    order = torch.argsort(dist, 1)  # order[q, j]: side of the j-th smallest distance
     coord = order % m  # (Q, 2M) coordinate of each sorted position
     step = torch.where(order < m, -1, 1)  # its move
     moved = g.gather(1, coord) + step - lay.low[coord]
     side_bad = (moved < 0) | (moved >= lay.radix[coord])  # (Q, 2M): leaves the indexed range
-    dkey_side = step * t.hash.coeffs[coord]
-    dcode_side = step * lay.stride[coord]
     exact = lay.num_words == 1 and lay.span < 2**52
-    # Per template set: changes of key and code and the number of out-of-range moves, for all
-    # sets at once as one matrix product (exact in float64 while the code span is < 2**52).
-    cols = [dkey_side, side_bad.to(torch.int64)] + ([dcode_side] if exact else [])
-    per_side = torch.stack(cols, 2).to(torch.float64)  # (Q, 2M, c)
-    c = per_side.shape[2]
-    per_set = (tmpl @ per_side.permute(1, 0, 2).reshape(2 * m, nq * c)).view(-1, nq, c)
-    per_set = per_set.permute(1, 0, 2).gather(1, best[:, :, None].expand(nq, p, c))  # (Q, P, c)
-    dkey = per_set[:, :, 0].round().to(torch.int64)
-    pok = ok[:, None] & (per_set[:, :, 1] < 0.5)
+    # Changes of key and code and the count of out-of-range moves of every probe: one matrix
+    # product over the sorted sides (exact in float64 while the code span is < 2**52).
+    cols = [step * t.hash.coeffs[coord], side_bad.to(torch.int64)]
     if exact:
-        pcode = code[:, None, :] + per_set[:, :, 2:3].round().to(torch.int64)
+        cols.append(step * lay.stride[coord])
+    per_side = torch.stack(cols, 1).to(torch.float64)  # (Q, c, 2M)
+    c = per_side.shape[1]
+    per_probe = (per_side.view(nq * c, 2 * m) @ tmpl.T).view(nq, c, p).round_().to(torch.int64)
+    dkey = per_probe[:, 0]
+    pok = ok[:, None] & (per_probe[:, 1] == 0)
+    if exact:
+        pcode = code[:, None, :] + per_probe[:, 2, :, None]
     else:
-        chosen = tmpl.to(torch.bool)[best]  # (Q, P, 2M)
-        dcode = chosen * dcode_side[:, None, :]
+        chosen = tmpl.to(torch.bool)  # (P, 2M)
+        dcode = chosen * (step * lay.stride[coord])[:, None, :]  # (Q, P, 2M)
         if lay.num_words == 1:
             pcode = code[:, None, :] + dcode.sum(-1, keepdim=True)
         else:
@@ -623,7 +675,7 @@ def _probe_codes(
         torch.cat([key[:, None], key[:, None] + dkey], 1),
         torch.cat([ok[:, None], pok], 1),
         frac,
-        (tmpl, best, order),
+        (tmpl, order),
     )
 
 
@@ -692,29 +744,16 @@ def _table_order(t: _Table, qx: torch.Tensor) -> torch.Tensor:
     return order[torch.sort(bucket[order], stable=True).indices]
 
 
-def _tile_windows(
-    bucket: torch.Tensor, start: torch.Tensor, length: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """A tile's windows: its members' probes (NT, T * P1), each bucket kept once.
-
-    Returns (start, length) of the same shape, length 0 for repeats and empty probes.
-    """
-    srt, o = torch.sort(bucket, dim=1)
-    keep = srt >= 0
-    keep[:, 1:] &= srt[:, 1:] != srt[:, :-1]
-    return start.gather(1, o), torch.where(keep, length.gather(1, o), 0)
-
-
 def _plan_batches(widths: list[int], budget_cols: int) -> list[tuple[int, int]]:
     """Split tiles sorted by width into batches: each batch pads to its widest tile, so keep
-    widths within a factor 1.25 and the padded size (tiles x width) within the budget."""
+    widths within a factor 2 (few, large batches) and the padded size within the budget."""
     batches = []
     lo, n = 0, len(widths)
     while lo < n and widths[lo] == 0:
         lo += 1
     while lo < n:
         hi = lo + 1
-        limit = max(widths[lo] * 1.25, widths[lo] + 8)
+        limit = max(widths[lo] * 2.0, widths[lo] + 64)
         while hi < n and widths[hi] <= limit and (hi + 1 - lo) * widths[hi] <= budget_cols:
             hi += 1
         batches.append((lo, hi))
