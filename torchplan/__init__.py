@@ -31,6 +31,7 @@ _EXPORTS = {
     "PRM": "torchplan.planners",
     "PRMConfig": "torchplan.planners",
     "PlanResult": "torchplan.planners",
+    "PlanStatus": "torchplan.planners",
     "plan_batch": "torchplan.planners",
 }
 _SUBMODULES = {"knn", "robot", "world", "collision", "planners", "scenes", "envs", "errors"}
