@@ -252,3 +252,14 @@ def test_self_pairs_that_are_not_whole_link_products():
     p = robot.self_collision_pairs
     gap = (s[:, p[:, 0], :3] - s[:, p[:, 1], :3]).norm(dim=-1) - s[:, p[:, 0], 3] - s[:, p[:, 1], 3]
     torch.testing.assert_close(checker.distance(q), gap.amin(-1))
+
+
+def test_world_grid_is_built_once_batches_make_it_pay(arm):
+    world = arm_world()
+    checker = tp.CollisionChecker(arm, world, config=CheckerConfig(broadphase_min_spheres=6000))
+    q = _random_q(arm, 2000, seed=11)
+    small = checker.is_valid(q[:100])  # 1,200 spheres: tested exactly, no grid
+    assert checker._grid is None
+    assert torch.equal(small, naive_valid(arm, world, q[:100]))
+    assert torch.equal(checker.is_valid(q), naive_valid(arm, world, q))  # 24,000 spheres
+    assert checker._grid is not None

@@ -51,8 +51,9 @@ class CheckerConfig:
         broadphase: skip exact tests for spheres whose cell of the world's lower-bound grid
             clears them (see ``_broadphase``). Exact either way; only speed changes.
         broadphase_min_spheres: the grid is built (once, typically 0.1-0.5 s) by the first call
-            that checks at least this many spheres at once (>= 1); smaller calls test every
-            sphere exactly, which is cheaper than building the grid for them.
+            that checks at least this many spheres at once (>= 1), or once smaller calls have
+            checked 16 times as many in all; until then spheres are tested exactly, which is
+            cheaper than building the grid for a few of them.
         cull_resolution: cell size of that grid in metres (> 0); coarser cells are cheaper to
             build and clear fewer spheres.
         cull_max_cells: most cells for the grid over all stacked worlds (1 to 2**24); the cell
@@ -174,6 +175,7 @@ class CollisionChecker:
         self._groups = SphereGroups(robot.sphere_links.to(device), spheres0, config.group_size)
         self._self = SelfPairs(pairs, robot.sphere_links, spheres0[:, 3])
         self._grid = None  # built on the first large enough batch, see _world_grid
+        self._checked_spheres = 0
         self._num_obstacles = sum(int(v.max()) for v in self.world.counts.values())
 
     def _world_grid(self, num_spheres: int) -> WorldGrid | None:
@@ -181,7 +183,9 @@ class CollisionChecker:
         config = self.config
         if self._grid is not None or not config.broadphase or self.world.is_empty:
             return self._grid
-        if num_spheres < config.broadphase_min_spheres:
+        self._checked_spheres += num_spheres
+        small = num_spheres < config.broadphase_min_spheres
+        if small and self._checked_spheres < 16 * config.broadphase_min_spheres:
             return None
         reach = float(self._groups.reach.max()) if self._groups.reach.numel() else 0.0
         far = reach + max(self.margin, 0.0)
