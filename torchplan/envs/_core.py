@@ -1,0 +1,459 @@
+"""The batched simulation behind every torchplan environment: N episodes as tensors on a device.
+
+State per environment: configuration ``q``, goal, scene, clearance, step count, seed and episode
+number, and (once planned) the planner's path. One step is a handful of tensor ops and one
+batched clearance call for all N environments; a reset draws new scenes, starts and goals for a
+subset of them, in rounds of rejection sampling (one host sync per round).
+
+Randomness is counter-based (:func:`torchplan.planners.hash_uniform`): every number an episode
+uses is a pure function of its environment's seed, its episode number (0 after a seeded reset,
++1 at each later reset) and what it is for. So environment i of a batch seeded with ``s + i``
+lives exactly the episodes a single environment seeded with ``s + i`` lives, whatever the
+batch size, device order or other environments do.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from torchplan.envs._tasks import Maze2DTask, PandaReachTask, PianoMoverTask, Task
+from torchplan.errors import (
+    BuildError,
+    DTypeError,
+    InputError,
+    NonFiniteError,
+    ShapeError,
+    describe,
+)
+
+__all__ = ["MAX_SEED", "EnvConfig", "EnvCore", "make_core"]
+
+MAX_SEED = 2**32 - 1
+_HASH_SEED = 0x746F7263  # fixed: the per-environment seed goes into the counter
+_MAX_EPISODES = 2**31
+_SCENE_ATTEMPTS = 8
+_SAMPLE_ROUNDS = 4
+# densified path states are at most this many action steps apart (headroom for rounding)
+_PATH_STEP = 0.9
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Settings shared by the environments (the task's own settings are separate).
+
+    Attributes:
+        max_steps: steps before an episode is truncated (>= 1); None = the task level's default.
+        reward: "dense" (minus the goal distance, minus ``collision_penalty`` after a blocked
+            step) or "sparse" (-1 until the goal is reached, 0 there).
+        terminate_on_collision: end the episode when a step is blocked by a collision.
+        collision_penalty: dense reward lost on a blocked step (>= 0).
+        planner_hint: plan a path at every reset and put its next waypoint into the
+            observation (after the configuration and the clearance).
+        substeps: states checked along each step (>= 1): the step is blocked if any of
+            ``q + (j / substeps) * dq``, j = 1..substeps, collides.
+        planner_samples: first-round samples of the PRM behind the expert (>= 1).
+        planner_seed: seed of that PRM's samples.
+        planner_time_limit: seconds per planning call (> 0).
+    """
+
+    max_steps: int | None = None
+    reward: str = "dense"
+    terminate_on_collision: bool = False
+    collision_penalty: float = 0.1
+    planner_hint: bool = False
+    substeps: int = 1
+    planner_samples: int = 1024
+    planner_seed: int = 0
+    planner_time_limit: float = 30.0
+
+    def __post_init__(self) -> None:
+        for name in ("max_steps", "substeps", "planner_samples"):
+            value = getattr(self, name)
+            if value is None and name == "max_steps":
+                continue
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise InputError(f"EnvConfig({name}): expected an int >= 1, got {value!r}")
+        if self.reward not in ("dense", "sparse"):
+            raise InputError(
+                f"EnvConfig(reward): expected 'dense' or 'sparse', got {self.reward!r}"
+            )
+        p = self.collision_penalty
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not p >= 0:
+            raise InputError(f"EnvConfig(collision_penalty): expected a number >= 0, got {p!r}")
+        t = self.planner_time_limit
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not t > 0:
+            raise InputError(f"EnvConfig(planner_time_limit): expected a number > 0, got {t!r}")
+        for name in ("terminate_on_collision", "planner_hint"):
+            if not isinstance(getattr(self, name), bool):
+                raise InputError(f"EnvConfig({name}): expected a bool, got {getattr(self, name)!r}")
+        if isinstance(self.planner_seed, bool) or not isinstance(self.planner_seed, int):
+            raise InputError(f"EnvConfig(planner_seed): expected an int, got {self.planner_seed!r}")
+
+
+TASKS: dict[str, type[Task]] = {
+    "panda_reach": PandaReachTask,
+    "maze2d": Maze2DTask,
+    "piano_mover": PianoMoverTask,
+}
+_CONFIG_FIELDS = {f.name for f in dataclasses.fields(EnvConfig)}
+
+
+def make_core(task_name: str, num_envs: int, device: Any, kwargs: dict, owner: str) -> EnvCore:
+    """Split an environment's keyword arguments into :class:`EnvConfig` and task settings."""
+    try:
+        device = torch.device(device)
+    except (TypeError, RuntimeError):
+        raise InputError(f"{owner}(device): expected a torch device, got {device!r}") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise InputError(f"{owner}(device): CUDA is not available on this machine")
+    task_cls = TASKS[task_name]
+    import inspect
+
+    task_params = set(inspect.signature(task_cls.__init__).parameters) - {"self", "device"}
+    unknown = set(kwargs) - _CONFIG_FIELDS - task_params
+    if unknown:
+        raise InputError(
+            f"{owner}: unknown argument(s) {', '.join(sorted(unknown))}; known: "
+            f"{', '.join(sorted(_CONFIG_FIELDS | task_params))}"
+        )
+    config = EnvConfig(**{k: v for k, v in kwargs.items() if k in _CONFIG_FIELDS})
+    task = task_cls(device, **{k: v for k, v in kwargs.items() if k in task_params})
+    return EnvCore(task, config, num_envs, device)
+
+
+def draw(seeds: torch.Tensor, episodes: torch.Tensor, stream: int, dims: int) -> torch.Tensor:
+    """Uniforms (n, dims) in [0, 1): a pure function of (seed, episode, stream) per row."""
+    from torchplan.planners import hash_uniform
+
+    index = seeds * _MAX_EPISODES + episodes
+    return hash_uniform(_HASH_SEED, index, dims, stream=stream)
+
+
+class EnvCore:
+    """N environments of one task, all state as tensors on ``device``."""
+
+    def __init__(self, task: Task, config: EnvConfig, num_envs: int, device: torch.device):
+        self.task, self.config, self.num_envs, self.device = task, config, num_envs, device
+        n, dof = num_envs, task.dof
+        self.dof = dof
+        self.max_steps = config.max_steps or task.max_steps
+        f = {"device": device, "dtype": torch.float32}
+        self.q = torch.zeros(n, dof, **f)
+        self.goal = torch.zeros(n, dof, **f)
+        self.clear = torch.zeros(n, **f)
+        self.steps = torch.zeros(n, dtype=torch.long, device=device)
+        self.seeds = torch.zeros(n, dtype=torch.long, device=device)
+        self.episodes = torch.zeros(n, dtype=torch.long, device=device)
+        self.success = torch.zeros(n, dtype=torch.bool, device=device)
+        self.collision = torch.zeros(n, dtype=torch.bool, device=device)
+        self.scenes = task.make_scenes(torch.zeros(n, task.scene_uniforms, **f))
+        self.path = torch.zeros(n, 1, dof, **f)
+        self.path_len = torch.zeros(n, dtype=torch.long, device=device)
+        self.has_path = torch.zeros(n, dtype=torch.bool, device=device)
+        self.planned = torch.zeros(n, dtype=torch.bool, device=device)
+        self.progress = torch.zeros(n, dtype=torch.long, device=device)
+        self._space = None
+        self.obs_size = dof + 1 + (dof if config.planner_hint else 0)
+
+    # ------------------------------------------------------------------ inputs
+    def check_action(self, action: Any, name: str) -> torch.Tensor:
+        """(N, dof) finite floating actions on the device (cast to float32), clipped to [-1, 1]."""
+        shape = (self.num_envs, self.dof)
+        if not isinstance(action, torch.Tensor):
+            raise InputError(
+                f"{name}: expected a torch.Tensor of shape {shape}, got {describe(action)}"
+            )
+        if tuple(action.shape) != shape:
+            raise ShapeError(f"{name}: expected shape {shape}, got {describe(action)}")
+        if not action.is_floating_point():
+            raise DTypeError(
+                f"{name}: expected a floating tensor of shape {shape}, got {describe(action)}"
+            )
+        if action.device != self.device:
+            raise InputError(f"{name}: expected a tensor on {self.device}, got {describe(action)}")
+        action = action.to(torch.float32)
+        if not bool(torch.isfinite(action).all()):
+            raise NonFiniteError(
+                f"{name}: expected finite values, got NaN/inf in {describe(action)}"
+            )
+        return action.clamp(-1.0, 1.0)
+
+    # ------------------------------------------------------------------ episodes
+    def begin(self, mask: torch.Tensor, seeds: torch.Tensor | None = None) -> None:
+        """Start new episodes where ``mask`` (N,) is True: with ``seeds`` (N,) int64 those
+        environments restart their sequence at episode 0, else they take their next episode."""
+        if seeds is not None:
+            self.seeds = torch.where(mask, seeds.to(self.device), self.seeds)
+            self.episodes = torch.where(mask, torch.zeros_like(self.episodes), self.episodes)
+        else:
+            self.episodes = torch.where(mask, (self.episodes + 1) % _MAX_EPISODES, self.episodes)
+        ids = torch.nonzero(mask).flatten()  # the reset's one host sync
+        if ids.numel() == 0:
+            return
+        self._draw_episodes(ids)
+        for t in (self.steps, self.progress, self.path_len):
+            t[ids] = 0
+        for t in (self.success, self.collision, self.planned, self.has_path):
+            t[ids] = False
+        if self.config.planner_hint:
+            self.plan(ids)
+
+    def _draw_episodes(self, ids: torch.Tensor) -> None:
+        task = self.task
+        pending, attempt = ids, 0
+        while pending.numel():
+            if attempt == _SCENE_ATTEMPTS:
+                raise BuildError(
+                    f"{task.name}: no valid start and goal in {_SCENE_ATTEMPTS} scenes for "
+                    f"{pending.numel()} environment(s) (of {ids.numel()} reset); the scene "
+                    "settings leave too little free space"
+                )
+            seeds, episodes = self.seeds[pending], self.episodes[pending]
+            base = attempt * 64
+            scenes = task.make_scenes(draw(seeds, episodes, base, task.scene_uniforms))
+            start, start_clear, ok = self._valid(seeds, episodes, base + 1, scenes, None)
+            goal, _, ok_goal = self._valid(seeds, episodes, base + 17, scenes, start)
+            ok &= ok_goal
+            done = pending[ok]
+            self.q[done], self.goal[done], self.clear[done] = start[ok], goal[ok], start_clear[ok]
+            self.scenes = self.scenes.assign(
+                torch.zeros_like(self.success).index_fill_(0, done, True),
+                scenes.index(torch.nonzero(ok).flatten()),
+            )
+            pending, attempt = pending[~ok], attempt + 1
+
+    def _valid(self, seeds, episodes, stream, scenes, start):
+        """First valid candidate per row over rejection rounds: starts (start None) or goals."""
+        task = self.task
+        n, count, dof = seeds.shape[0], task.candidates, self.dof
+        out = torch.zeros(n, dof, device=self.device)
+        clear = torch.zeros(n, device=self.device)
+        found = torch.zeros(n, dtype=torch.bool, device=self.device)
+        rows = torch.arange(n, device=self.device)
+        for r in range(_SAMPLE_ROUNDS):
+            if start is None:
+                cand = task.start_candidates(draw(seeds, episodes, stream + r, count * dof), count)
+            else:
+                u = draw(seeds, episodes, stream + r, count * (dof + 1))
+                cand = task.goal_candidates(u, start, count)
+            c = task.clearance(cand.reshape(n * count, dof), scenes, rows.repeat_interleave(count))
+            ok = (c.view(n, count) > 0) & task.within_limits(cand)
+            if start is not None:
+                far = task.distance(cand, start.unsqueeze(1)) > 2 * task.goal_tolerance
+                ok &= far
+            first = ok.to(torch.int8).argmax(1)
+            take = ok.any(1) & ~found
+            out = torch.where(take[:, None], cand[rows, first], out)
+            clear = torch.where(take, c.view(n, count)[rows, first], clear)
+            found |= take
+            if bool(found.all()):
+                break
+        return out, clear, found
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, action: torch.Tensor):
+        """Apply checked actions (N, dof); returns reward (N,) float32, terminated, truncated."""
+        task, k = self.task, self.config.substeps
+        target = task.normalize(self.q + action * task.step)
+        if k == 1:
+            clear = task.clearance(target, self.scenes, None).unsqueeze(1)
+        else:
+            t = torch.arange(1, k + 1, device=self.device, dtype=torch.float32) / k
+            dq = task.delta(self.q, target)
+            states = task.normalize(self.q.unsqueeze(1) + t[None, :, None] * dq.unsqueeze(1))
+            index = torch.arange(self.num_envs, device=self.device).repeat_interleave(k)
+            clear = task.clearance(states.reshape(-1, self.dof), self.scenes, index).view(-1, k)
+        free = (clear > 0).all(1)
+        self.q = torch.where(free[:, None], target, self.q)
+        self.clear = torch.where(free, clear[:, -1], self.clear)
+        self.collision = ~free
+        self.steps += 1
+        dist = task.distance(self.q, self.goal)
+        self.success = dist <= task.goal_tolerance
+        reward = self.reward(dist, self.collision)
+        terminated = self.success.clone()
+        if self.config.terminate_on_collision:
+            terminated |= self.collision
+        truncated = (self.steps >= self.max_steps) & ~terminated
+        return reward, terminated, truncated
+
+    def reward(self, dist: torch.Tensor, collision: torch.Tensor | None) -> torch.Tensor:
+        if self.config.reward == "sparse":
+            return (dist <= self.task.goal_tolerance).to(torch.float32) - 1.0
+        out = -dist.to(torch.float32)
+        if collision is not None and self.config.collision_penalty:
+            out = out - self.config.collision_penalty * collision.to(torch.float32)
+        return out
+
+    def observation(self) -> dict[str, torch.Tensor]:
+        """Batched observation: (N, obs_size), (N, dof), (N, dof) float32 tensors."""
+        cap = self.task.cap
+        parts = [self.q, self.clear.clamp(-cap, cap).unsqueeze(1)]
+        if self.config.planner_hint:
+            parts.append(self.waypoint(self.q))
+        return {
+            "observation": torch.cat(parts, 1),
+            "achieved_goal": self.q.clone(),
+            "desired_goal": self.goal.clone(),
+        }
+
+    def bounds(self):
+        """Lower and upper bounds of the observation vector, (obs_size,) each."""
+        cap = self.task.cap
+        lo, hi = self.task.lower, self.task.upper
+        low = [lo, lo.new_tensor([-cap])] + ([lo] if self.config.planner_hint else [])
+        high = [hi, hi.new_tensor([cap])] + ([hi] if self.config.planner_hint else [])
+        return torch.cat(low), torch.cat(high)
+
+    # ------------------------------------------------------------------ the planner
+    @property
+    def space(self):
+        if self._space is None:
+            self._space = self.task.planning_space()
+        return self._space
+
+    def waypoint(self, q: torch.Tensor) -> torch.Tensor:
+        """The path state after the one nearest to q (N, dof) (never going back along the
+        path); the goal where there is no path."""
+        task = self.task
+        d = (task.delta(q.unsqueeze(1), self.path).abs() / task.step).amax(-1)
+        idx = torch.arange(self.path.shape[1], device=self.device)
+        skip = (idx >= self.path_len[:, None]) | (idx < self.progress[:, None])
+        nearest = d.masked_fill(skip, math.inf).argmin(1)
+        self.progress = torch.where(self.has_path, nearest, self.progress)
+        nxt = torch.minimum(nearest + 1, (self.path_len - 1).clamp_min(0))
+        target = self.path[torch.arange(self.num_envs, device=self.device), nxt]
+        return torch.where(self.has_path[:, None], target, self.goal)
+
+    def expert_action(self, q: torch.Tensor | None = None) -> torch.Tensor:
+        """Actions (N, dof) that follow the planner's path one step (planned on first use)."""
+        q = self.q if q is None else q
+        self.plan(torch.nonzero(~self.planned).flatten())
+        target = self.waypoint(q)
+        return (self.task.delta(q, target) / self.task.step).clamp(-1.0, 1.0)
+
+    def plan(self, ids: torch.Tensor) -> None:
+        """Plan paths from the current configurations to the goals of environments ``ids``."""
+        ids = ids[~self.planned[ids]]
+        if ids.numel() == 0:
+            return
+        scenes = self.scenes.index(ids)
+        path, length, ok = self.plan_paths(self.q[ids], self.goal[ids], scenes)
+        width = max(self.path.shape[1], path.shape[1])
+        if width > self.path.shape[1]:
+            pad = self.path[:, -1:].expand(-1, width - self.path.shape[1], -1)
+            self.path = torch.cat([self.path, pad], 1)
+        if path.shape[1] < width:
+            path = torch.cat([path, path[:, -1:].expand(-1, width - path.shape[1], -1)], 1)
+        self.path[ids] = path
+        self.path_len[ids] = length
+        self.has_path[ids] = ok
+        self.progress[ids] = 0
+        self.planned[ids] = True
+
+    def plan_paths(self, starts: torch.Tensor, goals: torch.Tensor, scenes):
+        """Paths (P, L, dof) padded with the goal, lengths (P,), success (P,) for P problems,
+        densified so that consecutive states are one action step apart at most and checked by
+        the environment's own clearance. The straight line is tried first, a PRM for the rest."""
+        p = starts.shape[0]
+        ends = torch.stack([starts, goals], 1)
+        path, length = self._densify(ends, torch.full((p,), 2, device=self.device))
+        ok = self._path_free(path, scenes)
+        rest = torch.nonzero(~ok).flatten()
+        if rest.numel():
+            result = self._prm(starts[rest], goals[rest], scenes.index(rest))
+            dense, dense_len = self._densify(result.path.to(torch.float32), result.lengths)
+            good = result.success.to(self.device) & self._path_free(dense, scenes.index(rest))
+            width = max(path.shape[1], dense.shape[1])
+            path, dense = _pad_to(path, width), _pad_to(dense, width)
+            keep = good[:, None, None]
+            path[rest] = torch.where(keep, dense, path[rest])
+            length[rest] = torch.where(good, dense_len, length[rest])
+            ok[rest] = good
+        return path, length, ok
+
+    def _prm(self, starts, goals, scenes):
+        from torchplan.planners import PRMConfig, plan_batch
+
+        task, p = self.task, starts.shape[0]
+        chunk = 16384
+
+        def validity(q: torch.Tensor) -> torch.Tensor:  # (P, M, dof) -> (P, M)
+            m = q.shape[1]
+            flat = q.reshape(-1, self.dof)
+            index = torch.arange(p, device=q.device).repeat_interleave(m)
+            out = [
+                task.clearance(flat[i : i + chunk], scenes, index[i : i + chunk]) > 0
+                for i in range(0, flat.shape[0], chunk)
+            ]
+            free = torch.cat(out) if out else flat.new_zeros(0, dtype=torch.bool)
+            return free.view(p, m) & task.within_limits(q)
+
+        config = PRMConfig(
+            num_samples=self.config.planner_samples,
+            seed=self.config.planner_seed,
+            max_samples=4 * self.config.planner_samples,
+            batch_size=max(256, 32768 // p),
+            time_limit=self.config.planner_time_limit,
+        )
+        return plan_batch(validity, starts, goals, space=self.space, config=config)
+
+    def _densify(self, waypoints: torch.Tensor, lengths: torch.Tensor):
+        """Waypoints (P, L, dof) with lengths (P,) -> states at most _PATH_STEP action steps
+        apart along the space's own interpolation, (P, L', dof) padded with the last state."""
+        task = self.task
+        p, num, dof = waypoints.shape
+        lengths = lengths.to(self.device).clamp_min(1)
+        if num == 1:
+            return waypoints.clone(), lengths
+        a, b = waypoints[:, :-1], waypoints[:, 1:]
+        span = (task.delta(a, b).abs() / task.step).amax(-1)  # (P, L - 1)
+        real = torch.arange(num - 1, device=self.device) < (lengths - 1)[:, None]
+        pieces = torch.where(real, torch.ceil(span / _PATH_STEP).clamp_min(1), 0).long()
+        total = pieces.sum(1) + 1
+        width = int(total.max())
+        flat_pieces = pieces.reshape(-1)
+        count = int(flat_pieces.sum())
+        seg = torch.repeat_interleave(
+            torch.arange(flat_pieces.numel(), device=self.device), flat_pieces, output_size=count
+        )
+        first = torch.cumsum(flat_pieces, 0) - flat_pieces
+        j = torch.arange(count, device=self.device) - first[seg]
+        t = j.to(torch.float32) / flat_pieces[seg].to(torch.float32)
+        states = self.space.interpolate(a.reshape(-1, dof)[seg], b.reshape(-1, dof)[seg], t)
+        row = seg // (num - 1)
+        start_of_row = torch.cumsum(pieces.sum(1), 0) - pieces.sum(1)
+        pos = first[seg] - start_of_row[row] + j
+        last = waypoints[torch.arange(p, device=self.device), lengths - 1]
+        out = last.unsqueeze(1).expand(p, width, dof).clone()
+        out[row, pos] = states.to(out.dtype)
+        return out, total
+
+    def _path_free(self, path: torch.Tensor, scenes) -> torch.Tensor:
+        """(P,) whether every state of each path is valid and one action step from the next."""
+        task = self.task
+        p, width, dof = path.shape
+        index = torch.arange(p, device=self.device).repeat_interleave(width)
+        flat = path.reshape(-1, dof)
+        clear = torch.cat(
+            [
+                task.clearance(flat[i : i + 16384], scenes, index[i : i + 16384])
+                for i in range(0, flat.shape[0], 16384)
+            ]
+        )
+        free = ((clear > 0) & task.within_limits(flat)).view(p, width).all(1)
+        if width > 1:
+            jump = (task.delta(path[:, :-1], path[:, 1:]).abs() / task.step).amax(-1)
+            free &= (jump <= 1.0 + 1e-4).all(1)
+        return free
+
+
+def _pad_to(path: torch.Tensor, width: int) -> torch.Tensor:
+    if path.shape[1] >= width:
+        return path.clone()
+    return torch.cat([path, path[:, -1:].expand(-1, width - path.shape[1], -1)], 1)

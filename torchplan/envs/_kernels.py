@@ -1,0 +1,247 @@
+"""Batched clearance of sphere robots among per-environment box scenes, and of discs among discs.
+
+Every environment of a batch has its own scene, so the world is a tensor with a leading
+environment axis instead of one :class:`torchplan.World`: a scene is K boxes, axis-aligned in a
+scene frame turned by a yaw about the world z axis (MotionBenchMaker's tables, shelves and cages
+are built that way), and unused box slots are zero-size boxes far away.
+
+The clearance is exact and clipped at ``cap`` metres: ``min(cap, signed clearance)``. The clip is
+what makes a cheap broad phase exact: each link's spheres are cut into small groups with a
+bounding sphere centred on one member (rigid on the link, so its radius never changes); a group
+whose bound is ``cap`` or more from a box (or from another group) cannot bring the clipped value
+below ``cap``, so only the few near (group, box) and (group, group) pairs are tested sphere by
+sphere. On CUDA the dense form (every sphere against every box and every self pair) is used
+instead: it is as fast there and needs no data-dependent shapes (no host sync).
+
+The reference for all of this is :class:`torchplan.CollisionChecker` on a :class:`torchplan.World`
+of the same boxes; the tests compare the two.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+__all__ = ["BoxScenes", "DiscScenes", "SphereRobotClearance", "disc_clearance"]
+
+# Where unused box and disc slots sit (metres): zero-size, far from anything a robot reaches.
+FAR = 1.0e4
+
+
+class BoxScenes(NamedTuple):
+    """N scenes of K boxes each.
+
+    Attributes:
+        yaw: (N,) rotation of each scene frame about the world z axis (rad); the frame's origin
+            is the world origin.
+        boxes: (N, K, 6) as (cx, cy, cz, hx, hy, hz): centre in the scene frame and half
+            extents (metres). Unused slots have zero half extents and centres at ``FAR``.
+    """
+
+    yaw: torch.Tensor
+    boxes: torch.Tensor
+
+    def index(self, idx: torch.Tensor) -> BoxScenes:
+        return BoxScenes(self.yaw[idx], self.boxes[idx])
+
+    def assign(self, mask: torch.Tensor, other: BoxScenes) -> BoxScenes:
+        """A copy with the scenes where ``mask`` (N,) is True replaced by ``other``'s rows."""
+        yaw, boxes = self.yaw.clone(), self.boxes.clone()
+        yaw[mask], boxes[mask] = other.yaw, other.boxes
+        return BoxScenes(yaw, boxes)
+
+    def world_boxes(self) -> torch.Tensor:
+        """(N, K, 10) rows (x, y, z, qx, qy, qz, qw, size_x, size_y, size_z) in the world frame,
+        the packed layout of :class:`torchplan.World`'s ``cuboids``."""
+        c, s = torch.cos(self.yaw)[:, None], torch.sin(self.yaw)[:, None]
+        b = self.boxes
+        x = c * b[..., 0] - s * b[..., 1]
+        y = s * b[..., 0] + c * b[..., 1]
+        half = 0.5 * self.yaw[:, None].expand_as(x)
+        zero = torch.zeros_like(x)
+        quat = torch.stack([zero, zero, torch.sin(half), torch.cos(half)], -1)
+        return torch.cat([torch.stack([x, y, b[..., 2]], -1), quat, 2 * b[..., 3:6]], -1)
+
+
+class DiscScenes(NamedTuple):
+    """N planar scenes of K discs each: ``discs`` (N, K, 3) as (x, y, r); unused: r = 0, far."""
+
+    discs: torch.Tensor
+
+    def index(self, idx: torch.Tensor) -> DiscScenes:
+        return DiscScenes(self.discs[idx])
+
+    def assign(self, mask: torch.Tensor, other: DiscScenes) -> DiscScenes:
+        discs = self.discs.clone()
+        discs[mask] = other.discs
+        return DiscScenes(discs)
+
+
+def _box_sdf(p: torch.Tensor, box: torch.Tensor) -> torch.Tensor:
+    """Signed distance from points p (..., 3) to boxes (..., 6) (centre, half extents)."""
+    d = (p - box[..., :3]).abs() - box[..., 3:6]
+    return d.clamp_min(0).norm(dim=-1) + d.amax(-1).clamp_max(0)
+
+
+def _to_scene(points: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """Points (M, S, 3) in the world into the scene frames of yaw (M,)."""
+    c, s = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]
+    x, y = points[..., 0], points[..., 1]
+    return torch.stack([c * x + s * y, c * y - s * x, points[..., 2]], -1)
+
+
+def _groups(sphere_links: torch.Tensor, local: torch.Tensor, group_size: int):
+    """Cut each link's spheres into groups of at most ``group_size`` along the link's principal
+    axis; return members (G, group_size) padded with the first member, their mask, the anchor
+    sphere of each group and its reach (bounding radius about the anchor), all on the CPU."""
+    links = sphere_links.cpu()
+    centres, radii = local[:, :3].double().cpu(), local[:, 3].double().cpu()
+    cut: list[torch.Tensor] = []
+    for link in torch.unique(links).tolist():  # once, at construction
+        members = torch.nonzero(links == link).flatten()
+        if members.numel() > group_size:
+            c = centres[members] - centres[members].mean(0)
+            axis = torch.linalg.svd(c, full_matrices=False).Vh[0]
+            members = members[torch.argsort(c @ axis, stable=True)]
+        cut.extend(torch.split(members, group_size))
+    g = len(cut)
+    members = torch.zeros(g, group_size, dtype=torch.long)
+    mask = torch.zeros(g, group_size, dtype=torch.bool)
+    anchor = torch.zeros(g, dtype=torch.long)
+    reach = torch.zeros(g, dtype=torch.float64)
+    group_of = torch.zeros(links.numel(), dtype=torch.long)
+    for i, idx in enumerate(cut):
+        members[i] = idx[0]
+        members[i, : idx.numel()] = idx
+        mask[i, : idx.numel()] = True
+        group_of[idx] = i
+        # centres share the link frame, so these distances hold in every configuration
+        span = (torch.cdist(centres[idx], centres[idx]) + radii[idx][None]).amax(1)
+        best = int(torch.argmin(span))
+        anchor[i] = idx[best]
+        reach[i] = span[best] * (1 + 1e-6) + 1e-6  # float rounding headroom
+    return members, mask, anchor, reach, group_of
+
+
+class SphereRobotClearance:
+    """Clipped signed clearance of a sphere robot in per-environment :class:`BoxScenes`.
+
+    robot: a :class:`torchplan.Robot` (its ``spheres``, ``spheres_local``, ``sphere_links`` and
+    ``self_collision_pairs``); cap: the clip in metres (> 0); self_collision: include the
+    robot's self pairs; mode: "auto" (the broad phase on the CPU, dense on CUDA), "broadphase"
+    or "dense"; group_size: spheres per broad-phase group.
+    """
+
+    def __init__(
+        self,
+        robot,
+        cap: float,
+        *,
+        self_collision: bool = True,
+        mode: str = "auto",
+        group_size: int = 6,
+    ) -> None:
+        if mode not in ("auto", "broadphase", "dense"):
+            raise ValueError(f"mode must be 'auto', 'broadphase' or 'dense', got {mode!r}")
+        self.robot = robot
+        self.cap = float(cap)
+        self.mode = mode
+        device, dtype = robot.lower.device, robot.lower.dtype
+        members, mask, anchor, reach, group_of = _groups(
+            robot.sphere_links, robot.spheres_local, group_size
+        )
+        self.members, self.member_mask = members.to(device), mask.to(device)
+        self.anchor, self.reach = anchor.to(device), reach.to(device, dtype)
+        self.radii = robot.spheres_local[:, 3].to(device, dtype)
+        pairs = robot.self_collision_pairs.to(torch.long).cpu()
+        if not self_collision:
+            pairs = pairs[:0]
+        self.pairs = pairs.to(device)  # (P, 2) for the dense form
+        # the same pairs grouped by (group, group), padded, for the broad phase
+        gi, gj = group_of[pairs[:, 0]], group_of[pairs[:, 1]]
+        lo, hi = torch.minimum(gi, gj), torch.maximum(gi, gj)
+        key = lo * len(anchor) + hi
+        uniq, inverse, counts = torch.unique(key, return_inverse=True, return_counts=True)
+        width = int(counts.max()) if counts.numel() else 1
+        order = torch.argsort(inverse, stable=True)
+        start = torch.cumsum(counts, 0) - counts
+        slot = torch.arange(order.numel()) - start[inverse[order]]
+        table = torch.zeros(uniq.numel(), width, 2, dtype=torch.long)
+        table[:] = pairs[order[start]].unsqueeze(1) if uniq.numel() else 0
+        tmask = torch.zeros(uniq.numel(), width, dtype=torch.bool)
+        table[inverse[order], slot] = pairs[order]
+        tmask[inverse[order], slot] = True
+        self.group_pairs = torch.stack([uniq // len(anchor), uniq % len(anchor)], 1).to(device)
+        self.pair_table, self.pair_mask = table.to(device), tmask.to(device)
+
+    @property
+    def num_self_pairs(self) -> int:
+        return int(self.pairs.shape[0])
+
+    def _use_dense(self, device: torch.device, count: int) -> bool:
+        if self.mode != "auto":
+            return self.mode == "dense"
+        # tiny batches: the dense form has fewer ops; CUDA: no data-dependent shapes
+        return device.type == "cuda" or count <= 8
+
+    def __call__(self, q: torch.Tensor, scenes: BoxScenes, scene_index: torch.Tensor | None):
+        """q: (M, dof) validated configurations; scene_index: (M,) scene of each row, or None
+        when M equals the number of scenes (row i in scene i). Returns (M,) clipped clearance."""
+        spheres = self.robot.spheres(q, check=False)
+        yaw, boxes = scenes.yaw, scenes.boxes
+        if scene_index is not None:
+            yaw, boxes = yaw[scene_index], boxes[scene_index]
+        centres = _to_scene(spheres[..., :3], yaw)
+        if self._use_dense(q.device, q.shape[0]):
+            out = self._dense(centres, spheres[..., 3], boxes)
+        else:
+            out = self._broadphase(centres, spheres[..., 3], boxes)
+        return out.clamp_max(self.cap)
+
+    def _dense(self, c: torch.Tensor, r: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+        world = (_box_sdf(c.unsqueeze(2), boxes.unsqueeze(1)) - r.unsqueeze(2)).amin((1, 2))
+        if self.num_self_pairs == 0:
+            return world
+        i, j = self.pairs[:, 0], self.pairs[:, 1]
+        self_d = (c[:, i] - c[:, j]).norm(dim=-1) - (self.radii[i] + self.radii[j])
+        return torch.minimum(world, self_d.amin(1))
+
+    def _broadphase(self, c: torch.Tensor, r: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+        m, s, k = c.shape[0], c.shape[1], boxes.shape[1]
+        flat = c.reshape(m * s, 3)
+        cap = self.cap
+        out = c.new_full((m,), cap)
+        anchors = c[:, self.anchor]  # (M, G, 3)
+        # world: (config, group, box) triples whose bound is below the cap, then exactly
+        bound = _box_sdf(anchors.unsqueeze(2), boxes.unsqueeze(1)) - self.reach[:, None]
+        row, grp, box = torch.nonzero(bound < cap, as_tuple=True)
+        if row.numel():
+            idx = self.members.index_select(0, grp)  # (C, group_size)
+            pts = flat.index_select(0, (row.unsqueeze(1) * s + idx).flatten()).view(*idx.shape, 3)
+            near = boxes.view(-1, 6).index_select(0, row * k + box)
+            d = _box_sdf(pts, near.unsqueeze(1)) - self.radii[idx]
+            d = d.masked_fill_(~self.member_mask.index_select(0, grp), cap)
+            out.scatter_reduce_(0, row, d.amin(1), reduce="amin")
+        if self.num_self_pairs:
+            gp = self.group_pairs
+            gap = (anchors[:, gp[:, 0]] - anchors[:, gp[:, 1]]).norm(dim=-1)
+            bound = gap - self.reach[gp[:, 0]] - self.reach[gp[:, 1]]
+            row, pair = torch.nonzero(bound < cap, as_tuple=True)
+            if row.numel():
+                tab = self.pair_table.index_select(0, pair)  # (C, width, 2)
+                i, j = tab[..., 0], tab[..., 1]
+                base = (row * s).unsqueeze(1)
+                ci = flat.index_select(0, (base + i).flatten()).view(*i.shape, 3)
+                cj = flat.index_select(0, (base + j).flatten()).view(*i.shape, 3)
+                d = (ci - cj).norm(dim=-1)
+                d = d - self.radii[i] - self.radii[j]
+                d = d.masked_fill_(~self.pair_mask.index_select(0, pair), cap)
+                out.scatter_reduce_(0, row, d.amin(1), reduce="amin")
+        return out
+
+
+def disc_clearance(p: torch.Tensor, radius: float, discs: torch.Tensor, cap: float) -> torch.Tensor:
+    """Clipped clearance of discs of ``radius`` at p (M, 2) among discs (M, K, 3): (M,)."""
+    gap = (p.unsqueeze(1) - discs[..., :2]).norm(dim=-1) - discs[..., 2] - radius
+    return gap.amin(1).clamp_max(cap) if discs.shape[1] else p.new_full((p.shape[0],), cap)
