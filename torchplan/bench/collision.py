@@ -181,7 +181,7 @@ def fidelity(robots, shared: Path, configs: int, seed: int, show: bool) -> list[
         stats = {
             m: dict.fromkeys(("valid", "miss", "miss_tol", "false", "mesh_free"), 0) for m in robots
         }
-        total, mesh_hits = 0, 0
+        total, mesh_hits, self_hits = 0, 0, 0
         scenes = range(1, 51)
         for index in progress(scenes, desc=f"fidelity {scenario}", enabled=show):
             if total >= configs:
@@ -218,6 +218,7 @@ def fidelity(robots, shared: Path, configs: int, seed: int, show: bool) -> list[
                 s["mesh_free"] += int((~hit).sum())
             total += count
             mesh_hits += int(hit.sum())
+            self_hits += int(self_hit.sum())
         for model, s in stats.items():
             rows.append(
                 {
@@ -225,6 +226,7 @@ def fidelity(robots, shared: Path, configs: int, seed: int, show: bool) -> list[
                     "spheres": model,
                     "configs": total,
                     "mesh_collide": mesh_hits,
+                    "mesh_self": self_hits,
                     "sphere_valid": s["valid"],
                     "missed": s["miss"],
                     "missed_beyond_tol": s["miss_tol"],
