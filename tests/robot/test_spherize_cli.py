@@ -8,21 +8,30 @@ from torchplan.cli import main as cli_main
 from torchplan.robot import Robot
 from torchplan.robot._spheres import read_sphere_file, write_sphere_yaml
 
+SMALL_URDF = """<robot name="small">
+  <link name="base"><collision><geometry><box size="0.2 0.1 0.05"/></geometry></collision></link>
+  <link name="arm"><collision><geometry><sphere radius="0.05"/></geometry></collision></link>
+  <joint name="j" type="revolute"><parent link="base"/><child link="arm"/>
+    <origin xyz="0 0 0.2"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+</robot>"""
 
-def test_spherize_writes_a_loadable_conservative_model(tmp_path, toy_urdf, capsys):
-    out = tmp_path / "toy_spheres.yml"
+
+def test_spherize_writes_a_loadable_conservative_model(tmp_path, capsys):
+    urdf = tmp_path / "small.urdf"
+    urdf.write_text(SMALL_URDF)
+    out = tmp_path / "small_spheres.yml"
     other = tmp_path / "one.yml"
-    write_sphere_yaml(other, {"arm": np.array([[0.15, 0.0, 0.0, 0.05]])})
-    argv = ["spherize", str(toy_urdf), "-o", str(out), "--spacing", "0.01"]
+    write_sphere_yaml(other, {"base": np.array([[0.0, 0.0, 0.0, 0.1]])})
+    argv = ["spherize", str(urdf), "-o", str(out), "--spacing", "0.01"]
     code = cli_main([*argv, "--compare", str(other), "--json", str(tmp_path / "r.json")])
     text = capsys.readouterr().out
     assert code == 0
     assert "fitted" in text and "one.yml" in text and "bound_mm" in text
     model = read_sphere_file(out)
-    assert set(model) == {"base", "slider", "arm", "tip", "follower"}
-    robot = Robot.from_urdf(toy_urdf, spheres=out)
+    assert set(model) == {"base", "arm"}
+    robot = Robot.from_urdf(urdf, spheres=out)
     assert robot.num_spheres == sum(len(v) for v in model.values())
-    assert out.read_text().startswith("# Sphere model of 'toy'")
+    assert out.read_text().startswith("# Sphere model of 'small'")
 
 
 def test_spherize_bad_input(tmp_path, capsys):
