@@ -5,7 +5,8 @@ it, spaced at most ``resolution`` apart in the space's metric, all are (the endp
 by the caller). :func:`check_motions` flattens the (motion, step) pairs of many motions and checks
 them coarse to fine: first the steps whose index is a multiple of 8, then of 2, then the rest,
 dropping the motions already found blocked before each validity call, so a blocked motion costs a
-fraction of its steps. Validity calls see at most ``batch_size`` configurations.
+fraction of its steps (a batch of at most 1024 states is checked in one call instead: there the
+call's fixed cost dominates). Validity calls see at most ``batch_size`` configurations.
 
 A *validity* here is ``validate(q (M, dof), problem (M,) int64 or None) -> (M,) bool``: the
 planners wrap the user's function (or a checker over stacked worlds) into that form.
@@ -32,6 +33,9 @@ __all__ = [
 ]
 
 Validate = Callable[[torch.Tensor, "torch.Tensor | None"], torch.Tensor]
+
+
+_ONE_CALL = 1024  # up to this many states, a motion batch is checked in a single call
 
 
 class BudgetExceeded(Exception):
@@ -143,13 +147,16 @@ def _check(space, validate, q0, q1, resolution, problem, group, batch_size, dead
             continue
         edge = torch.repeat_interleave(torch.arange(a, b, device=device), cnt, output_size=m)
         step = torch.arange(m, device=device) - (first[edge] - first[a]) + 1
-        low = step & (-step)  # lowest set bit: coarse steps first
-        order = torch.cat(
-            [(low >= 8).nonzero(), ((low == 2) | (low == 4)).nonzero(), (low == 1).nonzero()]
-        )
-        order = order.squeeze(1)
-        for s in range(0, m, batch_size):
-            sel = order[s : s + batch_size]
+        if m <= _ONE_CALL:  # few states: one validity call beats dropping motions early
+            order, size = torch.arange(m, device=device), m
+        else:
+            low = step & (-step)  # lowest set bit: coarse steps first
+            order = torch.cat(
+                [(low >= 8).nonzero(), ((low == 2) | (low == 4)).nonzero(), (low == 1).nonzero()]
+            ).squeeze(1)
+            size = batch_size
+        for s in range(0, m, size):
+            sel = order[s : s + size]
             e_sel = edge[sel]
             keep = valid[e_sel] if alive is None else valid[e_sel] & alive[group[e_sel]]
             e_sel, st = e_sel[keep], step[sel][keep]
@@ -254,7 +261,7 @@ def shortcut_paths(
     batch_size: int = 32768,
     deadline: float | None = None,
     stats: dict | None = None,
-    patience: int = 3,
+    patience: int = 2,
     min_gain: float = 1e-3,
     coarse: float = 8.0,
     finalists: int = 2,

@@ -10,9 +10,11 @@ and answers queries on that roadmap:
   blocked ones and searches again, until a path is made of checked edges only. What was learnt
   about edges stays in the roadmap for later queries.
 
-If a query is not solved, the roadmap grows in rounds (the samples double) until it is, or the
-sample budget or the time limit is spent. Paths are then shortcut (many random shortcuts checked
-in one batch per round) and optionally densified.
+If a query is not solved, the roadmap grows in rounds (the samples double, plus a few samples
+around each unsolved start and goal) until it is, or the sample budget or the time limit is spent.
+The lazy search is resumable: after a check blocks edges, only the part of the search that used
+them is redone. Paths are then shortcut (many random shortcuts checked in one batch per round) and
+optionally densified.
 
 Every step is a batched tensor operation on the space's device; the only Python loops are over
 rounds, lazy iterations, relaxation sweeps and chunks. :func:`plan_batch` plans many problems with
@@ -116,14 +118,16 @@ class PRMConfig:
         focus_samples: extra samples drawn around each unsolved start and goal in every round
             of a ``plan`` call (0 disables; at most half the round's samples in all), for starts
             and goals in cramped places.
-        witness_penalty: samples invalid everywhere (up to a quarter as many as the valid
-            ones) are kept as witnesses of blocked space; an unchecked edge with one of its
-            milestone's nearest witnesses close to its middle costs ``1 + witness_penalty``
-            times its length in the search, so lazy PRM tries likely-free edges first (>= 0;
-            0 keeps no witnesses and treats edges alike). The roadmap itself is unchanged.
-        learn_witnesses: also make the configurations found in collision during lazy checks
-            witnesses. Fewer lazy iterations on most problems, more in narrow passages (whose
-            edges all pass near collisions), so off by default.
+        witness_penalty: if > 0, samples invalid everywhere (about a quarter as many as the
+            valid ones) are kept as witnesses of blocked space, and an unchecked edge with one
+            of its milestone's 4 nearest witnesses inside its ellipse costs
+            ``1 + witness_penalty`` times its length in the search, so lazy PRM tries
+            likely-free edges first. The roadmap itself is unchanged. Off by default: on
+            MotionBenchMaker problems it saved few lazy iterations for the cost of a kNN query
+            of every milestone among the witnesses.
+        learn_witnesses: with ``witness_penalty > 0``, also make the configurations found in
+            collision during lazy checks witnesses. Fewer lazy iterations on most problems,
+            more in narrow passages (whose edges all pass near collisions), so off by default.
         shortcut_rounds: rounds of batched shortcutting of found paths (0 disables).
         shortcut_attempts: shortcuts tried per path and round.
         path_resolution: if set, returned paths are densified so that consecutive states are at
@@ -143,9 +147,9 @@ class PRMConfig:
     lsh: object | None = None
     resolution: float | None = None
     focus_samples: int = 256
-    witness_penalty: float = 3.0
+    witness_penalty: float = 0.0
     learn_witnesses: bool = False
-    shortcut_rounds: int = 24
+    shortcut_rounds: int = 12
     shortcut_attempts: int = 16
     path_resolution: float | None = None
     batch_size: int = 32768
@@ -806,7 +810,6 @@ class _Queries:
     def check_connections(self, timer: _Timer, deadline) -> None:
         """Non-lazy: check every start/goal connection and the direct motions of open queries."""
         maps, space = self.maps, self.maps.space
-        p_count, b_count, k = self.p_count, self.b_count, self.conn.shape[-1]
         open_ = self.open()
         need = (self.conn_state == _UNKNOWN) & open_.repeat(1, 2)[..., None]
         pp, qq, jj = need.nonzero(as_tuple=True)
@@ -830,7 +833,6 @@ class _Queries:
         n = pp.shape[0]
         self.conn_state[pp, qq, jj] = torch.where(ok[:n], _VALID, _INVALID).to(torch.int8)
         self.direct_state[dp, db] = torch.where(ok[n:], _VALID, _INVALID).to(torch.int8)
-        del p_count, b_count, k
 
     def search_round(self, timer: _Timer, deadline) -> torch.Tensor:
         """Lazy iterations on the current roadmap until every open query is solved or cut off.
@@ -1091,7 +1093,7 @@ def _broadcast_queries(
 def _solve(maps: _Roadmaps, starts: torch.Tensor, goals: torch.Tensor, timings: dict) -> tuple:
     """Answer (P, B, dof) queries on the roadmaps, growing them as needed.
 
-    Returns (status, path, lengths, cost, info) with (P, B) leading shapes.
+    Returns (status, path, lengths, cost, success, info) with (P, B) leading shapes.
     """
     cfg, space, device = maps.config, maps.space, maps.space.device
     timer = _Timer(timings, device)
@@ -1100,6 +1102,7 @@ def _solve(maps: _Roadmaps, starts: torch.Tensor, goals: torch.Tensor, timings: 
     starts, goals = space.normalize(starts.to(space.dtype)), space.normalize(goals.to(space.dtype))
     queries = _Queries(maps, starts, goals)
     p_count, b_count = queries.p_count, queries.b_count
+    checked_before = maps.stats["states"]
     with timer("collision"):
         in_s, in_g = space.contains(starts), space.contains(goals)
         ends = torch.cat([starts, goals], 1).reshape(-1, space.dof)
@@ -1148,7 +1151,6 @@ def _solve(maps: _Roadmaps, starts: torch.Tensor, goals: torch.Tensor, timings: 
         path = torch.cat([_pad_rows(x[2], x[3], width) for x in queries.solved_paths])
         length = torch.cat([x[3] for x in queries.solved_paths])
         with timer("smoothing"):
-            remaining = None if deadline is None else deadline
             try:
                 if cfg.shortcut_rounds > 0:
                     path, length = shortcut_paths(
@@ -1162,7 +1164,7 @@ def _solve(maps: _Roadmaps, starts: torch.Tensor, goals: torch.Tensor, timings: 
                         attempts=cfg.shortcut_attempts,
                         seed=cfg.seed,
                         batch_size=cfg.batch_size,
-                        deadline=remaining,
+                        deadline=deadline,
                         stats=maps.stats,
                     )
             except BudgetExceeded:
@@ -1186,7 +1188,7 @@ def _solve(maps: _Roadmaps, starts: torch.Tensor, goals: torch.Tensor, timings: 
         "milestones": maps.num_milestones,
         "edges": int(maps.state.shape[0]),
         "lazy_iterations": queries.lazy_iterations,
-        "checked_states": maps.stats["states"],
+        "checked_states": maps.stats["states"] - checked_before,
         "knn": maps.method,
     }
     timings["total"] = timings.get("total", 0.0) + time.perf_counter() - t0
@@ -1328,7 +1330,11 @@ class PRM:
         return _result(*out[:5], timings, out[5], batch, dtype)
 
     def to(self, device=None, dtype=None) -> PRM:
-        """A copy of the planner (and its roadmap) on another device / dtype."""
+        """A copy of the planner (and its roadmap) on another device / dtype.
+
+        The validity function is shared: it must accept configurations on the new device (move
+        a checker with its own ``.to`` and build the planner on it, or pass one that does).
+        """
         state = self.state_dict()
         space = self.space.to(device=device, dtype=dtype)
         return PRM.from_state_dict(state, self._source, space=space)
