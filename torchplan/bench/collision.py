@@ -262,6 +262,18 @@ def problems(robots, shared: Path, show: bool) -> list[dict]:
     return rows
 
 
+def _timed(fn, repeat: int, device: str, warmup: int = 1):
+    """``time_call`` plus ``cpu``: process CPU seconds per call (all threads together), which
+    other processes on a shared machine disturb less than wall time."""
+    for _ in range(warmup):
+        fn()
+    sync(device)
+    start = time.process_time()
+    timing, out = time_call(fn, repeat=repeat, device=device)
+    timing["cpu"] = (time.process_time() - start) / repeat
+    return timing, out
+
+
 def throughput(
     robot, shared: Path, device: str, configs: int, edges: int, resolution: float, repeat: int
 ) -> list[dict]:
@@ -272,8 +284,8 @@ def throughput(
     g = torch.Generator(device=device).manual_seed(0)
     q = r.sample(configs, generator=g)
     rows = []
-    t_fk, _ = time_call(lambda: r.forward_kinematics(q), repeat=repeat, warmup=1, device=device)
-    t_sp, _ = time_call(lambda: r.spheres(q), repeat=repeat, warmup=1, device=device)
+    t_fk, _ = _timed(lambda: r.forward_kinematics(q), repeat, device)
+    t_sp, _ = _timed(lambda: r.spheres(q), repeat, device)
     rows.append(
         {
             "device": device,
@@ -281,6 +293,7 @@ def throughput(
             "scene": "-",
             "batch": configs,
             "median_s": t_fk.median,
+            "cpu_s": t_fk["cpu"],
             "per_s": configs / t_fk.median,
         }
     )
@@ -291,6 +304,7 @@ def throughput(
             "scene": "-",
             "batch": configs,
             "median_s": t_sp.median,
+            "cpu_s": t_sp["cpu"],
             "per_s": configs / t_sp.median,
         }
     )
@@ -303,7 +317,7 @@ def throughput(
         checker.is_valid(q)  # the first large batch also builds the world grid
         sync(device)
         first = time.perf_counter() - start
-        t, valid = time_call(lambda c=checker: c.is_valid(q), repeat=repeat, device=device)
+        t, valid = _timed(lambda c=checker: c.is_valid(q), repeat, device, warmup=0)
         rows.append(
             {
                 "device": device,
@@ -311,6 +325,7 @@ def throughput(
                 "scene": scenario,
                 "batch": configs,
                 "median_s": t.median,
+                "cpu_s": t["cpu"],
                 "per_s": configs / t.median,
                 "valid_fraction": float(valid.float().mean()),
                 "first_call_s": first,
@@ -323,9 +338,7 @@ def throughput(
         ("is_motion_valid", checker.is_motion_valid),
         ("check_motion", checker.check_motion),
     ):
-        t, out = time_call(
-            lambda f=fn: f(q0, q1, resolution), repeat=repeat, warmup=1, device=device
-        )
+        t, out = _timed(lambda f=fn: f(q0, q1, resolution), repeat, device)
         valid = out if isinstance(out, torch.Tensor) else out.valid
         rows.append(
             {
@@ -334,6 +347,7 @@ def throughput(
                 "scene": "bookshelf_thin",
                 "batch": edges,
                 "median_s": t.median,
+                "cpu_s": t["cpu"],
                 "per_s": edges / t.median,
                 "valid_fraction": float(valid.float().mean()),
             }
@@ -427,7 +441,8 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench collision")
             f"\nThroughput, float32, published spheres ({robots['published'].num_spheres}), "
             f"{torch.get_num_threads()} threads:"
         )
-        columns = ["device", "what", "scene", "batch", "median_s", "per_s", "valid_fraction"]
+        columns = ["device", "what", "scene", "batch", "median_s", "cpu_s", "per_s"]
+        columns += ["valid_fraction"]
         print(format_table(rows, [*columns, "first_call_s"]))
         for device in devices:
             mine = [r for r in rows if r["device"] == device]
