@@ -78,17 +78,26 @@ class DiscScenes(NamedTuple):
         return DiscScenes(discs)
 
 
-def _box_sdf(p: torch.Tensor, box: torch.Tensor) -> torch.Tensor:
-    """Signed distance from points p (..., 3) to boxes (..., 6) (centre, half extents)."""
-    d = (p - box[..., :3]).abs() - box[..., 3:6]
-    return d.clamp_min(0).norm(dim=-1) + d.amax(-1).clamp_max(0)
+def _box_sdf(px, py, pz, box) -> torch.Tensor:
+    """Signed distance from points to boxes, coordinates as separate broadcastable tensors:
+    px, py, pz (...) and box a sequence of six (...) tensors (centre, half extents).
+
+    Separate coordinates keep every op on a contiguous tensor; the (..., 3) layout with its
+    size-3 reductions is several times slower on the CPU.
+    """
+    dx = (px - box[0]).abs_().sub_(box[3])
+    dy = (py - box[1]).abs_().sub_(box[4])
+    dz = (pz - box[2]).abs_().sub_(box[5])
+    inside = torch.maximum(torch.maximum(dx, dy), dz).clamp_max_(0)
+    outside = dx.clamp_min_(0).square_().add_(dy.clamp_min_(0).square_())
+    return outside.add_(dz.clamp_min_(0).square_()).sqrt_().add_(inside)
 
 
-def _to_scene(points: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
-    """Points (M, S, 3) in the world into the scene frames of yaw (M,)."""
+def _to_scene(spheres: torch.Tensor, yaw: torch.Tensor):
+    """Sphere centres (M, S, 4) in the world into the scene frames of yaw (M,): x, y, z (M, S)."""
     c, s = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]
-    x, y = points[..., 0], points[..., 1]
-    return torch.stack([c * x + s * y, c * y - s * x, points[..., 2]], -1)
+    x, y = spheres[..., 0], spheres[..., 1]
+    return c * x + s * y, c * y - s * x, spheres[..., 2].contiguous()
 
 
 def _groups(sphere_links: torch.Tensor, local: torch.Tensor, group_size: int):
@@ -154,26 +163,22 @@ class SphereRobotClearance:
         self.members, self.member_mask = members.to(device), mask.to(device)
         self.anchor, self.reach = anchor.to(device), reach.to(device, dtype)
         self.radii = robot.spheres_local[:, 3].to(device, dtype)
+        self.member_radii = self.radii[self.members]
         pairs = robot.self_collision_pairs.to(torch.long).cpu()
         if not self_collision:
             pairs = pairs[:0]
         self.pairs = pairs.to(device)  # (P, 2) for the dense form
-        # the same pairs grouped by (group, group), padded, for the broad phase
+        # the same pairs sorted by (group, group), for the broad phase: the pairs of group pair
+        # g are sorted_pairs[pair_start[g] : pair_start[g] + pair_count[g]]
         gi, gj = group_of[pairs[:, 0]], group_of[pairs[:, 1]]
-        lo, hi = torch.minimum(gi, gj), torch.maximum(gi, gj)
-        key = lo * len(anchor) + hi
+        key = torch.minimum(gi, gj) * len(anchor) + torch.maximum(gi, gj)
         uniq, inverse, counts = torch.unique(key, return_inverse=True, return_counts=True)
-        width = int(counts.max()) if counts.numel() else 1
         order = torch.argsort(inverse, stable=True)
-        start = torch.cumsum(counts, 0) - counts
-        slot = torch.arange(order.numel()) - start[inverse[order]]
-        table = torch.zeros(uniq.numel(), width, 2, dtype=torch.long)
-        table[:] = pairs[order[start]].unsqueeze(1) if uniq.numel() else 0
-        tmask = torch.zeros(uniq.numel(), width, dtype=torch.bool)
-        table[inverse[order], slot] = pairs[order]
-        tmask[inverse[order], slot] = True
+        self.sorted_pairs = pairs[order].to(device)
+        self.sorted_reach = self.radii[self.sorted_pairs].sum(1)  # r_i + r_j
+        self.pair_count = counts.to(device)
+        self.pair_start = (torch.cumsum(counts, 0) - counts).to(device)
         self.group_pairs = torch.stack([uniq // len(anchor), uniq % len(anchor)], 1).to(device)
-        self.pair_table, self.pair_mask = table.to(device), tmask.to(device)
 
     @property
     def num_self_pairs(self) -> int:
@@ -192,53 +197,70 @@ class SphereRobotClearance:
         yaw, boxes = scenes.yaw, scenes.boxes
         if scene_index is not None:
             yaw, boxes = yaw[scene_index], boxes[scene_index]
-        centres = _to_scene(spheres[..., :3], yaw)
+        xyz = _to_scene(spheres, yaw)
+        cols = boxes.permute(2, 0, 1).contiguous()  # (6, M, K)
         if self._use_dense(q.device, q.shape[0]):
-            out = self._dense(centres, spheres[..., 3], boxes)
+            out = self._dense(xyz, cols)
         else:
-            out = self._broadphase(centres, spheres[..., 3], boxes)
+            out = self._broadphase(xyz, cols)
         return out.clamp_max(self.cap)
 
-    def _dense(self, c: torch.Tensor, r: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
-        world = (_box_sdf(c.unsqueeze(2), boxes.unsqueeze(1)) - r.unsqueeze(2)).amin((1, 2))
+    def _dense(self, xyz, cols: torch.Tensor) -> torch.Tensor:
+        x, y, z = (c.unsqueeze(2) for c in xyz)
+        box = cols.unsqueeze(2)  # (6, M, 1, K)
+        world = (_box_sdf(x, y, z, box) - self.radii[:, None]).amin((1, 2))
         if self.num_self_pairs == 0:
             return world
         i, j = self.pairs[:, 0], self.pairs[:, 1]
-        self_d = (c[:, i] - c[:, j]).norm(dim=-1) - (self.radii[i] + self.radii[j])
-        return torch.minimum(world, self_d.amin(1))
+        gap = _norm3(*(c[:, i] - c[:, j] for c in xyz))
+        return torch.minimum(world, (gap - (self.radii[i] + self.radii[j])).amin(1))
 
-    def _broadphase(self, c: torch.Tensor, r: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
-        m, s, k = c.shape[0], c.shape[1], boxes.shape[1]
-        flat = c.reshape(m * s, 3)
+    def _broadphase(self, xyz, cols: torch.Tensor) -> torch.Tensor:
+        x = xyz[0]
+        m, s, k = x.shape[0], x.shape[1], cols.shape[2]
         cap = self.cap
-        out = c.new_full((m,), cap)
-        anchors = c[:, self.anchor]  # (M, G, 3)
+        out = x.new_full((m,), cap)
+        ax, ay, az = (c.index_select(1, self.anchor) for c in xyz)  # (M, G) group anchors
         # world: (config, group, box) triples whose bound is below the cap, then exactly
-        bound = _box_sdf(anchors.unsqueeze(2), boxes.unsqueeze(1)) - self.reach[:, None]
+        bound = _box_sdf(ax.unsqueeze(2), ay.unsqueeze(2), az.unsqueeze(2), cols.unsqueeze(2))
+        bound = bound.sub_(self.reach[:, None])
         row, grp, box = torch.nonzero(bound < cap, as_tuple=True)
         if row.numel():
             idx = self.members.index_select(0, grp)  # (C, group_size)
-            pts = flat.index_select(0, (row.unsqueeze(1) * s + idx).flatten()).view(*idx.shape, 3)
-            near = boxes.view(-1, 6).index_select(0, row * k + box)
-            d = _box_sdf(pts, near.unsqueeze(1)) - self.radii[idx]
+            flat = (row.unsqueeze(1) * s + idx).flatten()
+            px, py, pz = (c.reshape(-1).index_select(0, flat).view(idx.shape) for c in xyz)
+            near = cols.view(6, -1).index_select(1, row * k + box).unsqueeze(2)  # (6, C, 1)
+            d = _box_sdf(px, py, pz, near).sub_(self.member_radii.index_select(0, grp))
             d = d.masked_fill_(~self.member_mask.index_select(0, grp), cap)
             out.scatter_reduce_(0, row, d.amin(1), reduce="amin")
         if self.num_self_pairs:
-            gp = self.group_pairs
-            gap = (anchors[:, gp[:, 0]] - anchors[:, gp[:, 1]]).norm(dim=-1)
-            bound = gap - self.reach[gp[:, 0]] - self.reach[gp[:, 1]]
+            g0, g1 = self.group_pairs[:, 0], self.group_pairs[:, 1]
+            gap = _norm3(*(a.index_select(1, g0) - a.index_select(1, g1) for a in (ax, ay, az)))
+            bound = gap.sub_(self.reach[g0] + self.reach[g1])
             row, pair = torch.nonzero(bound < cap, as_tuple=True)
             if row.numel():
-                tab = self.pair_table.index_select(0, pair)  # (C, width, 2)
-                i, j = tab[..., 0], tab[..., 1]
-                base = (row * s).unsqueeze(1)
-                ci = flat.index_select(0, (base + i).flatten()).view(*i.shape, 3)
-                cj = flat.index_select(0, (base + j).flatten()).view(*i.shape, 3)
-                d = (ci - cj).norm(dim=-1)
-                d = d - self.radii[i] - self.radii[j]
-                d = d.masked_fill_(~self.pair_mask.index_select(0, pair), cap)
-                out.scatter_reduce_(0, row, d.amin(1), reduce="amin")
+                # every sphere pair of the near group pairs, flat
+                count = self.pair_count.index_select(0, pair)
+                total = int(count.sum())
+                which = torch.repeat_interleave(count, output_size=total)
+                within = (
+                    torch.arange(total, device=x.device) - (torch.cumsum(count, 0) - count)[which]
+                )
+                slot = self.pair_start.index_select(0, pair.index_select(0, which)) + within
+                ij = self.sorted_pairs.index_select(0, slot)
+                rows = row.index_select(0, which)
+                fi, fj = rows * s + ij[:, 0], rows * s + ij[:, 1]
+                diffs = [
+                    c.reshape(-1).index_select(0, fi) - c.reshape(-1).index_select(0, fj)
+                    for c in xyz
+                ]
+                d = _norm3(*diffs).sub_(self.sorted_reach.index_select(0, slot))
+                out.scatter_reduce_(0, rows, d, reduce="amin")
         return out
+
+
+def _norm3(dx: torch.Tensor, dy: torch.Tensor, dz: torch.Tensor) -> torch.Tensor:
+    return (dx * dx).add_(dy * dy).add_(dz * dz).sqrt_()
 
 
 def disc_clearance(p: torch.Tensor, radius: float, discs: torch.Tensor, cap: float) -> torch.Tensor:
