@@ -59,7 +59,9 @@ def test_registered_env_passes_checkers_and_is_deterministic(env_id):
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_observations_inside_their_spaces(env_id):
-    env = gym.make(env_id, planner_hint=True, render_mode="rgb_array", max_steps=5)
+    env = gym.make(
+        env_id, planner_hint=True, scene_observation=True, render_mode="rgb_array", max_steps=5
+    )
     obs, info = env.reset(seed=0)
     assert env.observation_space.contains(obs)
     assert info == {"is_success": False, "collision": False}
@@ -309,3 +311,15 @@ def test_bad_input():
         venv.reset(seed=[1, 2])
     with pytest.raises(InputError, match="num_envs"):
         gym.make_vec("torchplan/Maze2D-v0", num_envs=0)
+
+
+def test_expert_action_mask_plans_only_there():
+    env = gym.make_vec("torchplan/Maze2D-v0", num_envs=4)
+    env.reset(seed=0)
+    mask = torch.tensor([True, False, True, False])
+    action = env.unwrapped.expert_action(mask=mask)
+    core = env.unwrapped.core
+    assert torch.equal(core.planned, mask)
+    assert bool((action[~mask] == 0).all()) and bool((action[mask].abs() > 0).any())
+    with pytest.raises(ShapeError):
+        env.unwrapped.expert_action(mask=torch.ones(3, dtype=torch.bool))

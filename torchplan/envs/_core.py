@@ -54,6 +54,8 @@ class EnvConfig:
         collision_penalty: dense reward lost on a blocked step (>= 0).
         planner_hint: plan a path at every reset and put its next waypoint into the
             observation (after the configuration and the clearance).
+        scene_observation: append the scene's obstacles to the observation (last): the
+            task's ``scene_features`` (boxes or discs as numbers, unused slots as zeros).
         substeps: states checked along each step (>= 1): the step is blocked if any of
             ``q + (j / substeps) * dq``, j = 1..substeps, collides.
         planner_samples: first-round samples of the PRM behind the expert (>= 1).
@@ -66,6 +68,7 @@ class EnvConfig:
     terminate_on_collision: bool = False
     collision_penalty: float = 0.1
     planner_hint: bool = False
+    scene_observation: bool = False
     substeps: int = 1
     planner_samples: int = 1024
     planner_seed: int = 0
@@ -88,7 +91,7 @@ class EnvConfig:
         t = self.planner_time_limit
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not t > 0:
             raise InputError(f"EnvConfig(planner_time_limit): expected a number > 0, got {t!r}")
-        for name in ("terminate_on_collision", "planner_hint"):
+        for name in ("terminate_on_collision", "planner_hint", "scene_observation"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"EnvConfig({name}): expected a bool, got {getattr(self, name)!r}")
         if isinstance(self.planner_seed, bool) or not isinstance(self.planner_seed, int):
@@ -158,7 +161,7 @@ class EnvCore:
         self.planned = torch.zeros(n, dtype=torch.bool, device=device)
         self.progress = torch.zeros(n, dtype=torch.long, device=device)
         self._space = None
-        self.obs_size = dof + 1 + (dof if config.planner_hint else 0)
+        self.obs_size = int(self.bounds()[0].shape[0])
 
     # ------------------------------------------------------------------ inputs
     def check_action(self, action: Any, name: str) -> torch.Tensor:
@@ -296,6 +299,8 @@ class EnvCore:
         parts = [self.q, self.clear.clamp(-cap, cap).unsqueeze(1)]
         if self.config.planner_hint:
             parts.append(self.waypoint(self.q))
+        if self.config.scene_observation:
+            parts.append(self.task.scene_features(self.scenes))
         return {
             "observation": torch.cat(parts, 1),
             "achieved_goal": self.q.clone(),
@@ -308,6 +313,10 @@ class EnvCore:
         lo, hi = self.task.lower, self.task.upper
         low = [lo, lo.new_tensor([-cap])] + ([lo] if self.config.planner_hint else [])
         high = [hi, hi.new_tensor([cap])] + ([hi] if self.config.planner_hint else [])
+        if self.config.scene_observation:
+            f_lo, f_hi = self.task.scene_feature_bounds()
+            low.append(f_lo)
+            high.append(f_hi)
         return torch.cat(low), torch.cat(high)
 
     # ------------------------------------------------------------------ the planner
@@ -330,12 +339,17 @@ class EnvCore:
         target = self.path[torch.arange(self.num_envs, device=self.device), nxt]
         return torch.where(self.has_path[:, None], target, self.goal)
 
-    def expert_action(self, q: torch.Tensor | None = None) -> torch.Tensor:
-        """Actions (N, dof) that follow the planner's path one step (planned on first use)."""
+    def expert_action(
+        self, q: torch.Tensor | None = None, mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Actions (N, dof) that follow the planner's path one step (planned on first use);
+        with ``mask`` (N,) bool only those environments are planned, the others get zeros."""
         q = self.q if q is None else q
-        self.plan(torch.nonzero(~self.planned).flatten())
+        need = ~self.planned if mask is None else mask & ~self.planned
+        self.plan(torch.nonzero(need).flatten())
         target = self.waypoint(q)
-        return (self.task.delta(q, target) / self.task.step).clamp(-1.0, 1.0)
+        action = (self.task.delta(q, target) / self.task.step).clamp(-1.0, 1.0)
+        return action if mask is None else action * mask[:, None]
 
     def plan(self, ids: torch.Tensor) -> None:
         """Plan paths from the current configurations to the goals of environments ``ids``."""

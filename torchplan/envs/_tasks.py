@@ -111,6 +111,14 @@ class Task:
     def planning_space(self):
         raise NotImplementedError
 
+    def scene_features(self, scenes) -> torch.Tensor:
+        """(N, F) float32 numbers describing each scene, for ``scene_observation``."""
+        raise NotImplementedError
+
+    def scene_feature_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(F,) lower and upper bounds of :meth:`scene_features`."""
+        raise NotImplementedError
+
     def to(self, device: torch.device) -> Task:
         raise NotImplementedError
 
@@ -119,6 +127,18 @@ def _level(levels: dict[int, Level], level: object, name: str) -> Level:
     if isinstance(level, bool) or not isinstance(level, int) or level not in levels:
         raise InputError(f"{name}(level): expected one of {sorted(levels)}, got {level!r}")
     return levels[level]
+
+
+def _box_features(scenes: BoxScenes, slots: list[int]) -> torch.Tensor:
+    """cos, sin of the scene yaw and the (centre, half extent) rows of ``slots``, unused
+    (inert) slots as zeros: (N, 2 + 6 * len(slots))."""
+    boxes = scenes.boxes[:, slots]
+    used = (boxes[..., 3:6].amax(-1, keepdim=True) > 0) & (
+        boxes[..., :3].abs().amax(-1, keepdim=True) < 100
+    )
+    boxes = torch.where(used, boxes, torch.zeros_like(boxes))
+    yaw = torch.stack([torch.cos(scenes.yaw), torch.sin(scenes.yaw)], 1)
+    return torch.cat([yaw, boxes.flatten(1)], 1)
 
 
 @functools.lru_cache(maxsize=4)
@@ -191,6 +211,15 @@ class PandaReachTask(Task):
         from torchplan.planners import space_from_robot
 
         return space_from_robot(self.robot)
+
+    def scene_features(self, scenes: BoxScenes) -> torch.Tensor:
+        return _box_features(scenes, list(range(1, scenes.boxes.shape[1])))  # all but the floor
+
+    def scene_feature_bounds(self):
+        n = 2 + 6 * (_scenes.PANDA_NUM_BOXES - 1)
+        return torch.full((n,), -2.0, device=self.step.device), torch.full(
+            (n,), 2.0, device=self.step.device
+        )
 
     def to(self, device: torch.device) -> PandaReachTask:
         return PandaReachTask(device, **self._options)
@@ -278,6 +307,23 @@ class PianoMoverTask(Task):
         from torchplan.planners import space_from_robot
 
         return space_from_robot(self.robot)
+
+    def scene_features(self, scenes: BoxScenes) -> torch.Tensor:
+        return _box_features(scenes, self._feature_slots)
+
+    def scene_feature_bounds(self):
+        n = 2 + 6 * len(self._feature_slots)
+        return torch.full((n,), -3.0, device=self.step.device), torch.full(
+            (n,), 3.0, device=self.step.device
+        )
+
+    _feature_slots: ClassVar[list[int]] = [
+        6,
+        7,
+        8,
+        9,
+        10,
+    ]  # the door's wall pieces and the furniture
 
     def to(self, device: torch.device) -> PianoMoverTask:
         return PianoMoverTask(device, **self._options)
@@ -386,6 +432,17 @@ class Maze2DTask(Task):
         from torchplan.planners import BoxSpace
 
         return BoxSpace(self.lower, self.upper, resolution=0.25 * float(self.step[0]))
+
+    def scene_features(self, scenes: DiscScenes) -> torch.Tensor:
+        return scenes.discs.flatten(1)
+
+    def scene_feature_bounds(self):
+        lo, hi = self.bounds[0], self.bounds[1]
+        k = self.num_discs if self.fixed is None else self.fixed.shape[0]
+        big = self.scale
+        low = torch.stack([lo[0], lo[1], lo.new_tensor(0.0)]).repeat(k)
+        high = torch.stack([hi[0], hi[1], hi.new_tensor(big)]).repeat(k)
+        return low, high
 
     def to(self, device: torch.device) -> Maze2DTask:
         return Maze2DTask(device, **self._options)

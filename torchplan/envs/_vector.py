@@ -122,10 +122,15 @@ class PlanningVectorEnv(VectorEnv):
         """Rewards (...,) float32 tensor for goal pairs (..., dof), for hindsight relabelling."""
         return reward_from_goals(self.core, achieved_goal, desired_goal, info)
 
-    def expert_action(self, obs: dict | None = None) -> torch.Tensor:
+    def expert_action(
+        self, obs: dict | None = None, mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """The planner's next step for every environment, (N, dof): along each environment's
         PRM path (all unplanned environments planned in one batched call, on first use per
-        episode) from the configurations in ``obs["achieved_goal"]`` (default: the current)."""
+        episode) from the configurations in ``obs["achieved_goal"]`` (default: the current).
+        ``mask`` (N,) bool: plan and act only there (zeros elsewhere)."""
+        if mask is not None:
+            mask = self._check_mask(mask, "expert_action(mask)")
         q = None
         if obs is not None:
             q = obs["achieved_goal"]
@@ -135,7 +140,7 @@ class PlanningVectorEnv(VectorEnv):
                     f"({self.num_envs}, {self.core.dof}), got {describe(q)}"
                 )
             q = q.to(self.device, torch.float32)
-        return self.core.expert_action(q)
+        return self.core.expert_action(q, mask)
 
     def render(self) -> tuple[np.ndarray, ...] | None:
         """Frames (H, W, 3) uint8 of the first environments (at most 4)."""
@@ -235,10 +240,12 @@ class NumpyVectorEnv(gym.vector.VectorWrapper):
         out = self.env.step(torch.as_tensor(actions, dtype=torch.float32, device=self._device))
         return tuple(_to_numpy(x) for x in out)
 
-    def expert_action(self, obs=None) -> np.ndarray:
+    def expert_action(self, obs=None, mask=None) -> np.ndarray:
         if obs is not None:
             obs = {"achieved_goal": torch.as_tensor(obs["achieved_goal"], device=self._device)}
-        return _to_numpy(self.env.unwrapped.expert_action(obs))
+        if mask is not None:
+            mask = torch.as_tensor(np.asarray(mask), device=self._device)
+        return _to_numpy(self.env.unwrapped.expert_action(obs, mask))
 
     def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray:
         return _to_numpy(self.env.unwrapped.compute_reward(achieved_goal, desired_goal, info))

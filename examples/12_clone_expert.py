@@ -1,0 +1,159 @@
+"""Clone the planner into a policy: behaviour cloning with DAgger on ``torchplan/Maze2D-v0``.
+
+The expert is the environment's ``expert_action``: the next step along the PRM's path to the
+goal, planned for all environments of the batch in one call. A small MLP sees what the policy
+will see at test time (configuration, clearance, goal and the scene's discs, no planner) and
+learns the expert's action by regression. DAgger (Ross et al., 2011) then runs the student,
+asks the expert what it would have done in the states the student reaches, and retrains on
+everything gathered. All of it runs on the native batch, torch in and out, on its device.
+
+Each policy is scored on the same 100 evaluation episodes (seeds never used in training).
+
+    python examples/12_clone_expert.py            # level 1, 8 DAgger rounds, a few minutes
+    python examples/12_clone_expert.py --fast     # a smoke run (what the test runs)
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium as gym
+import torch
+from torch import nn
+
+import torchplan  # noqa: F401  (registers the environments)
+
+ENV_ID = "torchplan/Maze2D-v0"
+EVAL_SEED = 1_000_000
+
+
+def features(obs: dict[str, torch.Tensor]) -> torch.Tensor:
+    """What the student sees: the observation vector and the goal."""
+    return torch.cat([obs["observation"], obs["desired_goal"]], 1)
+
+
+def collect(env, policy, beta: float, seed: int, gen: torch.Generator):
+    """One wave of episodes (one per environment): returns the states seen and the expert's
+    actions there. The student acts, except that with probability ``beta`` per step the
+    expert's action is executed (beta = 1: pure expert demonstrations)."""
+    obs, _ = env.reset(seed=seed)
+    n = env.num_envs
+    active = torch.ones(n, dtype=torch.bool)
+    states, labels = [], []
+    while bool(active.any()):
+        expert = env.expert_action(obs, mask=active)
+        x = features(obs)
+        states.append(x[active])
+        labels.append(expert[active])
+        if beta >= 1.0:
+            action = expert
+        else:
+            with torch.no_grad():
+                student = policy(x).clamp(-1, 1)
+            pick = torch.rand(n, 1, generator=gen) < beta
+            action = torch.where(pick, expert, student)
+        obs, _, terminated, truncated, _ = env.step(action)
+        active &= ~(terminated | truncated)
+    return torch.cat(states), torch.cat(labels)
+
+
+def success_rate(env_kwargs: dict, act, episodes: int, seed: int = EVAL_SEED) -> float:
+    """Share of first episodes (one per environment) that reach the goal."""
+    env = gym.make_vec(ENV_ID, num_envs=episodes, **env_kwargs)
+    obs, _ = env.reset(seed=seed)
+    done = torch.zeros(episodes, dtype=torch.bool)
+    success = torch.zeros(episodes, dtype=torch.bool)
+    while not bool(done.all()):
+        obs, _, terminated, truncated, info = env.step(act(env, obs, ~done))
+        ended = (terminated | truncated) & ~done
+        success |= ended & info["final_info"]["is_success"]
+        done |= ended
+    return float(success.float().mean())
+
+
+def fit(policy: nn.Module, x: torch.Tensor, y: torch.Tensor, epochs: int, gen) -> float:
+    opt = torch.optim.Adam(policy.parameters(), lr=1e-3)
+    n = x.shape[0]
+    batch = 512
+    loss = torch.tensor(0.0)
+    for _ in range(epochs):
+        order = torch.randperm(n, generator=gen)
+        for i in range(0, n, batch):
+            idx = order[i : i + batch]
+            loss = (policy(x[idx]) - y[idx]).square().mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    return float(loss.detach())
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--fast", action="store_true", help="one small round, 10 episodes")
+    parser.add_argument("--level", type=int, default=1, help="task level (0 easy ... 2 hard)")
+    parser.add_argument("--rounds", type=int, default=8, help="DAgger rounds after cloning")
+    parser.add_argument("--envs", type=int, default=128, help="episodes per collection wave")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (0: keep)")
+    args = parser.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    gen = torch.Generator().manual_seed(args.seed)
+    rounds = 1 if args.fast else args.rounds
+    waves = 1 if args.fast else 4  # expert demonstration waves before DAgger
+    num_envs = 16 if args.fast else args.envs
+    episodes = 10 if args.fast else 100
+    epochs = 3 if args.fast else 30
+    kwargs = {"level": args.level, "scene_observation": True}
+    env = gym.make_vec(ENV_ID, num_envs=num_envs, **kwargs)
+    dim = env.single_observation_space["observation"].shape[0] + env.unwrapped.core.dof
+    policy = nn.Sequential(
+        nn.Linear(dim, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(),
+        nn.Linear(256, env.unwrapped.core.dof),
+    )  # fmt: skip
+    t0 = time.perf_counter()
+    xs, ys = [], []
+    seed = args.seed * 10_000
+    for _ in range(waves):  # behaviour cloning on expert demonstrations
+        x, y = collect(env, policy, 1.0, seed, gen)
+        xs.append(x)
+        ys.append(y)
+        seed += num_envs
+    loss = fit(policy, torch.cat(xs), torch.cat(ys), epochs, gen)
+    for r in range(rounds):  # DAgger: the student drives, the expert labels
+        beta = 0.5 ** (r + 1)
+        x, y = collect(env, policy, beta, seed, gen)
+        seed += num_envs
+        xs.append(x)
+        ys.append(y)
+        loss = fit(policy, torch.cat(xs), torch.cat(ys), epochs, gen)
+        print(f"round {r + 1}: {sum(len(v) for v in xs)} labelled states, loss {loss:.4f}")
+    train_s = time.perf_counter() - t0
+
+    def trained(env, obs, active):
+        with torch.no_grad():
+            return policy(features(obs)).clamp(-1, 1)
+
+    def random_policy(env, obs, active):
+        return torch.rand(env.num_envs, env.unwrapped.core.dof, generator=gen) * 2 - 1
+
+    def expert(env, obs, active):
+        return env.unwrapped.expert_action(obs, mask=active)
+
+    rates = {
+        "trained": success_rate(kwargs, trained, episodes),
+        "random": success_rate(kwargs, random_policy, episodes),
+        "expert": success_rate(kwargs, expert, episodes),
+    }
+    print(f"{ENV_ID} level {args.level}: cloned in {train_s:.0f} s")
+    print(
+        f"success over {episodes} episodes: trained {rates['trained']:.2f}, "
+        f"random {rates['random']:.2f}, expert {rates['expert']:.2f}"
+    )
+    return {**rates, "train_seconds": train_s, "loss": loss}
+
+
+if __name__ == "__main__":
+    main()
