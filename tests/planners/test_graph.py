@@ -167,8 +167,8 @@ def test_device(device):
         assert np.allclose(res.dist.cpu().numpy(), ref, rtol=1e-5)
 
 
-@pytest.mark.parametrize("use_heuristic", [False, True])
-def test_resumable_search_after_blocking_matches_a_fresh_dijkstra(use_heuristic):
+@pytest.mark.parametrize(("use_heuristic", "delta"), [(False, None), (True, None), (True, 0.1)])
+def test_resumable_search_after_blocking_matches_a_fresh_dijkstra(use_heuristic, delta):
     x, u, v, weight = geometric_graph(500, 6, 8)
     goals = torch.tensor([499, 250])
     sources = torch.tensor([[0, 1], [10, 11]])
@@ -176,7 +176,7 @@ def test_resumable_search_after_blocking_matches_a_fresh_dijkstra(use_heuristic)
     targets = goals[:, None, None]
     h = (x[None] - x[goals][:, None]).norm(dim=-1) if use_heuristic else None
     graph = graph_from_edges(500, u, v, weight.clone())
-    search = GraphSearch(graph, sources, source_cost, targets=targets, heuristic=h)
+    search = GraphSearch(graph, sources, source_cost, targets=targets, heuristic=h, delta=delta)
     res = search.run()
     g = torch.Generator().manual_seed(0)
     alive = torch.ones(u.shape[0], dtype=torch.bool)

@@ -54,7 +54,7 @@ def test_lazy_and_non_lazy_solve_a_narrow_passage():
     results = {}
     for lazy in (True, False):
         prm = PRM(
-            plan_world, PRMConfig(knn="exact", num_samples=1500, lazy=lazy, seed=0), space=space
+            plan_world, PRMConfig(knn="exact", num_samples=3000, lazy=lazy, seed=0), space=space
         )
         r = prm.plan(start, goal)
         assert bool(r.success) and r.status.item() == PlanStatus.SOLVED

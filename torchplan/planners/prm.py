@@ -135,6 +135,10 @@ class PRMConfig:
         batch_size: most configurations per call of the validity function (memory bound).
         search: graph search sweeps: "auto" (dense on CUDA, frontier elsewhere), "frontier" or
             "dense".
+        search_delta: frontier sweeps expand only queued vertices whose ``cost + heuristic`` is
+            within this many mean edge lengths of the smallest (delta-stepping on A*'s key);
+            None expands every queued vertex (plain Bellman-Ford sweeps). Costs are exact
+            either way; the bucket focuses the search on the goal.
     """
 
     num_samples: int = 4096
@@ -154,6 +158,7 @@ class PRMConfig:
     path_resolution: float | None = None
     batch_size: int = 32768
     search: str = "auto"
+    search_delta: float | None = 2.0
 
     def __post_init__(self) -> None:
         check_positive_int(self.num_samples, "PRMConfig(num_samples)")
@@ -169,7 +174,7 @@ class PRMConfig:
         wp = self.witness_penalty
         if isinstance(wp, bool) or not isinstance(wp, (int, float)) or not wp >= 0:
             raise InputError(f"PRMConfig(witness_penalty): expected a number >= 0, got {wp!r}")
-        for name in ("time_limit", "resolution", "path_resolution"):
+        for name in ("time_limit", "resolution", "path_resolution", "search_delta"):
             value = getattr(self, name)
             if value is None:
                 continue
@@ -893,6 +898,9 @@ class _Queries:
                         mode="dense",
                     )
                 elif v_count > 0 and search is None:
+                    delta = None
+                    if cfg.search_delta is not None and maps.cost.numel() > 0:
+                        delta = cfg.search_delta * float(maps.cost.mean())
                     search = GraphSearch(
                         maps.graph,
                         sources,
@@ -902,6 +910,7 @@ class _Queries:
                         direct_cost=direct.T,
                         vertex_group=group,
                         heuristic=heuristic,
+                        delta=delta,
                     )
                     res = search.run()
                 elif v_count > 0:  # repair the last search: blocked edges, dearer links
