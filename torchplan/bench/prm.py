@@ -265,10 +265,14 @@ def _plan(problem, config):
     return result, time.perf_counter() - t0
 
 
-def mbm_one(entry, config, device: str = "cpu", ompl_limit: float | None = None) -> dict:
-    """One MotionBenchMaker problem: setup, torchplan's plan (and OMPL's when asked)."""
+def mbm_one(
+    entry, config, device: str = "cpu", ompl_limit: float | None = None, robot=None
+) -> dict:
+    """One MotionBenchMaker problem: setup, torchplan's plan (and OMPL's when asked).
+
+    ``robot``: the robot to plan for (default: the built-in Panda)."""
     t0 = time.perf_counter()
-    problem = entry.load(device=device)
+    problem = entry.load(device=device, robot=robot)
     load = time.perf_counter() - t0
     setup = _warm_checker(problem)
     ends = torch.stack([problem.start, problem.goal])
@@ -293,6 +297,7 @@ def mbm_one(entry, config, device: str = "cpu", ompl_limit: float | None = None)
         time_s=wall,
         status=result.messages[0],
         path_valid=problem.path_is_valid(path) if ok else None,
+        clearance_m=problem.path_clearance(path) if ok else None,
         waypoints=int(path.shape[0]) if ok else 0,
         milestones=int(result.info.get("milestones", 0)),
         timings=result.timings,
@@ -305,6 +310,7 @@ def mbm_one(entry, config, device: str = "cpu", ompl_limit: float | None = None)
             ompl_time_s=out["time_s"],
             ompl_milestones=out["milestones"],
             ompl_path_valid=problem.path_is_valid(out["path"]) if out["success"] else None,
+            ompl_clearance_m=problem.path_clearance(out["path"]) if out["success"] else None,
             ompl_state_checks=planner.state_checks,
             ompl_motion_checks=planner.motion_checks,
         )
@@ -319,6 +325,8 @@ def _mbm_summary(rows: list[dict], who: str) -> dict:
     times = [r[f"{key}time_s"] for r in ran]
     solved_times = [r[f"{key}time_s"] for r in solved]
     paths_ok = sum(1 for r in solved if r.get(f"{key}path_valid"))
+    clearances = [r[f"{key}clearance_m"] for r in solved if r.get(f"{key}clearance_m") is not None]
+    worst = min(clearances) if clearances else None
     return {
         "planner": who,
         "problems": len(rows),
@@ -330,6 +338,7 @@ def _mbm_summary(rows: list[dict], who: str) -> dict:
         "p95 ms": _ms(_quantile(times, 0.95)),
         "median solved ms": _ms(_quantile(solved_times, 0.5)),
         "paths valid": f"{paths_ok}/{len(solved)}",
+        "worst clearance mm": None if worst is None else round(1e3 * worst, 2),
     }
 
 
@@ -344,13 +353,15 @@ def run_mbm(args, device: str, log) -> dict:
             by_scenario.setdefault(e.scenario, []).append(e)
         entries = [e for es in by_scenario.values() for e in es[: args.mbm_per_scenario]]
     config = PRMConfig(seed=args.seed, time_limit=args.time_limit)
+    robot = _mbm_robot(args.robot, device)
     rows = []
     use_ompl = args.ompl and ompl_available() and device == "cpu"
     for i, entry in enumerate(
         progress(entries, desc=f"MotionBenchMaker {device}", enabled=not args.quiet)
     ):
         ompl_here = use_ompl and (args.ompl_every <= 1 or i % args.ompl_every == 0)
-        rows.append(mbm_one(entry, config, device, args.time_limit if ompl_here else None))
+        limit = args.time_limit if ompl_here else None
+        rows.append(mbm_one(entry, config, device, limit, robot=robot))
     summary = [_mbm_summary(rows, "torchplan")]
     if use_ompl:
         summary.append(_mbm_summary(rows, "OMPL PRM"))
@@ -367,7 +378,8 @@ def run_mbm(args, device: str, log) -> dict:
     invalid = [r["problem"] for r in rows if not r.get("valid_problem")]
     setups = [r["setup_s"] for r in rows]
     log(
-        f"\nMotionBenchMaker ({device}): {len(rows)} problems, time limit {args.time_limit:g} s "
+        f"\nMotionBenchMaker ({device}, {args.robot} Panda): {len(rows)} problems, time limit "
+        f"{args.time_limit:g} s "
         f"per problem and planner; torchplan lazy PRM (defaults: {config.num_samples} samples, "
         f"k = {config.k}); checker setup median {_ms(_quantile(setups, 0.5))} ms (not included)"
     )
@@ -377,7 +389,7 @@ def run_mbm(args, device: str, log) -> dict:
     if invalid:
         log(
             f"{len(invalid)} problems have a start or goal in collision with the built-in Panda's "
-            f"conservative spheres and are left out: {', '.join(invalid[:12])}"
+            f"spheres ({args.robot}) and are left out: {', '.join(invalid[:12])}"
             + (" ..." if len(invalid) > 12 else "")
         )
     if use_ompl and args.ompl_every > 1:
@@ -391,6 +403,28 @@ def run_mbm(args, device: str, log) -> dict:
         "time_limit_s": args.time_limit,
         "anchors": ANCHORS,
     }
+
+
+def _mbm_robot(which: str, device: str):
+    """The Panda to plan MotionBenchMaker problems for: the built-in one, or the published
+    59-sphere model of the shared ``panda_spherized.urdf`` (the model VAMP's numbers use)."""
+    from torchplan.robot import Robot
+
+    if which == "builtin":
+        return Robot.builtin("panda").to(device=device)
+    from torchplan._paths import shared_dir
+    from torchplan.scenes import ProblemError
+
+    shared = shared_dir()
+    folder = None if shared is None else shared / "data" / "robots" / "panda"
+    if folder is None or not (folder / "panda_spherized.urdf").is_file():
+        raise ProblemError(
+            "--robot spherized: data/robots/panda/panda_spherized.urdf not found; set "
+            "TORCHPLAN_SHARED to the folder holding data/"
+        )
+    urdf = folder / "panda_spherized.urdf"
+    robot = Robot.from_urdf(urdf, spheres=urdf, srdf=folder / "panda.srdf")
+    return robot.to(device=device)
 
 
 # --- Table I -----------------------------------------------------------------------------------
@@ -463,7 +497,7 @@ def run_table1(args, device: str, log) -> dict:
             for seed in range(args.ompl_seeds):
                 planner = OMPLPlanner(problem, k=args.k, seed=seed)
                 res = planner.solve_with_milestones(
-                    problem.start, problem.goal, target, args.table1_limit
+                    problem.start, problem.goal, target, args.ompl_table1_limit
                 )
                 res["path_valid"] = problem.path_is_valid(res["path"]) if res["success"] else None
                 res["state_checks"], res["motion_checks"] = (
@@ -488,7 +522,8 @@ def run_table1(args, device: str, log) -> dict:
             )
         log(
             f"\nOMPL PRM on the same scenes and checker, grown to the lazy runs' median milestone "
-            f"count, k = {args.k}, {args.ompl_seeds} seeds, time limit {args.table1_limit:g} s:"
+            f"count, k = {args.k}, {args.ompl_seeds} seeds, "
+            f"time limit {args.ompl_table1_limit:g} s:"
         )
         log(format_table(ompl_rows))
     return {"rows": rows, "ompl": ompl_rows, "runs": runs}
@@ -575,6 +610,13 @@ def _parser(prog: str) -> argparse.ArgumentParser:
         default=None,
         help="first N problems of each scenario (default all; quick 1)",
     )
+    p.add_argument(
+        "--robot",
+        choices=("builtin", "spherized"),
+        default="builtin",
+        help="MotionBenchMaker robot: the built-in Panda (conservative fitted spheres) or the "
+        "shared published sphere model, panda_spherized.urdf (default builtin)",
+    )
     p.add_argument("--no-ompl", dest="ompl", action="store_false", help="skip OMPL")
     p.add_argument(
         "--ompl-every",
@@ -591,6 +633,12 @@ def _parser(prog: str) -> argparse.ArgumentParser:
         "--table1-limit", type=float, default=None, help="seconds per Table I run (300; quick 60)"
     )
     p.add_argument(
+        "--ompl-table1-limit",
+        type=float,
+        default=None,
+        help="seconds per OMPL Table I run (120; quick 5)",
+    )
+    p.add_argument(
         "--scaling",
         default=None,
         help="milestone counts (default 10000,50000,200000; quick 10000,50000)",
@@ -598,8 +646,8 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument(
         "--scaling-checked-max",
         type=int,
-        default=50_000,
-        help="also time non-lazy builds (all edges checked) up to this size",
+        default=None,
+        help="also time non-lazy builds (all edges checked) up to this size (50000; quick 10000)",
     )
     p.add_argument("--out", default=None, help="JSON path (default bench_out/prm[_quick].json)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -614,6 +662,9 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench prm") -> in
     args.seeds = args.seeds or (1 if q else 20)
     args.ompl_seeds = args.ompl_seeds or (1 if q else 3)
     args.table1_limit = args.table1_limit or (60.0 if q else 300.0)
+    args.ompl_table1_limit = args.ompl_table1_limit or (5.0 if q else 120.0)
+    if args.scaling_checked_max is None:
+        args.scaling_checked_max = 10_000 if q else 50_000
     scaling = args.scaling or ("10000,50000" if q else "10000,50000,200000")
     try:
         args.scaling = [int(v) for v in scaling.split(",") if v.strip()]
