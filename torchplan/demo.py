@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None, prog: str = "torchplan demo") -> int:
     import torchplan as tp
     from torchplan.bench._common import format_table, machine_info
     from torchplan.errors import InputError
-    from torchplan.plan import PHASES, run_prm
+    from torchplan.plan import PHASES, ms, run_prm, warm_checker
 
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     bad = [m for m in modes if m not in ("lazy", "non-lazy")]
@@ -80,6 +80,7 @@ def main(argv: list[str] | None = None, prog: str = "torchplan demo") -> int:
             for m in modes
         }
         setup = time.perf_counter() - t0
+        grid = warm_checker(problem)
     except InputError as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
@@ -92,7 +93,8 @@ def main(argv: list[str] | None = None, prog: str = "torchplan demo") -> int:
     )
     print(
         f"  {info['device']}, {info['torch_threads']} torch threads, torch {info['torch']}; "
-        f"scene built in {setup:.2f} s"
+        f"scene built in {setup:.2f} s, checker and its world grid in {grid:.2f} s (not timed "
+        "below)"
     )
     rows, results = [], {}
     for mode in modes:
@@ -108,8 +110,8 @@ def main(argv: list[str] | None = None, prog: str = "torchplan demo") -> int:
         results[mode] = (result, path, ok, valid, wall, checked)
         row = {"mode": mode, "solved": "yes" if ok else "no"}
         for key in PHASES:
-            row[key.replace("local_planning", "local plan") + " ms"] = 1e3 * result.timings[key]
-        row["total ms"] = 1e3 * result.timings["total"]
+            row[key.replace("local_planning", "local plan") + " ms"] = ms(result.timings[key])
+        row["total ms"] = ms(result.timings["total"])
         row["milestones"] = result.info.get("milestones", 0)
         row["edges"] = result.info.get("edges", 0)
         row["states checked"] = checked

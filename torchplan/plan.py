@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["PHASES", "CountingValidity", "main", "phase_table", "run_prm"]
+__all__ = ["PHASES", "CountingValidity", "main", "ms", "phase_table", "run_prm", "warm_checker"]
 
 # PlanResult.timings keys, in the order of the paper's Table I (then ours)
 PHASES = ("sampling", "collision", "knn", "local_planning", "search", "graph", "smoothing")
@@ -57,6 +57,24 @@ class CountingValidity:
             self.bar = None
 
 
+def ms(seconds: float) -> float | int:
+    """Milliseconds for a table cell: whole numbers from 100 ms up, one decimal below."""
+    value = 1e3 * seconds
+    return round(value) if value >= 100 else round(value, 1)
+
+
+def warm_checker(problem, samples: int = 2048) -> float:
+    """Build the problem's checker and its broad-phase world grid with one large call, so that
+    timed runs measure planning only; returns the seconds taken."""
+    t0 = time.perf_counter()
+    space = problem.config_space()
+    q = space.sample(torch.arange(samples, device=space.device), seed=987_654)
+    problem.is_valid(q)
+    if space.device.type == "cuda":
+        torch.cuda.synchronize(space.device)
+    return time.perf_counter() - t0
+
+
 def phase_table(rows: dict[str, dict[str, float]]) -> str:
     """A table of time splits in ms: one row per run (name -> PlanResult.timings)."""
     from torchplan.bench._common import format_table
@@ -65,7 +83,7 @@ def phase_table(rows: dict[str, dict[str, float]]) -> str:
     for name, timings in rows.items():
         row = {"run": name}
         for key in (*PHASES, "total"):
-            row[key.replace("local_planning", "local plan") + " ms"] = 1e3 * timings.get(key, 0.0)
+            row[key.replace("local_planning", "local plan") + " ms"] = ms(timings.get(key, 0.0))
         out.append(row)
     return format_table(out)
 

@@ -66,15 +66,11 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def _warm_checker(problem, samples: int = 2048) -> float:
-    """Build the checker and its world grid with one large call; returns the seconds taken."""
-    t0 = time.perf_counter()
-    checker = problem.checker()
-    space = problem.config_space()
-    q = space.sample(torch.arange(samples, device=space.device), seed=987_654)
-    checker.is_valid(q)
-    _sync(space.device)
-    return time.perf_counter() - t0
+def _warm_checker(problem) -> float:
+    """The checker and its world grid built before timing (see ``torchplan.plan``)."""
+    from torchplan.plan import warm_checker
+
+    return warm_checker(problem)
 
 
 # --- OMPL ------------------------------------------------------------------------------------
