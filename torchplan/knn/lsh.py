@@ -71,11 +71,11 @@ class LSHConfig:
     num_tables: int = 2
     num_hashes: int | None = None
     bucket_width: float | None = None
-    width_factor: float = 3.0
-    num_probes: int = 32
+    width_factor: float = 2.5
+    num_probes: int = 16
     query_probes: int | None = None
     bucket_budget: int = 64
-    tile_size: int = 8
+    tile_size: int = 16
     spherical: tuple[tuple[int, int], ...] = ()
     sign_hashes: int = 4
     k_hint: int = 15
@@ -154,8 +154,13 @@ class LSHConfig:
 
 
 def default_num_hashes(dim: int) -> int:
-    """M for D Euclidean dimensions: about D + 1, between 2 and 10."""
-    return max(2, min(10, dim + 1))
+    """M for D Euclidean dimensions: D up to 6, then D - 1, at most 10.
+
+    Measured on uniform data with the default width and probes: fewer hashes than dimensions
+    leave cells unbounded along some direction (slabs), more make cells too small to hold the
+    neighbours; D - 1 was best at D = 7 (recall and time).
+    """
+    return max(1, dim if dim <= 6 else min(dim - 1, 10))
 
 
 @dataclass
@@ -526,8 +531,8 @@ class LSHIndex:
         else:
             col_term = xs_norm.index_select(0, flat).view(nt, width)
         col_term.masked_fill_(~valid, float("inf"))
+        # |b|^2 - 2 a.b ranks a row's columns like |a - b|^2; |a|^2 is added to the k kept
         d2 = torch.baddbmm(col_term[:, None, :], a, b.transpose(1, 2), alpha=-2.0)
-        d2 += a.square().sum(-1)[:, :, None]
         if self.config.num_probes == 0:  # the paper's scheme: only the query's own bucket
             other = t.bpos[colpos.clamp(min=0)][:, None, :] != home[:, :, None]
             d2.masked_fill_(other, float("inf"))
@@ -537,7 +542,7 @@ class LSHIndex:
         d, j = smallest_k(d2, kk)
         tile_of = torch.arange(nt * tile, device=qx.device) // tile
         i = torch.where(torch.isinf(d), -1, t.perm[colpos[tile_of[:, None], j].clamp(min=0)])
-        d = d.clamp_(min=0.0)
+        d = (d + a.square().sum(-1).view(-1, 1)).clamp_(min=0.0)
         if extra:
             i, d = _drop_self(i, d, rows.reshape(-1), k)
         if i.shape[1] < k:
@@ -787,15 +792,18 @@ def smallest_k(d: torch.Tensor, k: int, group: int = 8) -> tuple[torch.Tensor, t
     """The k smallest entries of each row of ``d`` (R, W), ascending: values and column indices.
 
     Same result as ``torch.topk(d, k, largest=False, sorted=True)``, faster on wide rows: the
-    k smallest entries lie in the k column groups (of ``group`` columns) with the smallest
-    minima, so a cheap pass of group minima narrows the search to k * group entries.
+    k smallest entries lie in the k column groups with the smallest minima, so one cheap pass
+    of group minima narrows the search to k * group entries. Group j holds the columns
+    j, j + w/group, j + 2 w/group, ...: the minima are then elementwise (vectorised) minima
+    of ``group`` contiguous slices.
     """
     r, w = d.shape
     if w % group or w < 4 * k * group:
         return torch.topk(d, k, dim=1, largest=False, sorted=True)
-    mins = d.view(r, w // group, group).amin(2)
+    ng = w // group
+    mins = d.view(r, group, ng).amin(1)
     gi = torch.topk(mins, k, dim=1, largest=False, sorted=False).indices
-    cols = (gi[:, :, None] * group + torch.arange(group, device=d.device)).view(r, k * group)
+    cols = (gi[:, :, None] + torch.arange(group, device=d.device) * ng).view(r, k * group)
     v, j = torch.topk(d.gather(1, cols), k, dim=1, largest=False, sorted=True)
     return v, cols.gather(1, j)
 
