@@ -28,6 +28,8 @@ _EXPORTS = {
     "Robot": "torchplan.robot",
     "World": "torchplan.world",
     "CollisionChecker": "torchplan.collision",
+    "CheckerConfig": "torchplan.collision",
+    "MotionCheck": "torchplan.collision",
     "PRM": "torchplan.planners",
     "PRMConfig": "torchplan.planners",
     "PlanResult": "torchplan.planners",

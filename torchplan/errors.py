@@ -21,9 +21,13 @@ __all__ = [
     "DTypeError",
     "DeviceError",
     "InputError",
+    "MeshError",
     "NonFiniteError",
     "ShapeError",
+    "SphereSpecError",
     "TorchplanError",
+    "URDFError",
+    "UnknownLinkError",
     "check_device",
     "check_finite",
     "check_positive_int",
@@ -54,6 +58,22 @@ class DeviceError(InputError):
 
 class NonFiniteError(InputError):
     """An argument holds NaN or infinite values."""
+
+
+class URDFError(InputError):
+    """A URDF (or SRDF) file is missing, does not parse, or uses what torchplan cannot model."""
+
+
+class MeshError(InputError):
+    """A collision mesh is missing or cannot be read."""
+
+
+class UnknownLinkError(InputError):
+    """A sphere spec, SRDF or argument names a link the robot does not have."""
+
+
+class SphereSpecError(InputError):
+    """A sphere file or sphere tensor is malformed (missing keys, negative radius, ...)."""
 
 
 class BuildError(TorchplanError, RuntimeError):

@@ -15,7 +15,7 @@ Sphere models come from a spherized URDF, a cuRobo-layout YAML, or the conservat
 of a link's collision surface up to a stated tolerance.
 """
 
-from torchplan.robot._errors import MeshError, SphereSpecError, UnknownLinkError, URDFError
+from torchplan.errors import MeshError, SphereSpecError, UnknownLinkError, URDFError
 from torchplan.robot._fit import (
     SphereFit,
     SphereFitConfig,

@@ -14,8 +14,7 @@ import os
 import numpy as np
 import torch
 
-from torchplan.errors import InputError, describe
-from torchplan.robot._errors import SphereSpecError
+from torchplan.errors import InputError, SphereSpecError, describe
 from torchplan.robot._urdf import JointInfo, RobotDescription
 
 __all__ = ["FREE_FLYER_JOINTS", "free_flyer"]

@@ -26,12 +26,12 @@ from torchplan.errors import (
     DeviceError,
     DTypeError,
     InputError,
+    SphereSpecError,
     check_finite,
     check_positive_int,
     check_tensor,
     describe,
 )
-from torchplan.robot._errors import SphereSpecError
 from torchplan.robot._kinematics import KinematicModel, LinkDrive
 from torchplan.robot._self_collision import SelfCollisionPairs, compute_self_collision_pairs
 from torchplan.robot._spheres import read_sphere_file

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from torchplan.robot._errors import SphereSpecError
+from torchplan.errors import SphereSpecError
 
 __all__ = ["read_sphere_file", "read_sphere_yaml", "read_spherized_urdf", "write_sphere_yaml"]
 

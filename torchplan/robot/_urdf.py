@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from torchplan.robot._errors import MeshError, UnknownLinkError, URDFError
+from torchplan.errors import MeshError, UnknownLinkError, URDFError
 
 __all__ = [
     "Geometry",
