@@ -2,10 +2,11 @@
 
 The expert is the environment's ``expert_action``: the next step along the PRM's path to the
 goal, planned for all environments of the batch in one call. A small MLP sees what the policy
-will see at test time (configuration, clearance, goal and the scene's discs, no planner) and
-learns the expert's action by regression. DAgger (Ross et al., 2011) then runs the student,
-asks the expert what it would have done in the states the student reaches, and retrains on
-everything gathered. All of it runs on the native batch, torch in and out, on its device.
+will see at test time (goal offset, clearance and the scene's discs relative to the robot; no
+planner) and learns the expert's action by regression. DAgger (Ross et al., 2011) then runs
+the student, asks the expert what it would have done in the states the student reaches, and
+retrains on everything gathered. All of it runs on the native batch, torch in and out, on
+its device.
 
 Each policy is scored on the same 100 evaluation episodes (seeds never used in training).
 
@@ -29,8 +30,17 @@ EVAL_SEED = 1_000_000
 
 
 def features(obs: dict[str, torch.Tensor]) -> torch.Tensor:
-    """What the student sees: the observation vector and the goal."""
-    return torch.cat([obs["observation"], obs["desired_goal"]], 1)
+    """What the student sees, in the robot's frame: the goal's offset, the clearance, and the
+    discs' offsets and radii, nearest first (the observation vector is the position (2), the
+    clearance (1) and the discs (3 each)). Relative, sorted inputs let a small MLP generalise
+    across scenes far better than raw coordinates."""
+    q, goal, vec = obs["achieved_goal"], obs["desired_goal"], obs["observation"]
+    discs = vec[:, 3:].reshape(vec.shape[0], -1, 3)
+    offset = discs[..., :2] - q[:, None]
+    gap = offset.norm(dim=-1) - discs[..., 2]
+    order = gap.argsort(1)
+    near = torch.cat([offset, discs[..., 2:]], -1).gather(1, order[..., None].expand(-1, -1, 3))
+    return torch.cat([goal - q, vec[:, 2:3], near.flatten(1)], 1)
 
 
 def collect(env, policy, beta: float, seed: int, gen: torch.Generator):
@@ -105,10 +115,10 @@ def main(argv: list[str] | None = None) -> dict:
     waves = 1 if args.fast else 4  # expert demonstration waves before DAgger
     num_envs = 16 if args.fast else args.envs
     episodes = 10 if args.fast else 100
-    epochs = 3 if args.fast else 30
+    epochs = 3 if args.fast else 10
     kwargs = {"level": args.level, "scene_observation": True}
     env = gym.make_vec(ENV_ID, num_envs=num_envs, **kwargs)
-    dim = env.single_observation_space["observation"].shape[0] + env.unwrapped.core.dof
+    dim = env.single_observation_space["observation"].shape[0]  # as many as features() makes
     policy = nn.Sequential(
         nn.Linear(dim, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(),
         nn.Linear(256, env.unwrapped.core.dof),
