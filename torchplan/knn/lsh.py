@@ -40,6 +40,7 @@ from torchplan.knn.hashing import CodeLayout, TableHash, morton_keys, universal_
 __all__ = ["LSHConfig", "LSHIndex"]
 
 _NO_KEY = torch.iinfo(torch.int64).max  # marks probes of cells outside the indexed range
+_BLOCK_BYTES = 24 << 20  # one batch of tiles' distances (measured best between 8 and 64 MB)
 
 
 @dataclass(frozen=True)
@@ -47,7 +48,8 @@ class LSHConfig:
     """Parameters of an :class:`LSHIndex`. The defaults aim at recall@15 >= 0.95 on planning data.
 
     Attributes:
-        num_tables: L, the number of hash tables (>= 1).
+        num_tables: L, the number of hash tables (>= 1); None is 1, or 2 where the cells have
+            fewer than ``num_probes`` neighbours (3**M - 1: low dimensions).
         num_hashes: M, p-stable hashes per table; None picks ``default_num_hashes(D)``.
         bucket_width: W in weighted units; None sets ``width_factor`` times the median distance to
             the ``k_hint``-th neighbour, estimated from a sample at build time.
@@ -68,14 +70,14 @@ class LSHConfig:
         cuckoo_subtables: sub-tables of each cuckoo table (>= 3).
     """
 
-    num_tables: int = 2
+    num_tables: int | None = None
     num_hashes: int | None = None
     bucket_width: float | None = None
     width_factor: float = 2.5
-    num_probes: int = 16
+    num_probes: int = 64
     query_probes: int | None = None
     bucket_budget: int = 64
-    tile_size: int = 16
+    tile_size: int = 32
     spherical: tuple[tuple[int, int], ...] = ()
     sign_hashes: int = 4
     k_hint: int = 15
@@ -120,7 +122,8 @@ class LSHConfig:
 
     def validate(self, dim: int) -> None:
         """Raise InputError for out-of-range fields (``dim`` is the point dimension)."""
-        check_positive_int(self.num_tables, "LSHConfig(num_tables)")
+        if self.num_tables is not None:
+            check_positive_int(self.num_tables, "LSHConfig(num_tables)")
         if self.num_hashes is not None:
             check_positive_int(self.num_hashes, "LSHConfig(num_hashes)")
         if self.bucket_width is not None and not (
@@ -247,7 +250,11 @@ class LSHIndex:
         self._centre_tiles = eps * (2 * extent) ** 2 > 1e-4 * max(knn_distance, 1e-30) ** 2
         self.stats = _Stats()
         gen = torch.Generator().manual_seed(config.seed)
-        self.tables = [self._build_table(gen) for _ in range(config.num_tables)]
+        num_tables = config.num_tables
+        if num_tables is None:
+            neighbours = 3 ** min(self.num_hashes, 20) - 1
+            num_tables = 2 if neighbours < config.num_probes else 1
+        self.tables = [self._build_table(gen) for _ in range(num_tables)]
 
     # ------------------------------------------------------------------ build
     def _build_table(self, gen: torch.Generator) -> _Table:
@@ -400,7 +407,7 @@ class LSHIndex:
         p1 = 1 + (probes if t.hash.num_pstable else 0)
         order = t.perm if self_ids is not None else _table_order(t, qx)
         xs = self._x[t.perm]
-        xs_norm = xs.square().sum(1)
+        xs = torch.cat([xs, xs.square().sum(1, keepdim=True)], 1)
         members = max(tile, (cfg.memory_budget // (p1 * 160)) // tile * tile)
         out_d = qx.new_full((q_count, k), float("inf"))
         out_i = torch.full((q_count, k), -1, dtype=torch.int64, device=qx.device)
@@ -415,10 +422,12 @@ class LSHIndex:
             by_width = torch.argsort(width)
             widths = width[by_width].tolist()  # one host sync: plan the batches of tiles
             per_col = (qx.shape[1] + tile + 3) * qx.element_size()
-            for lo, hi in _plan_batches(widths, cfg.memory_budget // per_col):
+            # batches of a few MB: the distance block then stays in cache for its selection
+            block = min(cfg.memory_budget, _BLOCK_BYTES)
+            for lo, hi in _plan_batches(widths, block // per_col):
                 sel = by_width[lo:hi]
                 colpos = _expand_windows(start[sel], length[sel], -(-widths[hi - 1] // 8) * 8)
-                d, i = self._tile_topk(t, (xs, xs_norm), qx, rows.view(nt, tile)[sel], home[sel],
+                d, i = self._tile_topk(t, xs, qx, rows.view(nt, tile)[sel], home[sel],
                                        colpos, k, self_ids)  # fmt: skip
                 rw = rows.view(nt, tile)[sel].reshape(-1)
                 keep = rw >= 0
@@ -507,8 +516,8 @@ class LSHIndex:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Per member of each tile, the k nearest of the tile's columns.
 
-        ``xs`` holds the (shifted, weighted) points in the table's sorted order (N, D) and their
-        squared norms (N,).
+        ``xs`` (N, D + 1) holds the (shifted, weighted) points in the table's sorted order, with
+        their squared norms as a last column.
 
         Args:
             rows: (NT, T) query ids (-1: padding); home: (NT, T) their own bucket.
@@ -516,23 +525,22 @@ class LSHIndex:
         Returns:
             (NT * T, k) squared distances and point ids (approximate: matrix-product form).
         """
-        xs, xs_norm = xs
         nt, tile = rows.shape
         width = colpos.shape[1]
         valid = colpos >= 0
         flat = colpos.clamp(min=0).view(-1)
-        b = xs.index_select(0, flat).view(nt, width, -1)  # (NT, C, D): windows contiguous in xs
+        b = xs.index_select(0, flat).view(nt, width, -1)  # (NT, C, D + 1): points, |x|^2
         a = qx.index_select(0, rows.clamp(min=0).view(-1)).view(nt, tile, -1)  # (NT, T, D)
         if self._centre_tiles:  # distances of nearby points, computed near the origin
             centre = a[:, :1, :]
             a = a - centre
-            b = b - centre
-            col_term = b.square().sum(-1)
-        else:
-            col_term = xs_norm.index_select(0, flat).view(nt, width)
-        col_term.masked_fill_(~valid, float("inf"))
-        # |b|^2 - 2 a.b ranks a row's columns like |a - b|^2; |a|^2 is added to the k kept
-        d2 = torch.baddbmm(col_term[:, None, :], a, b.transpose(1, 2), alpha=-2.0)
+            pts = b[..., :-1] - centre
+            b = torch.cat([pts, pts.square().sum(-1, keepdim=True)], -1)
+        b[..., -1].masked_fill_(~valid, float("inf"))
+        # [-2a, 1] . [b, |b|^2] = |b|^2 - 2 a.b ranks a row's columns like |a - b|^2 in one
+        # matrix product; |a|^2 is added to the k kept.
+        a_aug = torch.cat([a * -2.0, torch.ones_like(a[..., :1])], -1)
+        d2 = torch.bmm(a_aug, b.transpose(1, 2))
         if self.config.num_probes == 0:  # the paper's scheme: only the query's own bucket
             other = t.bpos[colpos.clamp(min=0)][:, None, :] != home[:, :, None]
             d2.masked_fill_(other, float("inf"))
