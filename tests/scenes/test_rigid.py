@@ -44,7 +44,7 @@ def test_start_and_goal_valid(problem):
 def test_not_trivial(problem):
     """The straight motion from start to goal collides: the problem needs planning."""
     path = torch.stack([problem.start, problem.goal])
-    assert not problem.path_is_valid(path)
+    assert not problem.path_is_valid(path, resolution=0.2)  # coarse: enough to hit a wall
     checker = problem.checker()
     assert not checker.is_motion_valid(path[:1], path[1:], resolution=0.1).all()
 
