@@ -48,14 +48,28 @@ def have(module: str) -> bool:
 # ---------------------------------------------------------------------------- methods
 
 
-def _lsh_config(name: str, dim: int):
-    from torchplan.knn import LSHConfig
+_TUNED: dict[tuple[int, int], Any] = {}  # (n, d) -> LSHConfig.auto result, tuned once
 
+
+def _lsh_config(name: str, points: torch.Tensor):
+    from torchplan.knn import LSHConfig
+    from torchplan.knn.lsh import default_num_hashes
+
+    n, dim = points.shape
     if name == "lsh":
         return LSHConfig(k_hint=K)
     if name == "lsh-paper":
-        return LSHConfig.paper(20, max(2, min(10, dim + 1)), k_hint=K)
+        return LSHConfig.paper(20, default_num_hashes(dim), k_hint=K)
+    if name == "lsh-auto":
+        if (n, dim) not in _TUNED:
+            t0 = time.perf_counter()
+            _TUNED[(n, dim)] = LSHConfig.auto(points, K, 0.95, time_budget=60.0)
+            _TUNING_S[(n, dim)] = time.perf_counter() - t0
+        return _TUNED[(n, dim)]
     raise ValueError(name)
+
+
+_TUNING_S: dict[tuple[int, int], float] = {}
 
 
 def run_method(name: str, points: torch.Tensor, threads: int) -> dict[str, Any]:
@@ -65,7 +79,7 @@ def run_method(name: str, points: torch.Tensor, threads: int) -> dict[str, Any]:
     if name.startswith("lsh"):
         from torchplan.knn import LSHIndex
 
-        cfg = _lsh_config(name, dim)
+        cfg = _lsh_config(name, points)
         sync(device)
         t0 = time.perf_counter()
         index = LSHIndex(points, cfg)
@@ -74,7 +88,11 @@ def run_method(name: str, points: torch.Tensor, threads: int) -> dict[str, Any]:
         res = index.all_knn(K)
         sync(device)
         t2 = time.perf_counter()
-        return {"build_s": t1 - t0, "query_s": t2 - t1, "idx": res.idx.cpu(), "dists": res.dists}
+        out = {"build_s": t1 - t0, "query_s": t2 - t1, "idx": res.idx.cpu()}
+        if name == "lsh-auto":
+            out["config"] = repr(cfg)
+            out["tuning_s"] = _TUNING_S.get((n, dim))
+        return out
     if name == "brute":
         from torchplan.knn import knn_brute
 
@@ -172,6 +190,7 @@ def section_main(sizes, methods, threads, device, memory, log) -> list[dict]:
                     "query_s": out["query_s"],
                     "total_s": out["build_s"] + out["query_s"],
                     "_idx": out["idx"],
+                    **{key: out[key] for key in ("config", "tuning_s") if key in out},
                 }
             )
             log(f"  n={n} d={dim} {name}: {rows[-1]['total_s']:.3f} s")
@@ -180,8 +199,8 @@ def section_main(sizes, methods, threads, device, memory, log) -> list[dict]:
             if row["n"] == n and row["d"] == dim and "_idx" in row:
                 row["recall"] = _recall(row.pop("_idx"), points, ref or _as_result(exact, points))
         if memory:
-            for row in rows:
-                if row["n"] == n and row["d"] == dim:
+            for row in rows:  # (the tuned LSH runs the same engine: no second tuning)
+                if row["n"] == n and row["d"] == dim and row["method"] != "lsh-auto":
                     iso = run_isolated(
                         "torchplan.bench.knn:isolated_method",
                         {
@@ -414,7 +433,7 @@ def plot(results: dict, out_dir: Path) -> list[Path]:
 
 # ---------------------------------------------------------------------------- entry point
 
-METHODS = ["lsh", "lsh-paper", "brute", "ckdtree", "faiss", "hnswlib"]
+METHODS = ["lsh", "lsh-auto", "lsh-paper", "brute", "ckdtree", "faiss", "hnswlib"]
 
 
 def main(argv: list[str] | None = None, prog: str = "torchplan bench knn") -> int:
@@ -447,18 +466,19 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench knn") -> in
     results: dict[str, Any] = {"machine": machine_info(args.device), "k": K}
     q = args.quick
     if "main" in sections:
-        sizes = [(20_000, 7), (10_000, 14)] if q else [(200_000, 7), (50_000, 14)]
-        results["main"] = section_main(sizes, METHODS, args.threads, args.device, memory, log)
+        sizes = [(20_000, 7), (5_000, 14)] if q else [(200_000, 7), (50_000, 14)]
+        methods = [m for m in METHODS if m != "lsh-auto"] if q else METHODS
+        results["main"] = section_main(sizes, methods, args.threads, args.device, memory, log)
     if "scaling" in sections:
-        sizes = [10_000, 100_000] if q else [100_000, 1_000_000]
+        sizes = [10_000, 40_000] if q else [100_000, 1_000_000]
         results["scaling"] = section_scaling(sizes, 7, args.threads, args.device, memory, log)
         s = results["scaling"]
         results["scaling_ratio"] = s[-1]["total_s"] / s[0]["total_s"]
     if "paper" in sections:
         tables = [5, 10, 20, 40] if q else [5, 10, 20, 40, 80, 160]
-        results["paper"] = section_paper(10_000 if q else 50_000, 6, tables, args.device, log)
+        results["paper"] = section_paper(5_000 if q else 50_000, 6, tables, args.device, log)
     if "cuckoo" in sections:
-        results["cuckoo"] = section_cuckoo(1_000_000 if q else 10_000_000, args.device, log)
+        results["cuckoo"] = section_cuckoo(500_000 if q else 10_000_000, args.device, log)
     if "fig5" in sections:
         sizes = [5_000, 10_000, 20_000] if q else [10_000, 20_000, 50_000, 100_000, 200_000]
         methods = [m for m in METHODS if m != "lsh-paper"]

@@ -62,7 +62,7 @@ def auto_config(
     m0 = default_num_hashes(dim)
     hashes = sorted({max(2, m0 - 2), m0, min(12, m0 + 2)})
     widths = (2.0, 2.5, 3.0, 4.0)
-    schemes = [(32, 8), (16, 8), (64, 8), (32, 4), (64, 1), (0, 8)]  # (probes, tile size)
+    schemes = [(64, 32), (32, 16), (128, 32), (32, 8), (16, 16), (0, 32)]  # (probes, tile)
     start = time.perf_counter()
     best: tuple[float, float, LSHConfig] | None = None  # (time, -recall, config)
     fallback: tuple[float, LSHConfig] | None = None
