@@ -216,6 +216,8 @@ def main(argv: list[str] | None = None, prog: str = "torchplan plan") -> int:
         f"knn {args.knn}, time limit {args.time_limit:g} s, {args.device}"
         + (f", margin {args.margin:g} m" if args.margin else "")
     )
+    setup = warm_checker(problem)
+    print(f"setup    checker (and world grid) ready in {setup:.2f} s, not in the times below")
     result, checked, wall = run_prm(
         problem,
         config,
