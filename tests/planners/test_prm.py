@@ -441,3 +441,12 @@ def test_witness_pricing_keeps_paths_valid(settings):
         assert 0 < maps.witnesses.shape[0] <= 0.3 * maps.num_milestones  # a lottery of ~0.25
         assert bool(plan_world(maps.witnesses).logical_not().all())
         assert int((maps.suspect > 0).sum()) > 0
+
+
+def test_plan_batch_rejects_problems_without_worlds():
+    from types import SimpleNamespace
+
+    space = unit_square()
+    problems = [SimpleNamespace(robot=None, world=None, start=torch.zeros(2), goal=torch.ones(2))]
+    with pytest.raises(InputError, match="stacked validity"):
+        plan_batch(problems, space=space)

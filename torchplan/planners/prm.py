@@ -1402,15 +1402,24 @@ class PRM:
 
 
 def _stacked_checker(problems: Sequence):
-    """A validity (P, B, dof) -> (P, B) and space for problems with .robot and .world."""
+    """One ``tp.CollisionChecker`` on the stacked worlds of problems with .robot and .world."""
     import torchplan as tp
 
-    world_cls = tp.World
-    if not hasattr(world_cls, "stack"):
-        raise InputError("plan_batch(problems): tp.World.stack is not available yet")
-    robot = problems[0].robot
-    checker = tp.CollisionChecker(robot, world_cls.stack([p.world for p in problems]))
-    return checker
+    robots = [getattr(p, "robot", None) for p in problems]
+    worlds = [getattr(p, "world", None) for p in problems]
+    if any(r is None for r in robots) or any(w is None for w in worlds):
+        raise InputError(
+            "plan_batch(problems): every problem needs a robot and a world; for problems given "
+            "by validity functions pass one stacked validity q (P, M, dof) -> (P, M) bool with "
+            "starts, goals and space"
+        )
+    if any(r.dof != robots[0].dof for r in robots):
+        raise InputError(
+            f"plan_batch(problems): the robots differ in dof: {[r.dof for r in robots]}"
+        )
+    if not hasattr(tp.World, "stack"):
+        raise InputError("plan_batch(problems): tp.World.stack is not available")
+    return tp.CollisionChecker(robots[0], tp.World.stack(worlds))
 
 
 def plan_batch(
@@ -1446,6 +1455,8 @@ def plan_batch(
             starts = torch.stack([torch.as_tensor(p.start) for p in problems])
         if goals is None:
             goals = torch.stack([torch.as_tensor(p.goal) for p in problems])
+        if space is None:
+            space = getattr(problems[0], "space", None)
         problems = _stacked_checker(problems)
     fn, space = _resolve(problems, space, "plan_batch")
     if starts is None or goals is None:
