@@ -323,3 +323,18 @@ def test_expert_action_mask_plans_only_there():
     assert bool((action[~mask] == 0).all()) and bool((action[mask].abs() > 0).any())
     with pytest.raises(ShapeError):
         env.unwrapped.expert_action(mask=torch.ones(3, dtype=torch.bool))
+
+
+@pytest.mark.parametrize("env_id", ["torchplan/PandaReach-v0", "torchplan/Maze2D-v0"])
+def test_vector_env_on_each_device_matches_cpu(env_id, device):
+    runs = []
+    for dev in ("cpu", str(device)):
+        env = gym.make_vec(env_id, num_envs=16, device=dev, max_steps=5)
+        obs, _ = env.reset(seed=0)
+        trace = [obs["observation"]]
+        for _ in range(8):
+            obs, reward, terminated, truncated, _ = env.step(env.unwrapped.expert_action())
+            assert obs["observation"].device.type == torch.device(dev).type
+            trace += [obs["observation"], reward, terminated.float(), truncated.float()]
+        runs.append(torch.cat([t.reshape(-1).cpu() for t in trace]))
+    torch.testing.assert_close(runs[0], runs[1], atol=1e-4, rtol=0)
