@@ -50,7 +50,8 @@ class LSHConfig:
     Attributes:
         num_tables: L, the number of hash tables (>= 1); None is 1, or 2 where the cells have
             fewer than ``num_probes`` neighbours (3**M - 1: low dimensions).
-        num_hashes: M, p-stable hashes per table; None picks ``default_num_hashes(D)``.
+        num_hashes: M, p-stable hashes per table; None picks ``default_num_hashes`` of the
+            data's intrinsic dimension (estimated at build time).
         bucket_width: W in weighted units; None sets ``width_factor`` times the median distance to
             the ``k_hint``-th neighbour, estimated from a sample at build time.
         width_factor: W / (k-th neighbour distance) when ``bucket_width`` is None.
@@ -157,7 +158,7 @@ class LSHConfig:
 
 
 def default_num_hashes(dim: int) -> int:
-    """M for D Euclidean dimensions: D up to 6, then D - 1, at most 10.
+    """M for data of (intrinsic) dimension D: D up to 6, then D - 1, at most 10.
 
     Measured on uniform data with the default width and probes: fewer hashes than dimensions
     leave cells unbounded along some direction (slabs), more make cells too small to hold the
@@ -241,8 +242,11 @@ class LSHIndex:
             euclid[lo:hi] = False
         self._shift = torch.where(euclid, x.mean(0), 0.0)
         self._x = x - self._shift
-        self.num_hashes = config.num_hashes or default_num_hashes(points.shape[1])
-        knn_distance = estimate_knn_distance(self._x, config.k_hint, seed=config.seed)
+        knn_distance, self.intrinsic_dim = estimate_scale(self._x, config.k_hint, seed=config.seed)
+        euclid_dims = int(euclid.sum())
+        self.num_hashes = config.num_hashes or default_num_hashes(
+            max(1, min(euclid_dims, round(self.intrinsic_dim)))
+        )
         self.bucket_width = config.bucket_width or config.width_factor * knn_distance
         # Centre every tile too when float rounding of |x|^2 could rival neighbour distances.
         extent = float(self._x.abs().amax()) if self._x.numel() else 0.0
@@ -332,6 +336,7 @@ class LSHIndex:
         other._x = self._x.to(device)
         other._centre_tiles = self._centre_tiles
         other.num_hashes = self.num_hashes
+        other.intrinsic_dim = self.intrinsic_dim
         other.bucket_width = self.bucket_width
         other.stats = self.stats
         other.tables = [t.to(device) for t in self.tables]
@@ -570,36 +575,48 @@ class LSHIndex:
 # ---------------------------------------------------------------------- helpers
 
 
-def estimate_knn_distance(x: torch.Tensor, k: int, *, seed: int = 0, sample: int = 256) -> float:
-    """Median distance from a point to its k-th nearest neighbour, estimated from a sample.
+def estimate_scale(
+    x: torch.Tensor, k: int, *, seed: int = 0, sample: int = 256
+) -> tuple[float, float]:
+    """Median distance to the k-th nearest neighbour and the intrinsic dimension, from a sample.
 
     For large N the neighbours are searched in a random subset of m points and the j-th
-    neighbour there stands for the k-th of all N (j = k m / N, rounded, at least 1).
+    neighbour there stands for the k-th of all N (j = k m / N, rounded, at least 1). The
+    intrinsic dimension is the maximum-likelihood estimate of Levina & Bickel (2004) over the
+    sample's nearest neighbours (averaged as MacKay & Ghahramani suggest): data on a
+    6-dimensional manifold embedded in 12 dimensions, like SE(3) configurations, reads as 6.
     """
     n = x.shape[0]
-    if n <= 1:
-        return 1.0
+    if n <= 2:
+        return 1.0, float(x.shape[1])
     gen = torch.Generator().manual_seed(seed + 7919)
     order = torch.randperm(n, generator=gen).to(x.device)
     m = min(n, 65536)
     if m == n:
         j = min(k, n - 1)
         qs = x[order[: min(sample, n)]]
-        d = knn_brute(x, j + 1, qs).dists[:, -1]  # the query itself is among the points
+        jj = min(max(j, 10), n - 1)
+        near = knn_brute(x, jj + 1, qs).dists[:, 1:]  # the query itself is among the points
     else:
         j = max(1, round(k * m / n))
         base = x[order[:m]]
         qs = x[order[m : m + sample]]
-        if qs.shape[0] == 0:
-            qs = base[:sample]
-            j += 1
-        d = knn_brute(base, j, qs).dists[:, -1]
+        jj = min(max(j, 10), m)
+        near = knn_brute(base, jj, qs).dists
+    d = near[:, j - 1]
     d = d[torch.isfinite(d)]
     r = float(d.median()) if d.numel() else 0.0
     if r <= 0.0:  # duplicated points: fall back on the spread of the data
         spread = float((x.amax(0) - x.amin(0)).norm())
         r = spread / max(1.0, n ** (1.0 / max(1, x.shape[1]))) if spread > 0 else 1.0
-    return r
+    # Levina-Bickel: 1 / d_i = mean over l < K of log(r_K / r_l), K = jj neighbours
+    ok = torch.isfinite(near).all(1) & (near[:, 0] > 0)
+    if bool(ok.any()) and near.shape[1] > 2:
+        logs = torch.log(near[ok, -1:] / near[ok, :-1]).mean(1)
+        dim = float(1.0 / logs.mean().clamp(min=1e-6))
+    else:
+        dim = float(x.shape[1])
+    return r, min(dim, float(x.shape[1]))
 
 
 @lru_cache(maxsize=64)
