@@ -431,7 +431,7 @@ class LSHIndex:
             block = min(cfg.memory_budget, _BLOCK_BYTES)
             for lo, hi in _plan_batches(widths, block // per_col):
                 sel = by_width[lo:hi]
-                colpos = _expand_windows(start[sel], length[sel], -(-widths[hi - 1] // 8) * 8)
+                colpos = _expand_windows(start[sel], length[sel], -(-widths[hi - 1] // 64) * 64)
                 d, i = self._tile_topk(t, xs, qx, rows.view(nt, tile)[sel], home[sel],
                                        colpos, k, self_ids)  # fmt: skip
                 rw = rows.view(nt, tile)[sel].reshape(-1)
@@ -827,7 +827,7 @@ def smallest_k(d: torch.Tensor, k: int, group: int = 8) -> tuple[torch.Tensor, t
         return torch.topk(d, k, dim=1, largest=False, sorted=True)
     ng = w // group
     mins = d.view(r, group, ng).amin(1)
-    gi = torch.topk(mins, k, dim=1, largest=False, sorted=False).indices
+    gi = smallest_k(mins, k, group)[1]  # the same narrowing on the minima, while they are wide
     cols = (gi[:, :, None] + torch.arange(group, device=d.device) * ng).view(r, k * group)
     v, j = torch.topk(d.gather(1, cols), k, dim=1, largest=False, sorted=True)
     return v, cols.gather(1, j)
