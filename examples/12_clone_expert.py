@@ -24,6 +24,7 @@ import torch
 from torch import nn
 
 import torchplan  # noqa: F401  (registers the environments)
+from torchplan.envs import success_rate
 
 ENV_ID = "torchplan/Maze2D-v0"
 EVAL_SEED = 1_000_000
@@ -66,20 +67,6 @@ def collect(env, policy, beta: float, seed: int, gen: torch.Generator):
         obs, _, terminated, truncated, _ = env.step(action)
         active &= ~(terminated | truncated)
     return torch.cat(states), torch.cat(labels)
-
-
-def success_rate(env_kwargs: dict, act, episodes: int, seed: int = EVAL_SEED) -> float:
-    """Share of first episodes (one per environment) that reach the goal."""
-    env = gym.make_vec(ENV_ID, num_envs=episodes, **env_kwargs)
-    obs, _ = env.reset(seed=seed)
-    done = torch.zeros(episodes, dtype=torch.bool)
-    success = torch.zeros(episodes, dtype=torch.bool)
-    while not bool(done.all()):
-        obs, _, terminated, truncated, info = env.step(act(env, obs, ~done))
-        ended = (terminated | truncated) & ~done
-        success |= ended & info["final_info"]["is_success"]
-        done |= ended
-    return float(success.float().mean())
 
 
 def fit(policy: nn.Module, x: torch.Tensor, y: torch.Tensor, epochs: int, gen) -> float:
@@ -142,21 +129,19 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"round {r + 1}: {sum(len(v) for v in xs)} labelled states, loss {loss:.4f}")
     train_s = time.perf_counter() - t0
 
-    def trained(env, obs, active):
+    test = gym.make_vec(ENV_ID, num_envs=episodes, **kwargs)
+    dof = test.unwrapped.core.dof
+
+    def trained(obs, active):
         with torch.no_grad():
             return policy(features(obs)).clamp(-1, 1)
 
-    def random_policy(env, obs, active):
-        return torch.rand(env.num_envs, env.unwrapped.core.dof, generator=gen) * 2 - 1
-
-    def expert(env, obs, active):
-        return env.unwrapped.expert_action(obs, mask=active)
-
-    rates = {
-        "trained": success_rate(kwargs, trained, episodes),
-        "random": success_rate(kwargs, random_policy, episodes),
-        "expert": success_rate(kwargs, expert, episodes),
+    policies = {
+        "trained": trained,
+        "random": lambda obs, active: torch.rand(episodes, dof, generator=gen) * 2 - 1,
+        "expert": lambda obs, active: test.unwrapped.expert_action(obs, mask=active),
     }
+    rates = {name: success_rate(test, act, seed=EVAL_SEED) for name, act in policies.items()}
     print(f"{ENV_ID} level {args.level}: cloned in {train_s:.0f} s")
     print(
         f"success over {episodes} episodes: trained {rates['trained']:.2f}, "

@@ -18,6 +18,7 @@ from torchplan.envs import (
     PlannerActionWrapper,
     PlanningEnv,
     PlanningVectorEnv,
+    success_rate,
     to_sb3,
 )
 from torchplan.errors import DTypeError, InputError, NonFiniteError, ShapeError
@@ -126,6 +127,66 @@ def test_native_batch_equals_sync_vector_env(env_id):
             # the returned observation opens the next episode: step counters restarted
             assert bool((native.unwrapped.core.steps[torch.as_tensor(done)] == 0).all())
     assert ended >= 10
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_make_vec_gives_the_native_batch(env_id):
+    env = gym.make_vec(env_id, num_envs=3, device="cpu")
+    assert isinstance(env, PlanningVectorEnv) and env.num_envs == 3
+    assert env.metadata["autoreset_mode"] is gym.vector.AutoresetMode.SAME_STEP
+    obs, _ = env.reset(seed=0)
+    assert all(v.shape[0] == 3 and v.dtype == torch.float32 for v in obs.values())
+    assert env.observation_space.contains({k: v.numpy() for k, v in obs.items()})
+
+
+def test_episode_options_scenes_and_collision_termination(shared):
+    # PandaReach draws a new scene every episode (the scene observation changes)
+    env = gym.make("torchplan/PandaReach-v0", scene_observation=True)
+    first = env.reset(seed=0)[0]["observation"]
+    second = env.reset()[0]["observation"]
+    assert first.shape == second.shape and not np.array_equal(first[8:], second[8:])
+    # Maze2D with discs from a file keeps them in every episode
+    path = shared / "data" / "ompl2d" / "circle_obstacles.txt"
+    maze = gym.make("torchplan/Maze2D-v0", obstacles=path, scene_observation=True).unwrapped
+    a, b = maze.reset(seed=0)[0]["observation"], maze.reset(seed=1)[0]["observation"]
+    np.testing.assert_array_equal(a[3:], b[3:])
+    assert not np.array_equal(a[:2], b[:2])
+    # terminate_on_collision ends the episode at the first blocked step (seed 4 at level 2:
+    # the straight line to the goal runs into a disc at once)
+    for terminate in (False, True):
+        maze = gym.make(
+            "torchplan/Maze2D-v0", level=2, terminate_on_collision=terminate, max_steps=50
+        )
+        maze.reset(seed=4)
+        for _ in range(50):
+            q, goal = maze.unwrapped.core.q[0], maze.unwrapped.core.goal[0]
+            toward = (goal - q).numpy()  # straight at the goal, through whatever is between
+            action = (toward / (np.abs(toward).max() + 1e-9)).astype(np.float32)
+            _, _, terminated, truncated, info = maze.step(action)
+            if info["collision"] or terminated or truncated:
+                break
+        assert info["collision"] and not info["is_success"] and not truncated
+        assert terminated is terminate
+
+
+def test_success_rate_scores_first_episodes():
+    env = gym.make_vec("torchplan/Maze2D-v0", num_envs=6, level=0)
+    expert = success_rate(env, lambda obs, active: env.expert_action(obs, mask=active), seed=0)
+    idle = success_rate(env, lambda obs, active: torch.zeros(6, 2), seed=0)
+    assert expert == 1.0 and idle == 0.0  # standing still never reaches a goal
+    np_env = NumpyVectorEnv(gym.make_vec("torchplan/Maze2D-v0", num_envs=4, level=0))
+    seen = []
+
+    def expert_np(obs, active):
+        seen.append(active)
+        return np_env.expert_action(obs, mask=active)
+
+    assert success_rate(np_env, expert_np, seed=0) == 1.0
+    assert all(isinstance(m, np.ndarray) and m.dtype == bool for m in seen)
+    with pytest.raises(InputError, match="env"):
+        success_rate(gym.make("torchplan/Maze2D-v0"), expert_np)
+    with pytest.raises(InputError, match="policy"):
+        success_rate(env, None)
 
 
 def test_make_vec_metadata_and_partial_reset():

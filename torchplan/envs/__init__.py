@@ -16,8 +16,9 @@ Registered when ``torchplan`` is imported::
 
 :class:`PlanningEnv` is the single environment (numpy), :class:`PlanningVectorEnv` the native
 batch (torch, same-step autoreset, partial reset); :class:`NumpyVectorEnv` and :func:`to_sb3`
-adapt the batch; ``expert_action`` follows the PRM's path; :class:`PlannerActionWrapper` lets
-the planner carry out large actions.
+adapt the batch; :func:`success_rate` scores a policy over one episode per environment;
+``expert_action`` follows the PRM's path; :class:`PlannerActionWrapper` lets the planner carry
+out large actions.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ _EXPORTS = {
     "PianoMoverVectorEnv": "torchplan.envs._vector",
     "NumpyVectorEnv": "torchplan.envs._vector",
     "to_sb3": "torchplan.envs._vector",
+    "success_rate": "torchplan.envs._vector",
     "PlannerActionWrapper": "torchplan.envs._wrappers",
     "BoxScenes": "torchplan.envs._kernels",
     "DiscScenes": "torchplan.envs._kernels",

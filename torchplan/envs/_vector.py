@@ -31,6 +31,7 @@ __all__ = [
     "PandaReachVectorEnv",
     "PianoMoverVectorEnv",
     "PlanningVectorEnv",
+    "success_rate",
     "to_sb3",
 ]
 
@@ -249,6 +250,35 @@ class NumpyVectorEnv(gym.vector.VectorWrapper):
 
     def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray:
         return _to_numpy(self.env.unwrapped.compute_reward(achieved_goal, desired_goal, info))
+
+
+def success_rate(env, policy, seed: int | None = None) -> float:
+    """Share of first episodes that reach the goal: one episode per environment of ``env``.
+
+    env: a :class:`PlanningVectorEnv` (torch) or a :class:`NumpyVectorEnv` (numpy), N
+    environments = N evaluation episodes (all reset with ``seed``, environment i with seed + i);
+    policy(obs, active) -> (N, dof) actions in the env's flavour, ``active`` (N,) bool marking
+    the environments still in their first episode (the others' actions are ignored). Every
+    episode ends by the task's step limit, so this returns after at most ``max_steps`` steps.
+    """
+    if not isinstance(getattr(env, "unwrapped", None), PlanningVectorEnv):
+        raise InputError(f"success_rate(env): expected a PlanningVectorEnv, got {describe(env)}")
+    if not callable(policy):
+        raise InputError(f"success_rate(policy): expected a callable, got {describe(policy)}")
+    numpy = isinstance(env, NumpyVectorEnv)
+    device = env.unwrapped.device
+    obs, _ = env.reset(seed=seed)
+    done = torch.zeros(env.num_envs, dtype=torch.bool, device=device)
+    success = torch.zeros_like(done)
+    while not bool(done.all()):  # one host sync per step: the loop must decide to stop
+        active = ~done
+        obs, _, terminated, truncated, info = env.step(
+            policy(obs, active.cpu().numpy() if numpy else active)
+        )
+        ended = torch.as_tensor(terminated | truncated, device=device) & active
+        success |= ended & torch.as_tensor(info["final_info"]["is_success"], device=device)
+        done |= ended
+    return float(success.float().mean())
 
 
 def to_sb3(env: PlanningVectorEnv):
