@@ -2,7 +2,7 @@
 random discs, and is compared with a random policy and with the planner's expert.
 
 The observation includes the scene's discs (``scene_observation=True``) so that the policy can
-learn to go around them; training and scoring are shared with example 11 (``_ppo_sb3.py``).
+learn to go around them; training and scoring are shared with example 11 (``_common.py``).
 
     python examples/10_ppo_maze2d.py            # 1.5M steps, a few minutes on 2 cores
     python examples/10_ppo_maze2d.py --fast     # a smoke run (what the test runs)
@@ -12,11 +12,11 @@ Needs the ``rl`` extra (stable-baselines3).
 
 from __future__ import annotations
 
-from _ppo_sb3 import run
+from _common import run_ppo
 
 
 def main(argv: list[str] | None = None) -> dict:
-    return run("torchplan/Maze2D-v0", argv, __doc__, steps=1_500_000, net_arch=[128, 128])
+    return run_ppo("torchplan/Maze2D-v0", argv, __doc__, steps=1_500_000, net_arch=[128, 128])
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@ random policy and with the planner's expert.
 The observation holds the joint angles, the clearance, the goal and the scene's boxes
 (``scene_observation=True``); a step moves each joint by up to 0.05 rad and is blocked if it
 would collide. Level 0 (goals 0.3-0.8 rad away) is learnable in minutes. Training and scoring
-are shared with example 10 (``_ppo_sb3.py``).
+are shared with example 10 (``_common.py``).
 
     python examples/11_ppo_panda_reach.py           # 2M steps, ~15 minutes on 2 cores
     python examples/11_ppo_panda_reach.py --fast    # a smoke run (what the test runs)
@@ -15,11 +15,11 @@ Needs the ``rl`` extra (stable-baselines3).
 
 from __future__ import annotations
 
-from _ppo_sb3 import run
+from _common import run_ppo
 
 
 def main(argv: list[str] | None = None) -> dict:
-    return run("torchplan/PandaReach-v0", argv, __doc__, steps=2_000_000, net_arch=[256, 256])
+    return run_ppo("torchplan/PandaReach-v0", argv, __doc__, steps=2_000_000, net_arch=[256, 256])
 
 
 if __name__ == "__main__":

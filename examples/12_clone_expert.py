@@ -16,9 +16,9 @@ Each policy is scored on the same 100 evaluation episodes (seeds never used in t
 
 from __future__ import annotations
 
-import argparse
 import time
 
+import _common
 import gymnasium as gym
 import torch
 from torch import nn
@@ -86,13 +86,8 @@ def fit(policy: nn.Module, x: torch.Tensor, y: torch.Tensor, epochs: int, gen) -
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--fast", action="store_true", help="one small round, 10 episodes")
-    parser.add_argument("--level", type=int, default=1, help="task level (0 easy ... 2 hard)")
+    parser = _common.parser(__doc__, level=1, envs=128)
     parser.add_argument("--rounds", type=int, default=8, help="DAgger rounds after cloning")
-    parser.add_argument("--envs", type=int, default=128, help="episodes per collection wave")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (0: keep)")
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -101,7 +96,7 @@ def main(argv: list[str] | None = None) -> dict:
     rounds = 1 if args.fast else args.rounds
     waves = 1 if args.fast else 4  # expert demonstration waves before DAgger
     num_envs = 16 if args.fast else args.envs
-    episodes = 10 if args.fast else 100
+    episodes = 10 if args.fast else args.episodes
     epochs = 3 if args.fast else 10
     kwargs = {"level": args.level, "scene_observation": True}
     env = gym.make_vec(ENV_ID, num_envs=num_envs, **kwargs)

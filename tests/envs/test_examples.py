@@ -12,7 +12,7 @@ EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 @pytest.fixture(autouse=True)
 def _examples_on_path(monkeypatch):
-    monkeypatch.syspath_prepend(str(EXAMPLES))  # as when run as scripts: _ppo_sb3 importable
+    monkeypatch.syspath_prepend(str(EXAMPLES))  # as when run as scripts: _common importable
 
 
 def load(name: str):

@@ -1,5 +1,6 @@
-"""What the PPO examples (10 and 11) share: stable-baselines3's PPO trained on a native
-torchplan batch, then scored against a random policy and the planner's expert.
+"""What the learning examples (10, 11, 12) share: their command-line flags, and for 10 and 11
+stable-baselines3's PPO trained on a native torchplan batch, then scored against a random
+policy and the planner's expert.
 
 The environment is the native batch (``gymnasium.make_vec``) seen by SB3 through
 :func:`torchplan.envs.to_sb3`, with the scene in the observation (``scene_observation=True``)
@@ -7,7 +8,7 @@ so that the policy can learn to go around obstacles. Each policy is scored by
 :func:`torchplan.envs.success_rate` on the same 100 evaluation episodes (seeds never used in
 training): the share that reaches the goal within the episode's step limit.
 
-Needs the ``rl`` extra (stable-baselines3). Not an example to run by itself.
+PPO needs the ``rl`` extra (stable-baselines3). Not an example to run by itself.
 """
 
 from __future__ import annotations
@@ -24,18 +25,24 @@ from torchplan.envs import NumpyVectorEnv, success_rate, to_sb3
 EVAL_SEED = 1_000_000  # training seeds the environments from 0 up
 
 
-def run(env_id: str, argv: list[str] | None, doc: str, steps: int, net_arch: list[int]) -> dict:
+def parser(doc: str, level: int, envs: int) -> argparse.ArgumentParser:
+    """The flags every learning example takes (``--fast`` for the smoke run the tests use)."""
+    out = argparse.ArgumentParser(description=doc.splitlines()[0])
+    out.add_argument("--fast", action="store_true", help="a tiny budget and 10 episodes")
+    out.add_argument("--level", type=int, default=level, help="task level (0 easy ... 2 hard)")
+    out.add_argument("--envs", type=int, default=envs, help="parallel environments")
+    out.add_argument("--episodes", type=int, default=100, help="evaluation episodes")
+    out.add_argument("--seed", type=int, default=0)
+    out.add_argument("--threads", type=int, default=1, help="torch CPU threads (0: keep)")
+    return out
+
+
+def run_ppo(env_id: str, argv: list[str] | None, doc: str, steps: int, net_arch: list[int]):
     """Parse the example's flags, train PPO on ``env_id``, print and return the success rates
     {"trained", "random", "expert"} (and "steps", "train_seconds")."""
-    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
-    parser.add_argument("--fast", action="store_true", help="a few thousand steps, 10 episodes")
-    parser.add_argument("--steps", type=int, default=steps, help="PPO environment steps")
-    parser.add_argument("--level", type=int, default=0, help="task level (0 easy ... 2 hard)")
-    parser.add_argument("--envs", type=int, default=32, help="parallel environments")
-    parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (0: keep)")
-    args = parser.parse_args(argv)
+    flags = parser(doc, level=0, envs=32)
+    flags.add_argument("--steps", type=int, default=steps, help="PPO environment steps")
+    args = flags.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     from stable_baselines3 import PPO
