@@ -41,3 +41,29 @@ def test_spherize_bad_input(tmp_path, capsys):
     empty.write_text('<robot name="e"><link name="a"/></robot>')
     assert cli_main(["spherize", str(empty)]) == 2
     assert "no collision geometry" in capsys.readouterr().err
+
+
+def test_spherize_link_offset_tightens_one_link(tmp_path, capsys):
+    urdf = tmp_path / "small.urdf"
+    urdf.write_text(SMALL_URDF)
+    loose, tight = tmp_path / "loose.yml", tmp_path / "tight.yml"
+    base = ["spherize", str(urdf), "--spacing", "0.01"]
+    assert cli_main([*base, "-o", str(loose)]) == 0
+    assert cli_main([*base, "-o", str(tight), "--link-offset", "base=0.012"]) == 0
+    capsys.readouterr()
+    a, b = read_sphere_file(loose), read_sphere_file(tight)
+    np.testing.assert_allclose(a["arm"], b["arm"])  # untouched link: same fit
+    assert len(b["base"]) > len(a["base"])  # a smaller offset needs more, smaller spheres
+    assert "base 0.012 m" in tight.read_text()
+
+
+def test_spherize_link_offset_bad_input(tmp_path, capsys):
+    urdf = tmp_path / "small.urdf"
+    urdf.write_text(SMALL_URDF)
+    assert cli_main(["spherize", str(urdf), "--link-offset", "base"]) == 2
+    assert "--link-offset expects LINK=METRES" in capsys.readouterr().err
+    assert cli_main(["spherize", str(urdf), "--link-offset", "hand=0.01"]) == 2
+    err = capsys.readouterr().err
+    assert "hand" in err and "base" in err
+    assert cli_main(["spherize", str(urdf), "--link-offset", "base=-1"]) == 2
+    assert "offset" in capsys.readouterr().err

@@ -11,6 +11,7 @@ YAML) against the same meshes, e.g. a published model::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -33,6 +34,14 @@ def _parser(prog: str) -> argparse.ArgumentParser:
         type=float,
         default=d.offset_fraction,
         help="offset cap as a fraction of a link's size (default %(default)s)",
+    )
+    p.add_argument(
+        "--link-offset",
+        action="append",
+        default=[],
+        metavar="LINK=M",
+        help="a tighter (or looser) offset for one link, m; repeatable (e.g. the gripper's "
+        "links, which come close to grasped objects)",
     )
     p.add_argument("--spacing", type=float, default=None, help="surface sample spacing, m")
     p.add_argument("--seed", type=int, default=d.seed)
@@ -99,6 +108,13 @@ def main(argv: list[str] | None = None, prog: str = "torchplan spherize") -> int
         print(f"{prog}: --package-dir expects NAME=DIR", file=sys.stderr)
         return 2
     try:
+        link_offsets = {
+            name: float(value) for name, value in (s.split("=", 1) for s in args.link_offset)
+        }
+    except ValueError:
+        print(f"{prog}: --link-offset expects LINK=METRES, got {args.link_offset}", file=sys.stderr)
+        return 2
+    try:
         config = SphereFitConfig(
             tolerance=args.tolerance,
             offset=args.offset,
@@ -112,6 +128,18 @@ def main(argv: list[str] | None = None, prog: str = "torchplan spherize") -> int
             link: load_collision_mesh(geoms, link, prog) for link, geoms in desc.collisions.items()
         }
         others = {path: read_sphere_file(path) for path in args.compare}
+        unknown = sorted(set(link_offsets) - set(meshes))
+        if unknown:
+            raise InputError(
+                f"--link-offset: no collision geometry on link(s) {', '.join(unknown)}; "
+                f"links with geometry: {', '.join(meshes)}"
+            )
+        link_configs = {
+            link: dataclasses.replace(config, offset=link_offsets[link])
+            if link in link_offsets
+            else config
+            for link in meshes
+        }
     except InputError as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
@@ -122,7 +150,7 @@ def main(argv: list[str] | None = None, prog: str = "torchplan spherize") -> int
     rows, reports, model, total_rows = [], [], {}, []
     start = time.perf_counter()
     for link, mesh in meshes.items():
-        fit = fit_spheres(mesh, config)
+        fit = fit_spheres(mesh, link_configs[link])
         model[link] = fit.spheres
         reports.append(fit.report)
         rows.append(_row("fitted", link, fit.report))
@@ -142,7 +170,8 @@ def main(argv: list[str] | None = None, prog: str = "torchplan spherize") -> int
     print(
         f"spheres of {desc.name!r} ({args.urdf}); tolerance {config.tolerance * 1e3:g} mm, "
         f"offset {config.offset * 1e3:g} mm (at most {config.offset_fraction:g} of a link's "
-        f"size); fitted in {elapsed:.1f} s"
+        f"size){''.join(f'; {k} {v * 1e3:g} mm' for k, v in link_offsets.items())}; "
+        f"fitted in {elapsed:.1f} s"
     )
     print(
         "protrusion: largest distance of a surface sample outside the spheres; bound: certified "
@@ -160,6 +189,15 @@ def main(argv: list[str] | None = None, prog: str = "torchplan spherize") -> int
                 f"{config.tolerance * 1e3:g} mm of its spheres (certified bound, not sampled).",
                 f"offset {config.offset:g} m, offset_fraction {config.offset_fraction:g}, "
                 f"spheres {sum(len(v) for v in model.values())}.",
+                *(
+                    [
+                        "offset per link: "
+                        + ", ".join(f"{k} {v:g} m" for k, v in sorted(link_offsets.items()))
+                        + "."
+                    ]
+                    if link_offsets
+                    else []
+                ),
                 *([args.header] if args.header else []),
             ]
         )
