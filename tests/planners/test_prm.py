@@ -450,3 +450,56 @@ def test_plan_batch_rejects_problems_without_worlds():
     problems = [SimpleNamespace(robot=None, world=None, start=torch.zeros(2), goal=torch.ones(2))]
     with pytest.raises(InputError, match="stacked validity"):
         plan_batch(problems, space=space)
+
+
+def test_certify_setting():
+    with pytest.raises(InputError, match="certify"):
+        PRMConfig(certify="yes")
+    with pytest.raises(InputError, match="certify"):
+        PRMConfig(certify=1)
+    space = unit_square()
+    fn = wall_validity()
+    with pytest.raises(InputError, match="certify=True"):
+        PRM(fn, PRMConfig(certify=True), space=space)
+    # a plain validity function falls back to the resolution check
+    r = PRM(fn, PRMConfig(knn="exact", num_samples=600, seed=0), space=space).plan(
+        torch.tensor([0.1, 0.5]), torch.tensor([0.9, 0.5])
+    )
+    assert r.info["certified"] is False
+
+
+def test_certified_paths_of_stacked_free_flyers_clear_every_point():
+    """With a checker, returned paths are certified: valid with no slack at any resolution."""
+    tp = pytest.importorskip("torchplan")
+    from types import SimpleNamespace
+
+    from torchplan.planners.certify import MotionCertifier
+
+    body = torch.tensor([[-0.2, 0.0, 0.0, 0.06], [0.0, 0.0, 0.0, 0.06], [0.2, 0.0, 0.0, 0.06]])
+    robot = tp.Robot.free_flyer(body, [[0.0, 0.0, 0.0], [2.0, 2.0, 1.0]])
+    problems = []
+    for door_y in (0.6, 1.4):
+        lo, hi = door_y - 0.2, door_y + 0.2
+        walls = [
+            [1.0, lo / 2, 0.5, 0, 0, 0, 1, 0.1, lo, 1.0],
+            [1.0, (hi + 2.0) / 2, 0.5, 0, 0, 0, 1, 0.1, 2.0 - hi, 1.0],
+        ]
+        problems.append(
+            SimpleNamespace(
+                robot=robot,
+                world=tp.World(cuboids=torch.tensor(walls)),
+                start=torch.tensor([0.3, 1.0, 0.5, 0.0, 0.0, 0.0]),
+                goal=torch.tensor([1.7, 1.0, 0.5, 0.0, 0.0, 0.0]),
+            )
+        )
+    config = PRMConfig(knn="exact", num_samples=1500, seed=0, certify=True)
+    r = plan_batch(problems, config=config)
+    assert bool(r.success.all()) and r.info["certified"] is True, r.messages
+    space = space_from_robot(robot)
+    for p, prob in enumerate(problems):
+        checker = tp.CollisionChecker(robot, prob.world)  # no slack
+        path = r.paths()[p]
+        valid, _ = MotionCertifier.for_checker(checker, space)(path[:-1], path[1:])
+        assert bool(valid.all())
+        dense, n = interpolate_path(space, path[None], torch.tensor([path.shape[0]]), 0.002)
+        assert bool(checker.is_valid(dense[0, : int(n[0])]).all())

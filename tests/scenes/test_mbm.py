@@ -49,17 +49,32 @@ def test_load(entries, name):
 def test_plan_three_problems_end_to_end(entries):
     """A small MotionBenchMaker sample in CI: solved, and every path valid at a finer resolution
     (densified to a quarter of the planner's resolution, then ``checker.is_motion_valid``)."""
-    names = ["box_panda/0001", "bookshelf_thin_panda/0001", "table_pick_panda/0001"]
+    from torchplan.planners.certify import MotionCertifier
+
+    # bookshelf_small 1: its resolution-checked path grazes a shelf between checked states
+    names = [
+        "box_panda/0001",
+        "bookshelf_thin_panda/0001",
+        "table_pick_panda/0001",
+        "bookshelf_small_panda/0001",
+    ]
     config = tp.PRMConfig(seed=0, time_limit=60)
     for name in names:
         problem = next(e for e in entries if e.name == name).load()
-        result = problem.prm(config).plan(problem.start, problem.goal)
+        prm = problem.prm(config)
+        result = prm.plan(problem.start, problem.goal)
         assert bool(result.success), f"{name}: {result.messages}"
+        assert result.info["certified"] is True, name
         path = result.paths()[0]
         assert torch.allclose(path[0], problem.start) and torch.allclose(path[-1], problem.goal)
         assert problem.path_is_valid(path), name
         checker = problem.checker()
-        assert checker.is_motion_valid(path[:-1], path[1:], resolution=0.005).all(), name
+        # at 4x finer than the planner's resolution, and certified segment by segment
+        fine = (prm.config.resolution or prm.space.resolution) / 4
+        assert checker.is_motion_valid(path[:-1], path[1:], resolution=fine).all(), name
+        assert checker.is_motion_valid(path[:-1], path[1:], resolution=0.001).all(), name
+        certified, _ = MotionCertifier.for_checker(checker, prm.space)(path[:-1], path[1:])
+        assert bool(certified.all()), name
 
 
 def test_bad_files(tmp_path, entries):

@@ -8,9 +8,11 @@ Public API::
     prm = tp.PRM(checker, tp.PRMConfig(num_samples=20_000, k=15, lazy=True, seed=0))
     prm = tp.PRM(validity_fn, space=BoxSpace(lower, upper))     # any (B, dof) -> (B,) bool
     result = prm.plan(start, goal)       # (dof,) or (B, dof) -> PlanResult
+    result.info["certified"]             # motions proven free (PRMConfig.certify, a checker)
     results = tp.plan_batch(validity_pbd, starts, goals, space=space)   # P worlds at once
 """
 
+from torchplan.planners.certify import MotionCertifier, motion_bound
 from torchplan.planners.graph import (
     Graph,
     GraphSearch,
@@ -30,6 +32,7 @@ __all__ = [
     "ConfigSpace",
     "Graph",
     "GraphSearch",
+    "MotionCertifier",
     "PRMConfig",
     "PlanResult",
     "PlanStatus",
@@ -40,6 +43,7 @@ __all__ = [
     "graph_from_edges",
     "hash_uniform",
     "interpolate_path",
+    "motion_bound",
     "path_cost",
     "plan_batch",
     "shortcut_paths",

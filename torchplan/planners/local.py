@@ -10,6 +10,10 @@ call's fixed cost dominates). Validity calls see at most ``batch_size`` configur
 
 A *validity* here is ``validate(q (M, dof), problem (M,) int64 or None) -> (M,) bool``: the
 planners wrap the user's function (or a checker over stacked worlds) into that form.
+
+A *certifier* (``torchplan.planners.certify.MotionCertifier``), when given, replaces the
+resolution check: it proves each accepted motion collision-free at every point (clearances and
+bounds on how fast the robot's spheres move), so nothing can hide between checked states.
 """
 
 from __future__ import annotations
@@ -33,6 +37,8 @@ __all__ = [
 ]
 
 Validate = Callable[[torch.Tensor, "torch.Tensor | None"], torch.Tensor]
+# certify(q0, q1, *, problem, group, batch_size, deadline, stats) -> (valid, decided)
+Certify = Callable[..., "tuple[torch.Tensor, torch.Tensor]"]
 
 
 _ONE_CALL = 1024  # up to this many states, a motion batch is checked in a single call
@@ -58,6 +64,7 @@ def check_motions(
     batch_size: int = 32768,
     deadline: float | None = None,
     stats: dict | None = None,
+    certify: Certify | None = None,
 ) -> torch.Tensor:
     """Whether each motion q0[e] -> q1[e] is valid (endpoints excluded, they are not checked).
 
@@ -72,10 +79,15 @@ def check_motions(
         stats: if given, ``stats["states"]`` is increased by the configurations checked, and
             if it holds a list under ``"blocked_states"``, the invalid configurations found are
             appended to it.
+        certify: a certifier; then a motion is valid when it is certified (``resolution`` is
+            not used, and the endpoints' clearances are part of the certificate).
 
     Returns:
         (E,) bool.
     """
+    if certify is not None:
+        kw = {"batch_size": batch_size, "deadline": deadline, "stats": stats}
+        return certify(q0, q1, problem=problem, **kw)[0]
     valid, _ = _check(
         space, validate, q0, q1, resolution, problem, None, batch_size, deadline, stats
     )
@@ -94,6 +106,7 @@ def check_motion_groups(
     batch_size: int = 32768,
     deadline: float | None = None,
     stats: dict | None = None,
+    certify: Certify | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Like :func:`check_motions`, but a group of motions is given up at its first failure.
 
@@ -107,6 +120,9 @@ def check_motion_groups(
         valid (E,) bool (checked in full and valid) and decided (E,) bool (found blocked, or
         checked in full); ``decided & ~valid`` is blocked, ``~decided`` unknown.
     """
+    if certify is not None:
+        kw = {"batch_size": batch_size, "deadline": deadline, "stats": stats}
+        return certify(q0, q1, problem=problem, group=group, **kw)
     valid, done = _check(
         space, validate, q0, q1, resolution, problem, group, batch_size, deadline, stats
     )
@@ -265,6 +281,7 @@ def shortcut_paths(
     min_gain: float = 1e-3,
     coarse: float = 8.0,
     finalists: int = 2,
+    certify: Certify | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Shorten valid paths by random shortcuts, many attempts checked in one batch per round.
 
@@ -280,6 +297,9 @@ def shortcut_paths(
     Args:
         path: (Q, L, dof) valid paths padded by repeating the last state; lengths (Q,).
         problem: (Q,) int64 problem of each path (stacked worlds) or None.
+        certify: a certifier: the finalists must be certified (the coarse screen stays a
+            resolution check; it only rejects). Pieces of a certified motion are certified, so
+            certified paths stay certified.
 
     Returns:
         The shortened (Q, L', dof) paths (padded the same way) and their (Q,) lengths.
@@ -353,6 +373,7 @@ def shortcut_paths(
             p2[fq, fa],
             resolution,
             problem=None if problem is None else problem[fq],
+            certify=certify,
             **kw,
         )
         gain = torch.full((q, attempts), -1.0, dtype=dtype, device=device)

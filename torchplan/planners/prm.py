@@ -43,6 +43,7 @@ from torchplan.errors import (
     describe,
 )
 from torchplan.knn import KNNResult, knn_brute
+from torchplan.planners.certify import MotionCertifier
 from torchplan.planners.graph import (
     Graph,
     GraphSearch,
@@ -139,6 +140,17 @@ class PRMConfig:
             within this many mean edge lengths of the smallest (delta-stepping on A*'s key);
             None expands every queued vertex (plain Bellman-Ford sweeps). Costs are exact
             either way; the bucket focuses the search on the goal.
+        certify: prove the motions of returned paths collision-free at every point, not only
+            at states ``resolution`` apart (``torchplan.planners.certify``: clearances and
+            bounds on how fast the robot's spheres move). "auto" (default) certifies when the
+            planner is given a ``tp.CollisionChecker`` (or its bound ``is_valid``) whose robot
+            and space admit a motion bound (a ``tp.Robot`` in its joint box, or a free flyer in
+            its ``SE3Space``) and falls back to the resolution check otherwise (a plain
+            validity function); True requires it (an error if impossible); False always uses
+            the resolution check.
+            Certified motions clear obstacles and self pairs by more than the checker's margin
+            (less 10 µm of rounding slack); motions passing within 1 mm of contact beyond the
+            margin may be rejected.
     """
 
     num_samples: int = 4096
@@ -159,6 +171,7 @@ class PRMConfig:
     batch_size: int = 32768
     search: str = "auto"
     search_delta: float | None = 2.0
+    certify: bool | str = "auto"
 
     def __post_init__(self) -> None:
         check_positive_int(self.num_samples, "PRMConfig(num_samples)")
@@ -195,6 +208,10 @@ class PRMConfig:
         if not isinstance(self.learn_witnesses, bool):
             raise InputError(
                 f"PRMConfig(learn_witnesses): expected a bool, got {self.learn_witnesses!r}"
+            )
+        if not (self.certify is True or self.certify is False or self.certify == "auto"):
+            raise InputError(
+                f"PRMConfig(certify): expected True, False or 'auto', got {self.certify!r}"
             )
         if not isinstance(self.seed, int) or isinstance(self.seed, bool):
             raise InputError(f"PRMConfig(seed): expected an int, got {self.seed!r}")
@@ -236,7 +253,8 @@ class PlanResult:
             smoothing (shortcuts and densifying), total.
         status: (*batch) int64 :class:`PlanStatus` codes.
         lengths: (*batch) int64 number of states of each path.
-        info: counts: rounds, samples, milestones, edges, lazy_iterations, checked_states.
+        info: counts: rounds, samples, milestones, edges, lazy_iterations, checked_states;
+            ``certified``: whether the motions were certified (``PRMConfig.certify``).
     """
 
     success: torch.Tensor
@@ -421,6 +439,7 @@ class _Roadmaps:
 
     def __init__(self, space: ConfigSpace, validity: _Validity, config: PRMConfig):
         self.space, self.validity, self.config = space, validity, config
+        self.certify = None  # a MotionCertifier, set by the planner when it has a checker
         self.num_problems = validity.num_problems
         self.resolution = config.resolution if config.resolution is not None else space.resolution
         self.method = config.knn
@@ -671,6 +690,7 @@ class _Roadmaps:
                 batch_size=self.config.batch_size,
                 deadline=deadline,
                 stats=self.stats,
+                certify=self.certify,
             )
             self.set_edge_states(todo, ok)
 
@@ -834,6 +854,7 @@ class _Queries:
                 batch_size=maps.config.batch_size,
                 deadline=deadline,
                 stats=maps.stats,
+                certify=maps.certify,
             )
         n = pp.shape[0]
         self.conn_state[pp, qq, jj] = torch.where(ok[:n], _VALID, _INVALID).to(torch.int8)
@@ -1030,6 +1051,7 @@ class _Queries:
             batch_size=maps.config.batch_size,
             deadline=deadline,
             stats=maps.stats,
+            certify=maps.certify,
         )
         state = torch.where(ok, _VALID, _INVALID).to(torch.int8)
         state = torch.where(decided, state, torch.full_like(state, _UNKNOWN))
@@ -1175,6 +1197,7 @@ def _solve(maps: _Roadmaps, starts: torch.Tensor, goals: torch.Tensor, timings: 
                         batch_size=cfg.batch_size,
                         deadline=deadline,
                         stats=maps.stats,
+                        certify=maps.certify,
                     )
             except BudgetExceeded:
                 pass  # the unshortened paths stay valid
@@ -1199,6 +1222,7 @@ def _solve(maps: _Roadmaps, starts: torch.Tensor, goals: torch.Tensor, timings: 
         "lazy_iterations": queries.lazy_iterations,
         "checked_states": maps.stats["states"] - checked_before,
         "knn": maps.method,
+        "certified": maps.certify is not None,
     }
     timings["total"] = timings.get("total", 0.0) + time.perf_counter() - t0
     return queries.status, out_path, out_len, cost, success, info
@@ -1230,6 +1254,26 @@ def _result(status, path, lengths, cost, success, timings, info, batch, dtype) -
 
 
 # --- public entry points --------------------------------------------------------------------
+
+
+def _certifier(checker_or_validity, space: ConfigSpace, config: PRMConfig, name: str):
+    """The planner's MotionCertifier per ``config.certify``, or None (resolution checks)."""
+    if config.certify is False:
+        return None
+    certifier = None
+    checker = checker_or_validity
+    owner = getattr(checker, "__self__", None)  # a checker's own bound is_valid counts as it
+    if _is_checker(owner) and getattr(checker, "__name__", "") == "is_valid":
+        checker = owner
+    if _is_checker(checker):
+        certifier = MotionCertifier.for_checker(checker, space)
+    if certifier is None and config.certify is True:
+        raise InputError(
+            f"{name}: PRMConfig(certify=True) needs a CollisionChecker whose robot and space "
+            f"admit a motion bound (a tp.Robot in its joint box or a free flyer in an SE3Space); "
+            f"got {describe(checker_or_validity)} in {space!r}"
+        )
+    return certifier
 
 
 def _resolve(checker_or_validity, space: ConfigSpace | None, name: str):
@@ -1289,6 +1333,7 @@ class PRM:
         self._maps = _Roadmaps(
             space, _Validity(fn, 1, False, space.device, config.batch_size), config
         )
+        self._maps.certify = _certifier(checker_or_validity, space, config, "PRM")
 
     @property
     def device(self) -> torch.device:
@@ -1472,6 +1517,7 @@ def plan_batch(
     g = goals.reshape(p_count, -1, space.dof)
     validity = _Validity(fn, p_count, True, space.device, config.batch_size)
     maps = _Roadmaps(space, validity, config)
+    maps.certify = _certifier(problems, space, config, "plan_batch")
     timings = _timings()
     out = _solve(maps, s, g, timings)
     return _result(*out[:5], timings, out[5], batch, dtype)
