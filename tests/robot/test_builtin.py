@@ -49,6 +49,24 @@ def test_builtin_panda_spheres_are_conservative_for_shared_meshes(builtin_panda,
         assert report.protrusion_bound <= tolerance + 1e-6, link
 
 
+def test_builtin_panda_accepts_the_grasp_goals(builtin_panda, shared):
+    """The gripper's tighter fit keeps mesh-free MotionBenchMaker goals valid: over every 7th
+    shared problem, 4 of 50 have a start or goal the built-in Panda calls invalid (all 350: 11;
+    with the looser 59-sphere fit, 88 of 350 and 9 of these 50)."""
+    import torchplan as tp
+    from torchplan.scenes import mbm_problems
+
+    entries = mbm_problems(shared / "data" / "mbm" / "panda")[::7]
+    assert len(entries) == 50
+    invalid = []
+    for entry in entries:
+        problem = entry.load(robot=builtin_panda)
+        ends = torch.stack([problem.start, problem.goal])
+        if not bool(tp.CollisionChecker(builtin_panda, problem.world).is_valid(ends).all()):
+            invalid.append(entry.name)
+    assert len(invalid) <= 5, invalid
+
+
 def test_unknown_builtin():
     with pytest.raises(InputError, match="known: panda"):
         Robot.builtin("ur5")

@@ -13,7 +13,7 @@ Three parts, each printed as a table and written to one JSON file:
   (two surfaces that cross meet at a point each model covers within ``tol``). The
   *false-collision rate* is the share of mesh-free configurations the spheres call in collision.
 * **problems**: the 350 shared problems' start and goal states checked with the published
-  spheres (and the auto spheres).
+  spheres, the auto spheres and the built-in Panda (``tp.Robot.builtin("panda")``).
 * **throughput**, float32: ``is_valid`` on a batch of configurations per scenario (FK, spheres,
   world, self-collision), pytorch-kinematics FK alone and torchplan's sphere posing alone beside
   it, and ``is_motion_valid`` / ``check_motion`` on random 1-rad edges; on CUDA too when present.
@@ -138,13 +138,17 @@ def _transform(fcl, row: np.ndarray):
 
 
 def panda_robots(shared: Path, models=("published", "auto")) -> dict[str, Any]:
-    """The shared MotionBenchMaker Panda with the published 59 spheres and/or fitted ones."""
+    """The shared MotionBenchMaker Panda with the published 59 spheres and/or fitted ones
+    (``"auto"``), and/or the built-in Panda (``"builtin"``: the same kinematics and links, its
+    packaged spheres, self-collision pairs by its own rule instead of the SRDF)."""
     import torchplan as tp
 
     root = shared / "data/robots/panda"
     spheres = {"published": str(root / "panda_spherized.urdf"), "auto": "auto"}
     return {
-        m: tp.Robot.from_urdf(root / "panda.urdf", spheres=spheres[m], srdf=root / "panda.srdf")
+        m: tp.Robot.builtin("panda")
+        if m == "builtin"
+        else tp.Robot.from_urdf(root / "panda.urdf", spheres=spheres[m], srdf=root / "panda.srdf")
         for m in models
     }
 
@@ -386,7 +390,7 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench collision")
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     if args.device != "all":
         devices = [args.device]
-    models = ("published", "auto")
+    models = ("published", "auto", "builtin")
     robots = panda_robots(shared, models)
     report: dict[str, Any] = {
         "machine": machine_info(devices[-1]),

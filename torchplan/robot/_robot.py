@@ -316,8 +316,9 @@ class Robot:
         """A robot that ships with torchplan (no files needed). Known: ``"panda"``.
 
         ``"panda"``: the Franka Emika Panda, 7 DOF, kinematics and joint limits from Franka's
-        published data, fingers fixed 0.065 m apart each side, spheres fitted conservatively
-        to the MotionBenchMaker collision meshes by :func:`torchplan.robot.fit_spheres`.
+        published data, fingers fixed 0.065 m apart each side, 116 spheres fitted
+        conservatively (1 mm) to the MotionBenchMaker collision meshes by
+        :func:`torchplan.robot.fit_spheres`, tighter on the wrist and gripper.
         """
         from torchplan.robot._builtin import BUILTINS, load_builtin
 
