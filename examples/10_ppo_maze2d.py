@@ -4,7 +4,7 @@ random discs, and is compared with a random policy and with the planner's expert
 The observation includes the scene's discs (``scene_observation=True``) so that the policy can
 learn to go around them; training and scoring are shared with example 11 (``_common.py``).
 
-    python examples/10_ppo_maze2d.py            # 1.5M steps, a few minutes on 2 cores
+    python examples/10_ppo_maze2d.py            # 1.5M steps, ~4 minutes on one thread
     python examples/10_ppo_maze2d.py --fast     # a smoke run (what the test runs)
 
 Needs the ``rl`` extra (stable-baselines3).

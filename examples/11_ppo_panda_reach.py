@@ -7,7 +7,8 @@ The observation holds the joint angles, the clearance, the goal and the scene's 
 would collide. Level 0 (goals 0.3-0.8 rad away) is learnable in minutes. Training and scoring
 are shared with example 10 (``_common.py``).
 
-    python examples/11_ppo_panda_reach.py           # 2M steps, ~15 minutes on 2 cores
+    python examples/11_ppo_panda_reach.py           # 2M steps, ~20 minutes on one thread
+    python examples/11_ppo_panda_reach.py --steps 800000   # ~9 minutes, already ~0.98
     python examples/11_ppo_panda_reach.py --fast    # a smoke run (what the test runs)
 
 Needs the ``rl`` extra (stable-baselines3).

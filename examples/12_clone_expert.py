@@ -10,7 +10,7 @@ its device.
 
 Each policy is scored on the same 100 evaluation episodes (seeds never used in training).
 
-    python examples/12_clone_expert.py            # level 1, 8 DAgger rounds, a few minutes
+    python examples/12_clone_expert.py            # level 1, 8 DAgger rounds, ~4 minutes
     python examples/12_clone_expert.py --fast     # a smoke run (what the test runs)
 """
 
