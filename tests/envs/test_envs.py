@@ -43,9 +43,15 @@ def _rollout(env, seed: int, steps: int):
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_registered_env_passes_checkers_and_is_deterministic(env_id):
-    env = gym.make(env_id, max_steps=8)
+    # gymnasium's checker, its render check too where a frame is cheap (the Panda's takes ~10 s
+    # over the checker's renders; test_observations_inside_their_spaces renders it once)
+    panda = env_id == "torchplan/PandaReach-v0"
+    env = gym.make(env_id, max_steps=8, render_mode=None if panda else "rgb_array")
     assert isinstance(env.unwrapped, PlanningEnv)
-    check_env(env.unwrapped, skip_render_check=True)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped, skip_render_check=panda)
+    assert not caught, [str(w.message) for w in caught]
     sb3 = pytest.importorskip("stable_baselines3.common.env_checker")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
