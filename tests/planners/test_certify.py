@@ -50,9 +50,9 @@ def _panda_world(device=None):
 def _random_motions(robot, space, n, step, seed, checker=None):
     """n motions from random (valid, when a checker is given) configurations, ~step long."""
     g = torch.Generator().manual_seed(seed)
-    lo, hi = robot.lower.double(), robot.upper.double()
+    lo, hi = robot.lower.double().cpu(), robot.upper.double().cpu()
     q0 = lo + torch.rand(40 * n, robot.dof, generator=g, dtype=torch.float64) * (hi - lo)
-    q0 = q0.to(robot.dtype)
+    q0 = q0.to(device=robot.lower.device, dtype=robot.dtype)
     if checker is not None:
         q0 = q0[checker.is_valid(q0)]
     q0 = q0[:n]
@@ -165,7 +165,7 @@ def _check_sound(checker, space, q0, q1, certifier, fine=0.002):
     # never accepts a motion the dense check finds in collision
     assert not bool((valid & ~dense).any())
     # and the certified motions keep their clearance between the dense states too
-    t = torch.linspace(0, 1, 301, dtype=q0.dtype)
+    t = torch.linspace(0, 1, 301, dtype=q0.dtype, device=q0.device)
     cq0, cq1 = q0[valid], q1[valid]
     e = cq0.shape[0]
     states = space.interpolate(

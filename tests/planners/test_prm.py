@@ -499,7 +499,35 @@ def test_certified_paths_of_stacked_free_flyers_clear_every_point():
     for p, prob in enumerate(problems):
         checker = tp.CollisionChecker(robot, prob.world)  # no slack
         path = r.paths()[p]
-        valid, _ = MotionCertifier.for_checker(checker, space)(path[:-1], path[1:])
+        valid, _ = MotionCertifier.for_checker(checker, space, tolerance=1e-4)(path[:-1], path[1:])
         assert bool(valid.all())
         dense, n = interpolate_path(space, path[None], torch.tensor([path.shape[0]]), 0.002)
         assert bool(checker.is_valid(dense[0, : int(n[0])]).all())
+
+
+def test_non_lazy_roadmaps_certify_the_edges_of_returned_paths():
+    """Non-lazy roadmaps check every edge at the resolution and certify only the path's."""
+    tp = pytest.importorskip("torchplan")
+    body = torch.tensor([[-0.2, 0.0, 0.0, 0.06], [0.0, 0.0, 0.0, 0.06], [0.2, 0.0, 0.0, 0.06]])
+    robot = tp.Robot.free_flyer(body, [[0.0, 0.0, 0.0], [2.0, 2.0, 1.0]])
+    walls = [[1.0, 0.4, 0.5, 0, 0, 0, 1, 0.1, 0.8, 1.0], [1.0, 1.6, 0.5, 0, 0, 0, 1, 0.1, 0.8, 1.0]]
+    checker = tp.CollisionChecker(robot, tp.World(cuboids=torch.tensor(walls)))
+    start = torch.tensor([0.3, 0.3, 0.5, 0.0, 0.0, 0.0])  # the straight motion hits the wall
+    goal = torch.tensor([1.7, 0.3, 0.5, 0.0, 0.0, 0.0])
+    prm = PRM(checker, PRMConfig(knn="exact", num_samples=800, seed=0, lazy=False))
+    r = prm.plan(start, goal)
+    assert bool(r.success) and r.info["certified"], r.messages
+    roadmap = prm.roadmap
+    valid = roadmap["state"] == 1
+    # most valid edges were only checked at the resolution, a few (the path's) certified
+    assert 0 < int(roadmap["proven"].sum()) < int(valid.sum())
+    assert not bool((roadmap["proven"] & ~valid).any())
+    from torchplan.planners.certify import MotionCertifier
+
+    path = r.paths()[0]
+    proof = MotionCertifier.for_checker(checker, prm.space, tolerance=1e-4)
+    ok, _ = proof(path[:-1], path[1:])
+    assert bool(ok.all())
+    # the proven marks survive a save / load round trip
+    again = PRM.from_state_dict(prm.state_dict(), checker)
+    assert torch.equal(again.roadmap["proven"], roadmap["proven"])

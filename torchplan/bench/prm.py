@@ -13,8 +13,10 @@ Sections (each prints a table; everything goes to one JSON file):
 
 Every returned path (torchplan's and OMPL's) is checked again by ``Problem.path_is_valid``
 (densified at a quarter of the planner's resolution, then ``checker.is_motion_valid`` between
-dense states) and the count of valid paths is reported. With ``--device all`` the sections run
-on CUDA too when it is available.
+dense states) and the count of valid paths is reported, beside the count of paths whose every
+segment an independent ``MotionCertifier`` proves collision-free at every point ("certified";
+torchplan's PRM certifies its motions itself with ``PRMConfig.certify``, ``--certify off`` turns
+that off for comparison). With ``--device all`` the sections run on CUDA too when available.
 
 Timing: a problem's time is the wall time of building the PRM and planning (the checker, with
 its world grid, is built before and timed as ``setup``); OMPL's is its ``solve`` call.
@@ -33,7 +35,7 @@ import torch
 
 from torchplan.bench._common import format_table, machine_info, progress, write_json
 
-__all__ = ["OMPLPlanner", "main", "mbm_one", "ompl_available", "table1_run"]
+__all__ = ["OMPLPlanner", "main", "mbm_one", "ompl_available", "path_certified", "table1_run"]
 
 ANCHORS = (
     "published anchors (other machines, all 700 problems of the 7 scenarios): VAMP solves "
@@ -248,6 +250,23 @@ class OMPLPlanner:
 # --- torchplan runs ----------------------------------------------------------------------------
 
 
+def path_certified(problem, path: torch.Tensor) -> bool | None:
+    """Whether every segment of ``path`` (L, dof) is certified collision-free in the problem's
+    space by a fresh ``MotionCertifier`` of its checker (None when none can be built)."""
+    from torchplan.planners.certify import MotionCertifier
+
+    if problem.robot is None or path.shape[0] == 0:
+        return None
+    space = problem.config_space()
+    # a finer tolerance than the planner's: pieces of certified motions may pass within 1 mm
+    certifier = MotionCertifier.for_checker(problem.checker(), space, tolerance=1e-4)
+    if certifier is None:
+        return None
+    path = path.to(device=space.device, dtype=space.dtype)
+    valid, _ = certifier(path[:-1], path[1:])
+    return bool(valid.all())
+
+
 def _plan(problem, config):
     """(PlanResult, wall seconds) of a fresh PRM on the problem's queries."""
     from torchplan.planners import PRM
@@ -293,6 +312,8 @@ def mbm_one(
         time_s=wall,
         status=result.messages[0],
         path_valid=problem.path_is_valid(path) if ok else None,
+        path_certified=path_certified(problem, path) if ok else None,
+        planner_certified=bool(result.info.get("certified", False)),
         clearance_m=problem.path_clearance(path) if ok else None,
         waypoints=int(path.shape[0]) if ok else 0,
         milestones=int(result.info.get("milestones", 0)),
@@ -306,6 +327,7 @@ def mbm_one(
             ompl_time_s=out["time_s"],
             ompl_milestones=out["milestones"],
             ompl_path_valid=problem.path_is_valid(out["path"]) if out["success"] else None,
+            ompl_path_certified=path_certified(problem, out["path"]) if out["success"] else None,
             ompl_clearance_m=problem.path_clearance(out["path"]) if out["success"] else None,
             ompl_state_checks=planner.state_checks,
             ompl_motion_checks=planner.motion_checks,
@@ -321,6 +343,7 @@ def _mbm_summary(rows: list[dict], who: str) -> dict:
     times = [r[f"{key}time_s"] for r in ran]
     solved_times = [r[f"{key}time_s"] for r in solved]
     paths_ok = sum(1 for r in solved if r.get(f"{key}path_valid"))
+    paths_certified = sum(1 for r in solved if r.get(f"{key}path_certified"))
     clearances = [r[f"{key}clearance_m"] for r in solved if r.get(f"{key}clearance_m") is not None]
     worst = min(clearances) if clearances else None
     return {
@@ -334,6 +357,7 @@ def _mbm_summary(rows: list[dict], who: str) -> dict:
         "p95 ms": _ms(_quantile(times, 0.95)),
         "median solved ms": _ms(_quantile(solved_times, 0.5)),
         "paths valid": f"{paths_ok}/{len(solved)}",
+        "certified": f"{paths_certified}/{len(solved)}",
         "worst clearance mm": None if worst is None else round(1e3 * worst, 2),
     }
 
@@ -348,7 +372,7 @@ def run_mbm(args, device: str, log) -> dict:
         for e in entries:
             by_scenario.setdefault(e.scenario, []).append(e)
         entries = [e for es in by_scenario.values() for e in es[: args.mbm_per_scenario]]
-    config = PRMConfig(seed=args.seed, time_limit=args.time_limit)
+    config = PRMConfig(seed=args.seed, time_limit=args.time_limit, certify=_certify(args))
     robot = _mbm_robot(args.robot, device)
     rows = []
     use_ompl = args.ompl and ompl_available() and device == "cpu"
@@ -377,7 +401,10 @@ def run_mbm(args, device: str, log) -> dict:
         f"\nMotionBenchMaker ({device}, {args.robot} Panda): {len(rows)} problems, time limit "
         f"{args.time_limit:g} s "
         f"per problem and planner; torchplan lazy PRM (defaults: {config.num_samples} samples, "
-        f"k = {config.k}); checker setup median {_ms(_quantile(setups, 0.5))} ms (not included)"
+        f"k = {config.k}, certify {config.certify!r}); "
+        f"paths valid = every dense state and motion at a quarter of the planner's resolution; "
+        f"certified = every segment proven free by an independent MotionCertifier; checker "
+        f"setup median {_ms(_quantile(setups, 0.5))} ms (not included)"
     )
     log(format_table(summary))
     log("")
@@ -426,12 +453,30 @@ def _mbm_robot(which: str, device: str):
 # --- Table I -----------------------------------------------------------------------------------
 
 
-def table1_run(problem, samples: int, k: int, lazy: bool, seed: int, time_limit: float) -> dict:
+def _certify(args) -> bool | str:
+    return {"auto": "auto", "off": False, "on": True}[getattr(args, "certify", "auto")]
+
+
+def table1_run(
+    problem,
+    samples: int,
+    k: int,
+    lazy: bool,
+    seed: int,
+    time_limit: float,
+    certify: bool | str = "auto",
+) -> dict:
     """One PRM run with a fixed sample count (the paper's setting): timings, success, validity."""
     from torchplan.planners import PRMConfig
 
     config = PRMConfig(
-        num_samples=samples, max_samples=samples, k=k, lazy=lazy, seed=seed, time_limit=time_limit
+        num_samples=samples,
+        max_samples=samples,
+        k=k,
+        lazy=lazy,
+        seed=seed,
+        time_limit=time_limit,
+        certify=certify,
     )
     result, wall = _plan(problem, config)
     ok = bool(result.success)
@@ -443,6 +488,7 @@ def table1_run(problem, samples: int, k: int, lazy: bool, seed: int, time_limit:
         "milestones": int(result.info.get("milestones", 0)),
         "edges": int(result.info.get("edges", 0)),
         "path_valid": problem.path_is_valid(path) if ok else None,
+        "path_certified": path_certified(problem, path) if ok else None,
         "status": result.messages[0],
     }
 
@@ -462,7 +508,11 @@ def run_table1(args, device: str, log) -> dict:
             for seed in progress(
                 range(args.seeds), desc=f"{name} {mode} {device}", enabled=not args.quiet
             ):
-                out.append(table1_run(problem, samples, args.k, lazy, seed, args.table1_limit))
+                out.append(
+                    table1_run(
+                        problem, samples, args.k, lazy, seed, args.table1_limit, _certify(args)
+                    )
+                )
             runs[f"{name}/{mode}"] = out
             row = {
                 "problem": name,
@@ -476,6 +526,8 @@ def run_table1(args, device: str, log) -> dict:
             row["milestones"] = int(statistics.median(r["milestones"] for r in out))
             good = sum(1 for r in out if r["path_valid"])
             row["paths valid"] = f"{good}/{sum(r['success'] for r in out)}"
+            proven = sum(1 for r in out if r["path_certified"])
+            row["certified"] = f"{proven}/{sum(r['success'] for r in out)}"
             row["setup ms"] = _ms(setup)
             rows.append(row)
     log(
@@ -612,6 +664,13 @@ def _parser(prog: str) -> argparse.ArgumentParser:
         default="builtin",
         help="MotionBenchMaker robot: the built-in Panda (conservative fitted spheres) or the "
         "shared published sphere model, panda_spherized.urdf (default builtin)",
+    )
+    p.add_argument(
+        "--certify",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="PRMConfig.certify for torchplan's PRM: prove motions free (auto/on) or check them "
+        "at the resolution only (off); default auto",
     )
     p.add_argument("--no-ompl", dest="ompl", action="store_false", help="skip OMPL")
     p.add_argument(

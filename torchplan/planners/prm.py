@@ -458,6 +458,9 @@ class _Roadmaps:
         self.ep = torch.empty(0, dtype=torch.int64, device=device)
         self.cost = torch.empty(0, dtype=dtype, device=device)
         self.state = torch.empty(0, dtype=torch.int8, device=device)
+        # 1 where a valid edge is certified; with a certifier, non-lazy roadmaps check their
+        # edges at the resolution (cheap, early exits) and certify only the edges of found paths
+        self.proven = torch.empty(0, dtype=torch.int8, device=device)
         self.suspect = torch.empty(0, dtype=torch.int8, device=device)  # witnesses near, <= 3
         self.embed_length = torch.empty(0, dtype=dtype, device=device)
         self.witnesses = torch.empty(0, space.dof, dtype=dtype, device=device)
@@ -580,11 +583,15 @@ class _Roadmaps:
         zeros = torch.zeros(keys.shape[0], dtype=torch.int8, device=device)
         all_state = torch.cat([self.state, zeros])
         all_flag = torch.cat([self.suspect, flag.to(torch.int8)])
+        all_proven = torch.cat([self.proven, zeros])
         uniq, inverse = torch.unique(all_keys, return_inverse=True)
         state = torch.zeros(uniq.shape[0], dtype=torch.int8, device=device)
         state.scatter_reduce_(0, inverse, all_state, "amax")
         sus = torch.zeros(uniq.shape[0], dtype=torch.int8, device=device)
         sus.scatter_reduce_(0, inverse, all_flag, "amax")
+        proven = torch.zeros(uniq.shape[0], dtype=torch.int8, device=device)
+        proven.scatter_reduce_(0, inverse, all_proven, "amax")
+        self.proven = proven
         self.ep = uniq // (n_count * n_count)
         rest = uniq % (n_count * n_count)
         self.eu, self.ev = rest // n_count, rest % n_count
@@ -690,13 +697,23 @@ class _Roadmaps:
                 batch_size=self.config.batch_size,
                 deadline=deadline,
                 stats=self.stats,
-                certify=self.certify,
             )
-            self.set_edge_states(todo, ok)
+            self.set_edge_states(todo, ok)  # valid at the resolution; certified when used
 
-    def set_edge_states(self, edges: torch.Tensor, ok: torch.Tensor) -> torch.Tensor | None:
-        """Record check results; block the graph entries of invalid edges and return them."""
+    def unproven(self, edges: torch.Tensor) -> torch.Tensor:
+        """(n,) bool: valid edges still to be certified (none without a certifier)."""
+        if self.certify is None:
+            return torch.zeros_like(edges, dtype=torch.bool)
+        return (self.state[edges] == _VALID) & (self.proven[edges] == 0)
+
+    def set_edge_states(
+        self, edges: torch.Tensor, ok: torch.Tensor, proven: bool = False
+    ) -> torch.Tensor | None:
+        """Record check results (``proven``: the valid ones are certified); block the graph
+        entries of invalid edges and return them."""
         self.state[edges] = torch.where(ok, _VALID, _INVALID).to(torch.int8)
+        if proven:
+            self.proven[edges[ok]] = 1
         if self.graph is None:
             return None
         blocked = self.entry_of[edges[~ok]].reshape(-1)
@@ -716,6 +733,7 @@ class _Roadmaps:
             "edges": torch.stack([self.ep, self.eu, self.ev]),
             "cost": self.cost,
             "state": self.state,
+            "proven": self.proven,
             "suspect": self.suspect,
             "witnesses": self.witnesses,
         }
@@ -730,6 +748,10 @@ class _Roadmaps:
         self.ep, self.eu, self.ev = state["edges"].to(device).unbind(0)
         self.cost = state["cost"].to(device=device, dtype=self.space.dtype)
         self.state = state["state"].to(device)
+        proven = state.get("proven")
+        self.proven = (
+            torch.zeros_like(self.state) if proven is None else proven.to(device, torch.int8)
+        )
         self.suspect = state["suspect"].to(device)
         self.witnesses = state["witnesses"].to(device=device, dtype=self.space.dtype)
         self.neighbours = _Neighbours(
@@ -984,8 +1006,9 @@ class _Queries:
             g_ok &= torch.where(
                 via_graph, self.conn_state[fp, b_count + fb, g_slot] == _VALID, True
             )
-            e_state = maps.state[edge_ids.clamp(min=0)]
-            g_ok &= ((e_state == _VALID) | (edge_ids < 0)).all(1)
+            e_ids = edge_ids.clamp(min=0)
+            e_ok = (maps.state[e_ids] == _VALID) & ~maps.unproven(e_ids)
+            g_ok &= (e_ok | (edge_ids < 0)).all(1)
             if bool(g_ok.any()):
                 sel = g_ok.nonzero().squeeze(1)
                 self._record(fp[sel], fb[sel], via_graph[sel], verts[sel], nv[sel])
@@ -1009,7 +1032,7 @@ class _Queries:
         e_uniq, inverse = torch.unique(e_all, return_inverse=True)
         e_group = torch.full_like(e_uniq, edge_ids.shape[0])
         e_group.scatter_reduce_(0, inverse, e_owner, "amin")
-        need = maps.state[e_uniq] == _UNKNOWN
+        need = (maps.state[e_uniq] == _UNKNOWN) | maps.unproven(e_uniq)
         e_need, e_group = e_uniq[need], e_group[need]
         si, gi, di = (
             s_need.nonzero().squeeze(1),
@@ -1060,7 +1083,9 @@ class _Queries:
         self.conn_state[fp[gi], b_count + fb[gi], g_slot[gi]] = state[ns : ns + ng]
         self.direct_state[fp[di], fb[di]] = state[ns + ng : ns + ng + nd]
         rest = slice(ns + ng + nd, None)
-        blocked = maps.set_edge_states(e_need[decided[rest]], ok[rest][decided[rest]])
+        blocked = maps.set_edge_states(
+            e_need[decided[rest]], ok[rest][decided[rest]], proven=maps.certify is not None
+        )
         found = maps.stats.pop("blocked_states", None)
         raised = maps.add_witnesses(torch.cat(found)) if found else None
         return blocked, raised
@@ -1346,13 +1371,15 @@ class PRM:
     @property
     def roadmap(self) -> dict:
         """The roadmap: ``milestones`` (N, dof), ``edges`` (E, 2) int64 (u < v), ``cost`` (E,),
-        ``state`` (E,) int8 (0 unchecked, 1 valid, 2 blocked), ``graph`` (CSR :class:`Graph`)."""
+        ``state`` (E,) int8 (0 unchecked, 1 valid, 2 blocked), ``proven`` (E,) bool (valid and
+        certified, see ``PRMConfig.certify``), ``graph`` (CSR :class:`Graph`)."""
         m = self._maps
         return {
             "milestones": m.milestones,
             "edges": torch.stack([m.eu, m.ev], 1),
             "cost": m.cost,
             "state": m.state,
+            "proven": m.proven.bool(),
             "graph": m.graph,
         }
 
