@@ -237,7 +237,8 @@ class SphereRobotClearance:
             g0, g1 = self.group_pairs[:, 0], self.group_pairs[:, 1]
             gap = _norm3(*(a.index_select(1, g0) - a.index_select(1, g1) for a in (ax, ay, az)))
             bound = gap.sub_(self.reach[g0] + self.reach[g1])
-            row, pair = torch.nonzero(bound < cap, as_tuple=True)
+            # only group pairs that could undercut the world clearance found so far (<= cap)
+            row, pair = torch.nonzero(bound < out.unsqueeze(1), as_tuple=True)
             if row.numel():
                 # every sphere pair of the near group pairs, flat
                 count = self.pair_count.index_select(0, pair)
