@@ -292,3 +292,11 @@ def test_world_lipschitz_of_a_field():
     d0 = world.distance(p)
     d1 = world.distance(p + dp)
     assert bool(((d1 - d0).abs() <= kappa * dp.norm(dim=-1) + 1e-6).all())
+
+
+def test_certifier_bad_input(panda):
+    from torchplan.errors import InputError
+
+    checker = tp.CollisionChecker(panda, _panda_world())
+    with pytest.raises(InputError, match="no motion bound"):
+        MotionCertifier(checker, BoxSpace([0.0] * 3, [1.0] * 3))

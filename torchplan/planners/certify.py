@@ -38,6 +38,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from torchplan.errors import InputError
 from torchplan.planners.space import (
     BoxSpace,
     ConfigSpace,
@@ -508,11 +509,11 @@ class MotionCertifier:
     ) -> None:
         bound = motion_bound(checker.robot, space, self_collision=bool(checker.self_collision))
         if bound is None:
-            raise ValueError("MotionCertifier: no motion bound for this robot and space")
+            raise InputError("MotionCertifier: no motion bound for this robot and space")
         self.clearance = SphereClearance(checker)
         s = checker.robot.num_spheres
         if bound.num_constraints != self.clearance.num_constraints:
-            raise ValueError(
+            raise InputError(
                 f"MotionCertifier: {bound.num_constraints} bounded constraints but "
                 f"{self.clearance.num_constraints} clearances"
             )
