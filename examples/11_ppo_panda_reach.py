@@ -8,7 +8,7 @@ would collide. Level 0 (goals 0.3-0.8 rad away) is learnable in minutes. Trainin
 are shared with example 10 (``_common.py``).
 
     python examples/11_ppo_panda_reach.py           # 2M steps, ~20 minutes on one thread
-    python examples/11_ppo_panda_reach.py --steps 800000   # ~9 minutes, already ~0.98
+    python examples/11_ppo_panda_reach.py --steps 800000   # ~8 minutes, already ~0.95
     python examples/11_ppo_panda_reach.py --fast    # a smoke run (what the test runs)
 
 Needs the ``rl`` extra (stable-baselines3).
