@@ -121,21 +121,23 @@ def compute_self_collision_pairs(
         return np.concatenate(rows).astype(np.int64), np.concatenate(owner).astype(np.int64)
 
     if srdf is None and candidates and num_samples > 0:
-        pairs, owner = sphere_pairs(candidates)
         gen = torch.Generator().manual_seed(seed)
         hits = torch.zeros(len(candidates), dtype=torch.int64)
-        pi, pj = torch.as_tensor(pairs[:, 0]), torch.as_tensor(pairs[:, 1])
-        own = torch.as_tensor(owner)
+        groups = [
+            (
+                torch.as_tensor(np.nonzero(sphere_links == a)[0]),
+                torch.as_tensor(np.nonzero(sphere_links == b)[0]),
+            )
+            for a, b in candidates
+        ]  # once per link pair (tens), each tested for all samples at once
         done = 0
         while done < num_samples:
             n = min(chunk, num_samples - done)
             spheres = pose_spheres(sample(n, gen))
-            gap = (spheres[:, pi, :3] - spheres[:, pj, :3]).norm(dim=-1) - (
-                spheres[:, pi, 3] + spheres[:, pj, 3]
-            )
-            touch = torch.zeros(n, len(candidates), dtype=spheres.dtype)
-            touch.scatter_reduce_(1, own.expand(n, -1), (gap < 0).to(spheres.dtype), "amax")
-            hits += touch.sum(0).to(torch.int64)
+            for k, (ia, ib) in enumerate(groups):
+                a, b = spheres[:, ia], spheres[:, ib]
+                gap = torch.cdist(a[..., :3], b[..., :3]) - (a[..., 3, None] + b[:, None, :, 3])
+                hits[k] += int((gap < 0).flatten(1).any(1).sum())
             done += n
         kept = []
         for k, (i, j) in enumerate(candidates):
