@@ -50,6 +50,22 @@ def test_default_recall_7d():
     assert q.rmax_ratio < 1.05
 
 
+def test_default_grows_tables_for_high_dimensions():
+    """Uniform 14-D data needs more than one table; the default adds them until the build-time
+    recall estimate reaches the target, and the estimate tracks the real recall."""
+    pts = uniform(8000, 14, seed=4)
+    index = LSHIndex(pts)
+    assert len(index.tables) > 1 and index.estimated_recall >= 0.95
+    q = knn_quality(index.all_knn(15), knn_brute(pts, 15))
+    assert q.recall >= 0.95, q.recall
+    assert abs(q.recall - index.estimated_recall) < 0.03
+    one = LSHIndex(pts, LSHConfig(num_tables=1))
+    assert len(one.tables) == 1 and one.estimated_recall is None
+    assert knn_quality(one.all_knn(15), knn_brute(pts, 15)).recall < 0.95
+    capped = LSHIndex(pts, LSHConfig(max_tables=1))
+    assert len(capped.tables) == 1 and capped.estimated_recall < 0.95
+
+
 def test_query_external(device):
     pts = uniform(4000, 5, seed=1).to(device)
     qs = uniform(300, 5, seed=2).to(device)
@@ -183,6 +199,8 @@ def test_padding_when_buckets_are_small():
         (torch.tensor([[float("inf"), 0.0]] * 4), {}, "NaN/inf"),
         (torch.rand(10, 2), {"weights": torch.tensor([1.0])}, r"shape \(2,\)"),
         (torch.rand(10, 2), {"config": LSHConfig(num_tables=0)}, "num_tables"),
+        (torch.rand(10, 2), {"config": LSHConfig(target_recall=1.5)}, "target_recall"),
+        (torch.rand(10, 2), {"config": LSHConfig(max_tables=0)}, "max_tables"),
         (torch.rand(10, 2), {"config": LSHConfig(bucket_width=-1.0)}, "bucket_width"),
         (torch.rand(10, 2), {"config": LSHConfig(spherical=((1, 5),))}, "spherical"),
         (torch.rand(10, 2), {"config": "fast"}, "LSHConfig"),

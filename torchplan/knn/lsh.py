@@ -48,8 +48,15 @@ class LSHConfig:
     """Parameters of an :class:`LSHIndex`. The defaults aim at recall@15 >= 0.95 on planning data.
 
     Attributes:
-        num_tables: L, the number of hash tables (>= 1); None is 1, or 2 where the cells have
-            fewer than ``num_probes`` neighbours (3**M - 1: low dimensions).
+        num_tables: L, the number of hash tables (>= 1). None starts from 1 (2 where the cells
+            have fewer than ``num_probes`` neighbours, 3**M - 1: low dimensions) and adds tables,
+            up to ``max_tables``, until the recall@``k_hint`` estimated at build time reaches
+            ``target_recall``: high-dimensional data needs more tables than low.
+        target_recall: the recall@``k_hint`` that ``num_tables=None`` builds for, estimated on
+            about ``recall_sample`` indexed points (runs of neighbours in the first table's
+            order, searched as all-kNN tiles are) against brute force, ties counted as found.
+        max_tables: most tables ``num_tables=None`` builds (>= 1).
+        recall_sample: points of the recall estimate (>= 1; fewer when N is smaller).
         num_hashes: M, p-stable hashes per table; None picks ``default_num_hashes`` of the
             data's intrinsic dimension (estimated at build time).
         bucket_width: W in weighted units; None sets ``width_factor`` times the median distance to
@@ -72,6 +79,9 @@ class LSHConfig:
     """
 
     num_tables: int | None = None
+    target_recall: float = 0.95
+    max_tables: int = 8
+    recall_sample: int = 256
     num_hashes: int | None = None
     bucket_width: float | None = None
     width_factor: float = 2.5
@@ -127,6 +137,12 @@ class LSHConfig:
             check_positive_int(self.num_tables, "LSHConfig(num_tables)")
         if self.num_hashes is not None:
             check_positive_int(self.num_hashes, "LSHConfig(num_hashes)")
+        if not (isinstance(self.target_recall, (int, float)) and 0 < self.target_recall <= 1):
+            raise InputError(
+                f"LSHConfig(target_recall): expected a number in (0, 1], got {self.target_recall!r}"
+            )
+        check_positive_int(self.max_tables, "LSHConfig(max_tables)")
+        check_positive_int(self.recall_sample, "LSHConfig(recall_sample)")
         if self.bucket_width is not None and not (
             math.isfinite(self.bucket_width) and self.bucket_width > 0
         ):
@@ -255,10 +271,41 @@ class LSHIndex:
         self.stats = _Stats()
         gen = torch.Generator().manual_seed(config.seed)
         num_tables = config.num_tables
+        self.estimated_recall: float | None = None
         if num_tables is None:
             neighbours = 3 ** min(self.num_hashes, 20) - 1
-            num_tables = 2 if neighbours < config.num_probes else 1
+            num_tables = min(2 if neighbours < config.num_probes else 1, config.max_tables)
         self.tables = [self._build_table(gen) for _ in range(num_tables)]
+        if config.num_tables is None and len(self) > 1:
+            self.estimated_recall = self._estimate_recall()
+            while self.estimated_recall < config.target_recall and (
+                len(self.tables) < config.max_tables
+            ):  # one host sync per added table (a build-time decision)
+                self.tables.append(self._build_table(gen))
+                self.estimated_recall = self._estimate_recall()
+
+    def _estimate_recall(self) -> float:
+        """Recall@k_hint of about ``recall_sample`` indexed points, tie-aware.
+
+        The sample is runs of ``tile_size`` points consecutive in the first table's order, so
+        they share scans as the tiles of an all-kNN pass do; runs start at random places.
+        """
+        cfg, n = self.config, len(self)
+        k = min(cfg.k_hint, n - 1)
+        tile = cfg.tile_size
+        runs = max(1, min(cfg.recall_sample, n) // tile)
+        gen = torch.Generator().manual_seed(cfg.seed + 104729)
+        first = torch.randint(0, max(1, n - tile + 1), (runs,), generator=gen)
+        pos = (first[:, None] + torch.arange(min(tile, n))[None, :]).reshape(-1)
+        ids = self.tables[0].perm[torch.unique(pos).to(self.device)]
+        qx = self._x[ids]
+        *_, found = self._search_tables(qx, k + 1, None, cfg.num_probes)
+        found = torch.where(found == ids[:, None], -1, found)  # the query itself does not count
+        exact = knn_brute(self._x, k + 1, qx).dists[:, 1:]  # (S, k), the query itself dropped
+        d = (self._x[found.clamp(min=0)] - qx[:, None]).square().sum(-1).sqrt()
+        bound = exact[:, -1:] * (1 + 1e-5) + 1e-12
+        hits = ((found >= 0) & (d <= bound)).sum(1).clamp(max=k)
+        return float(hits.sum()) / (k * ids.numel())
 
     # ------------------------------------------------------------------ build
     def _build_table(self, gen: torch.Generator) -> _Table:
@@ -338,6 +385,7 @@ class LSHIndex:
         other.num_hashes = self.num_hashes
         other.intrinsic_dim = self.intrinsic_dim
         other.bucket_width = self.bucket_width
+        other.estimated_recall = self.estimated_recall
         other.stats = self.stats
         other.tables = [t.to(device) for t in self.tables]
         return other
@@ -387,18 +435,32 @@ class LSHIndex:
         *_, best = self._search_tables(qx, k, self_ids, probes)
         return finalize(qx, self._x, best)
 
-    def _search_tables(self, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None, probes: int):
-        """Yield the (Q, k) ids found after each table in turn (the autotuner reads prefixes)."""
+    def _search_tables(
+        self,
+        qx: torch.Tensor,
+        k: int,
+        self_ids: torch.Tensor | None,
+        probes: int,
+        tile: int | None = None,
+    ):
+        """Yield the (Q, k) ids found after each table in turn (the autotuner reads prefixes).
+        ``tile`` overrides the config's tile size."""
         q_count = qx.shape[0]
         best_d = qx.new_full((q_count, k), float("inf"))
         best_i = torch.full((q_count, k), -1, dtype=torch.int64, device=qx.device)
         for table in self.tables:
-            d, i = self._search_table(table, qx, k, self_ids, probes)
+            d, i = self._search_table(table, qx, k, self_ids, probes, tile)
             best_d, best_i = _merge(best_d, best_i, d, i, k)
             yield best_i
 
     def _search_table(
-        self, t: _Table, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None, probes: int
+        self,
+        t: _Table,
+        qx: torch.Tensor,
+        k: int,
+        self_ids: torch.Tensor | None,
+        probes: int,
+        tile: int | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The k best candidates of every query in one table: (Q, k) squared dists and ids.
 
@@ -408,7 +470,7 @@ class LSHIndex:
         """
         cfg = self.config
         q_count = qx.shape[0]
-        tile = cfg.tile_size
+        tile = tile or cfg.tile_size
         p1 = 1 + (probes if t.hash.num_pstable else 0)
         order = t.perm if self_ids is not None else _table_order(t, qx)
         xs = self._x[t.perm]
@@ -568,7 +630,13 @@ class LSHIndex:
         return (
             f"LSHIndex(n={len(self)}, dim={self.points.shape[1]}, tables={len(self.tables)}, "
             f"hashes={self.num_hashes}, width={self.bucket_width:.4g}, "
-            f"probes={self.config.num_probes}, device={self.device})"
+            f"probes={self.config.num_probes}, "
+            + (
+                ""
+                if self.estimated_recall is None
+                else f"estimated_recall={self.estimated_recall:.3f}, "
+            )
+            + f"device={self.device})"
         )
 
 
