@@ -28,6 +28,43 @@ from torchplan.world._geometry import exact_matmul
 __all__ = ["SelfPairs", "SphereGroups", "WorldGrid"]
 
 
+def link_sphere_groups(sphere_links: torch.Tensor, spheres: torch.Tensor, group_size: int):
+    """Cut each link's spheres into groups of at most ``group_size`` along the principal axis of
+    their centres (spheres: (S, 4) in any configuration, or in the link frames).
+
+    Returns, on the CPU: members (G, group_size) padded with the first member, their mask
+    (G, group_size), each group's anchor sphere (G,), its reach (G,) float64 (bounding radius
+    about the anchor; rigid within a link, so it holds in every configuration), and each
+    sphere's group (S,).
+    """
+    links = sphere_links.long().cpu()
+    centres, radii = spheres[:, :3].double().cpu(), spheres[:, 3].double().cpu()
+    cut: list[torch.Tensor] = []
+    for link in torch.unique(links).tolist():  # once, at construction
+        members = torch.nonzero(links == link).flatten()
+        if members.numel() > group_size:
+            c = centres[members] - centres[members].mean(0)
+            axis = torch.linalg.svd(c, full_matrices=False).Vh[0]
+            members = members[torch.argsort(c @ axis, stable=True)]
+        cut.extend(torch.split(members, group_size))
+    g = len(cut)
+    members = torch.zeros(g, group_size, dtype=torch.long)
+    mask = torch.zeros(g, group_size, dtype=torch.bool)
+    anchor = torch.zeros(g, dtype=torch.long)
+    reach = torch.zeros(g, dtype=torch.float64)
+    group_of = torch.zeros(links.numel(), dtype=torch.long)
+    for i, idx in enumerate(cut):
+        members[i] = idx[0]
+        members[i, : idx.numel()] = idx
+        mask[i, : idx.numel()] = True
+        group_of[idx] = i
+        span = (torch.cdist(centres[idx], centres[idx]) + radii[idx][None]).amax(1)
+        best = int(torch.argmin(span))
+        anchor[i] = idx[best]
+        reach[i] = span[best] * (1 + 1e-6) + 1e-6  # float rounding headroom
+    return members, mask, anchor, reach, group_of
+
+
 class SphereGroups:
     """Spheres grouped by link into groups of at most ``group_size``, with bounding spheres.
 
@@ -40,34 +77,8 @@ class SphereGroups:
 
     def __init__(self, sphere_links: torch.Tensor, spheres0: torch.Tensor, group_size: int):
         device, dtype = spheres0.device, spheres0.dtype
-        links = sphere_links.long().cpu()
-        centres, radii = spheres0[:, :3].double().cpu(), spheres0[:, 3].double().cpu()
-        groups: list[torch.Tensor] = []
-        for link in torch.unique(links).tolist():  # once, at construction
-            members = torch.nonzero(links == link).flatten()
-            if members.numel() > group_size:
-                # cut along the principal axis of the link's sphere centres
-                c = centres[members] - centres[members].mean(0)
-                axis = torch.linalg.svd(c, full_matrices=False).Vh[0]
-                members = members[torch.argsort(c @ axis, stable=True)]
-            groups.extend(torch.split(members, group_size))
-        num_groups = len(groups)
-        self.group = torch.empty(links.numel(), dtype=torch.long)
-        members = torch.empty(num_groups, group_size, dtype=torch.long)
-        mask = torch.zeros(num_groups, group_size, dtype=torch.bool)
-        anchor = torch.empty(num_groups, dtype=torch.long)
-        reach = torch.empty(num_groups, dtype=torch.float64)
-        for g, idx in enumerate(groups):
-            self.group[idx] = g
-            members[g] = idx[0]
-            members[g, : idx.numel()] = idx
-            mask[g, : idx.numel()] = True
-            c = centres[idx]
-            span = (torch.cdist(c, c) + radii[idx].unsqueeze(0)).amax(1)
-            best = int(torch.argmin(span))
-            anchor[g] = idx[best]
-            reach[g] = span[best] * (1 + 1e-6) + 1e-6  # rounding headroom
-        self.group = self.group.to(device)
+        members, mask, anchor, reach, group = link_sphere_groups(sphere_links, spheres0, group_size)
+        self.group = group.to(device)
         self.members = members.to(device)
         self.member_mask = mask.to(device)
         self.anchor = anchor.to(device)

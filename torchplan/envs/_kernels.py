@@ -23,6 +23,8 @@ from typing import NamedTuple
 
 import torch
 
+from torchplan.collision._broadphase import link_sphere_groups
+
 __all__ = ["BoxScenes", "DiscScenes", "SphereRobotClearance", "disc_clearance"]
 
 # Where unused box and disc slots sit (metres): zero-size, far from anything a robot reaches.
@@ -100,39 +102,6 @@ def _to_scene(spheres: torch.Tensor, yaw: torch.Tensor):
     return c * x + s * y, c * y - s * x, spheres[..., 2].contiguous()
 
 
-def _groups(sphere_links: torch.Tensor, local: torch.Tensor, group_size: int):
-    """Cut each link's spheres into groups of at most ``group_size`` along the link's principal
-    axis; return members (G, group_size) padded with the first member, their mask, the anchor
-    sphere of each group and its reach (bounding radius about the anchor), all on the CPU."""
-    links = sphere_links.cpu()
-    centres, radii = local[:, :3].double().cpu(), local[:, 3].double().cpu()
-    cut: list[torch.Tensor] = []
-    for link in torch.unique(links).tolist():  # once, at construction
-        members = torch.nonzero(links == link).flatten()
-        if members.numel() > group_size:
-            c = centres[members] - centres[members].mean(0)
-            axis = torch.linalg.svd(c, full_matrices=False).Vh[0]
-            members = members[torch.argsort(c @ axis, stable=True)]
-        cut.extend(torch.split(members, group_size))
-    g = len(cut)
-    members = torch.zeros(g, group_size, dtype=torch.long)
-    mask = torch.zeros(g, group_size, dtype=torch.bool)
-    anchor = torch.zeros(g, dtype=torch.long)
-    reach = torch.zeros(g, dtype=torch.float64)
-    group_of = torch.zeros(links.numel(), dtype=torch.long)
-    for i, idx in enumerate(cut):
-        members[i] = idx[0]
-        members[i, : idx.numel()] = idx
-        mask[i, : idx.numel()] = True
-        group_of[idx] = i
-        # centres share the link frame, so these distances hold in every configuration
-        span = (torch.cdist(centres[idx], centres[idx]) + radii[idx][None]).amax(1)
-        best = int(torch.argmin(span))
-        anchor[i] = idx[best]
-        reach[i] = span[best] * (1 + 1e-6) + 1e-6  # float rounding headroom
-    return members, mask, anchor, reach, group_of
-
-
 class SphereRobotClearance:
     """Clipped signed clearance of a sphere robot in per-environment :class:`BoxScenes`.
 
@@ -157,7 +126,7 @@ class SphereRobotClearance:
         self.cap = float(cap)
         self.mode = mode
         device, dtype = robot.lower.device, robot.lower.dtype
-        members, mask, anchor, reach, group_of = _groups(
+        members, mask, anchor, reach, group_of = link_sphere_groups(
             robot.sphere_links, robot.spheres_local, group_size
         )
         self.members, self.member_mask = members.to(device), mask.to(device)
