@@ -355,17 +355,17 @@ def test_planner_on_every_device(device):
         prm.plan(start.to("meta"), goal)
 
 
-def test_plan_batch_of_problems_with_stacked_worlds():
-    tp = pytest.importorskip("torchplan")
-    if not hasattr(tp.World, "stack"):
-        pytest.skip("tp.World.stack is not available")
+def _door_problems(door_ys, door_width):
+    """A free-flying bar of 3 spheres crossing a wall at x = 1 through a door at each door_y."""
     from types import SimpleNamespace
+
+    import torchplan as tp
 
     body = torch.tensor([[-0.2, 0.0, 0.0, 0.06], [0.0, 0.0, 0.0, 0.06], [0.2, 0.0, 0.0, 0.06]])
     robot = tp.Robot.free_flyer(body, [[0.0, 0.0, 0.0], [2.0, 2.0, 1.0]])
     problems = []
-    for door_y in (0.5, 1.0, 1.5):  # a wall at x = 1 with a 0.5 m door at door_y
-        lo, hi = door_y - 0.25, door_y + 0.25
+    for door_y in door_ys:
+        lo, hi = door_y - door_width / 2, door_y + door_width / 2
         walls = [
             [1.0, lo / 2, 0.5, 0, 0, 0, 1, 0.1, lo, 1.0],
             [1.0, (hi + 2.0) / 2, 0.5, 0, 0, 0, 1, 0.1, 2.0 - hi, 1.0],
@@ -378,6 +378,16 @@ def test_plan_batch_of_problems_with_stacked_worlds():
                 goal=torch.tensor([1.7, 1.0, 0.5, 0.0, 0.0, 0.0]),
             )
         )
+    return problems
+
+
+def test_plan_batch_of_problems_with_stacked_worlds():
+    tp = pytest.importorskip("torchplan")
+    if not hasattr(tp.World, "stack"):
+        pytest.skip("tp.World.stack is not available")
+
+    problems = _door_problems((0.5, 1.0, 1.5), 0.5)
+    robot = problems[0].robot
     r = plan_batch(problems, config=PRMConfig(knn="exact", num_samples=1500, seed=0))
     assert r.success.shape == (3,) and bool(r.success.all()), r.messages
     space = space_from_robot(robot)
@@ -471,27 +481,11 @@ def test_certify_setting():
 def test_certified_paths_of_stacked_free_flyers_clear_every_point():
     """With a checker, returned paths are certified: valid with no slack at any resolution."""
     tp = pytest.importorskip("torchplan")
-    from types import SimpleNamespace
 
     from torchplan.planners.certify import MotionCertifier
 
-    body = torch.tensor([[-0.2, 0.0, 0.0, 0.06], [0.0, 0.0, 0.0, 0.06], [0.2, 0.0, 0.0, 0.06]])
-    robot = tp.Robot.free_flyer(body, [[0.0, 0.0, 0.0], [2.0, 2.0, 1.0]])
-    problems = []
-    for door_y in (0.6, 1.4):
-        lo, hi = door_y - 0.2, door_y + 0.2
-        walls = [
-            [1.0, lo / 2, 0.5, 0, 0, 0, 1, 0.1, lo, 1.0],
-            [1.0, (hi + 2.0) / 2, 0.5, 0, 0, 0, 1, 0.1, 2.0 - hi, 1.0],
-        ]
-        problems.append(
-            SimpleNamespace(
-                robot=robot,
-                world=tp.World(cuboids=torch.tensor(walls)),
-                start=torch.tensor([0.3, 1.0, 0.5, 0.0, 0.0, 0.0]),
-                goal=torch.tensor([1.7, 1.0, 0.5, 0.0, 0.0, 0.0]),
-            )
-        )
+    problems = _door_problems((0.6, 1.4), 0.4)
+    robot = problems[0].robot
     config = PRMConfig(knn="exact", num_samples=1500, seed=0, certify=True)
     r = plan_batch(problems, config=config)
     assert bool(r.success.all()) and r.info["certified"] is True, r.messages
