@@ -137,7 +137,7 @@ def compute_self_collision_pairs(
             for k, (ia, ib) in enumerate(groups):
                 a, b = spheres[:, ia], spheres[:, ib]
                 gap = torch.cdist(a[..., :3], b[..., :3]) - (a[..., 3, None] + b[:, None, :, 3])
-                hits[k] += int((gap < 0).flatten(1).any(1).sum())
+                hits[k] += (gap < 0).flatten(1).any(1).sum()
             done += n
         kept = []
         for k, (i, j) in enumerate(candidates):
