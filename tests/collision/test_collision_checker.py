@@ -263,3 +263,19 @@ def test_world_grid_is_built_once_batches_make_it_pay(arm):
     assert torch.equal(small, naive_valid(arm, world, q[:100]))
     assert torch.equal(checker.is_valid(q), naive_valid(arm, world, q))  # 24,000 spheres
     assert checker._grid is not None
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.01, -0.01])
+def test_self_pair_block_culling_matches_every_pair(margin):
+    """The bounding-sphere skip of self-pair blocks only drops tests that cannot fail."""
+    robot = tp.Robot.builtin("panda")
+    checker = tp.CollisionChecker(robot, tp.World(), margin=margin)
+    g = torch.Generator().manual_seed(5)
+    q = robot.lower + (robot.upper - robot.lower) * torch.rand(3000, robot.dof, generator=g)
+    spheres = robot.spheres(q)
+    got = checker._self.colliding(spheres, margin)
+    i, j = robot.self_collision_pairs.unbind(1)
+    gap = (spheres[:, i, :3] - spheres[:, j, :3]).norm(dim=-1) - spheres[:, i, 3] - spheres[:, j, 3]
+    sure, maybe = (gap < margin - 1e-5).any(1), (gap <= margin + 1e-5).any(1)
+    assert (got | ~sure).all() and (~got | maybe).all()
+    assert 0.05 < got.float().mean() < 0.95  # the sample has both verdicts

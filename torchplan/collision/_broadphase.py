@@ -13,8 +13,10 @@ Exact either way: a broad phase only ever skips a test that cannot fail.
   is free after one gather. Every obstacle lies ``pad`` inside the grid box and the outermost
   cells hold at most ``pad``, so a point outside the grid may use its clamped cell: its true
   distance is at least ``pad``.
-* :class:`SelfPairs` needs none: testing every self pair densely, in link-pair blocks laid out
-  for the cache, costs less than culling them.
+* :class:`SelfPairs`: the self pairs of each link pair form a dense block, tested for the cache;
+  a block is skipped for the configurations where the bounding spheres of its two sphere sets
+  (centred on one of their own spheres, like the groups) are apart. On CUDA every block is
+  tested densely instead (the skip would need a host sync per block).
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ def link_sphere_groups(sphere_links: torch.Tensor, spheres: torch.Tensor, group_
     sphere's group (S,).
     """
     links = sphere_links.long().cpu()
-    centres, radii = spheres[:, :3].double().cpu(), spheres[:, 3].double().cpu()
+    centres = spheres[:, :3].double().cpu()
     cut: list[torch.Tensor] = []
     for link in torch.unique(links).tolist():  # once, at construction
         members = torch.nonzero(links == link).flatten()
@@ -58,10 +60,8 @@ def link_sphere_groups(sphere_links: torch.Tensor, spheres: torch.Tensor, group_
         members[i, : idx.numel()] = idx
         mask[i, : idx.numel()] = True
         group_of[idx] = i
-        span = (torch.cdist(centres[idx], centres[idx]) + radii[idx][None]).amax(1)
-        best = int(torch.argmin(span))
+        best, reach[i] = _bounding(spheres[idx])
         anchor[i] = idx[best]
-        reach[i] = span[best] * (1 + 1e-6) + 1e-6  # float rounding headroom
     return members, mask, anchor, reach, group_of
 
 
@@ -203,17 +203,20 @@ class WorldGrid:
 
 
 class SelfPairs:
-    """The robot's self-collision sphere pairs, tested densely in link-pair blocks.
+    """The robot's self-collision sphere pairs, tested in link-pair blocks.
 
-    pairs: (Q, 2) int64 sphere indices; sphere_links: (S,) int64; radii: (S,) (a sphere's
-    radius does not depend on the configuration). Testing every pair of every configuration
-    costs less here than culling them (about a nanosecond per pair): the pairs of each link pair
-    form a block ``A x B`` (pairs not asked for are masked out), centres are transposed to
-    (3, S, n) so that every sphere's coordinates are contiguous rows, and each block's squared
-    gaps come from broadcast differences of its two row sets, accumulated in place.
+    pairs: (Q, 2) int64 sphere indices; sphere_links: (S,) int64; spheres0: (S, 4) the spheres
+    at any one configuration (radii, and distances within a link, do not depend on it). The
+    pairs of each link pair form a block ``A x B`` (pairs not asked for are masked out), centres
+    are transposed to (3, S, n) so that every sphere's coordinates are contiguous rows, and each
+    block's squared gaps come from broadcast differences of its two row sets, accumulated in
+    place (about a nanosecond per pair). On the CPU a block is first tested by the bounding
+    spheres of A and of B (``anchor`` sphere and ``reach`` about it, rigid within a link), and
+    only the configurations where those overlap test its pairs.
     """
 
-    def __init__(self, pairs: torch.Tensor, sphere_links: torch.Tensor, radii: torch.Tensor):
+    def __init__(self, pairs: torch.Tensor, sphere_links: torch.Tensor, spheres0: torch.Tensor):
+        radii = spheres0[:, 3]
         device, dtype = radii.device, radii.dtype
         pairs = pairs.long().to(device)
         links = sphere_links.long().to(device)
@@ -222,6 +225,7 @@ class SelfPairs:
         first, second = torch.where(swap, second, first), torch.where(swap, first, second)
         self.first, self.second = first.contiguous(), second.contiguous()
         self.blocks = []  # (rows of A, rows of B, radius sums (|A|, |B|, 1), pair mask)
+        anchors, reaches = [], []  # bounding spheres of each block's A and B
         keys = links[first] * (int(links.max()) + 1 if links.numel() else 1) + links[second]
         for key in torch.unique(keys).tolist():  # once, at construction
             sel = keys == key
@@ -231,7 +235,13 @@ class SelfPairs:
             mask[a_pos, b_pos] = True
             rsum = (radii[a_rows][:, None] + radii[b_rows][None, :]).unsqueeze(-1)
             self.blocks.append((_rows(a_rows), _rows(b_rows), rsum.to(dtype), mask))
+            for rows in (a_rows, b_rows):
+                anchor, reach = _bounding(spheres0[rows])
+                anchors.append(int(rows[anchor]))
+                reaches.append(reach)
         self.largest = max((int(m.numel()) for *_, m in self.blocks), default=0)
+        self.anchors = torch.tensor(anchors, dtype=torch.long, device=device).view(-1, 2)
+        self.reach = torch.tensor(reaches, dtype=dtype, device=device).view(-1, 2).sum(1)
         self._limits: dict = {}
 
     @property
@@ -246,6 +256,7 @@ class SelfPairs:
             for a, b, r, m in self.blocks
         ]
         out.largest, out._limits = self.largest, {}
+        out.anchors, out.reach = self.anchors.to(device), self.reach.to(device, dtype)
         return out
 
     def _negative_limits(self, margin: float) -> list[torch.Tensor]:
@@ -269,24 +280,41 @@ class SelfPairs:
         if self.num_pairs == 0 or n == 0:
             return torch.zeros(n, dtype=torch.bool, device=spheres.device)
         limits = self._negative_limits(margin)
-        budget = _SELF_CHUNK_ELEMENTS[spheres.device.type == "cuda"]
+        cull = spheres.device.type != "cuda"
+        budget = _SELF_CHUNK_ELEMENTS[not cull]
         step = max(64, budget // max(self.largest, 1))
+        reach = self.reach + margin
+        reach2 = torch.where(reach >= 0, reach * reach, -1.0)[:, None]  # (blocks, 1)
         out = []
         for i in range(0, n, step):
             part = spheres[i : i + step] if rows is None else spheres[rows[i : i + step]]
             centres = part[..., :3].permute(2, 1, 0).contiguous()  # (3, S, m)
             m = centres.shape[2]
-            least = None
-            for (a_rows, b_rows, _, _), neg_limit in zip(self.blocks, limits):
+            hit = torch.zeros(m, dtype=torch.bool, device=spheres.device)
+            if cull:  # (blocks, m): the bounding spheres of A and B overlap
+                gap = centres[:, self.anchors[:, 0]] - centres[:, self.anchors[:, 1]]
+                near = (gap * gap).sum(0) <= reach2
+                counts = near.sum(1).tolist()
+            for j, ((a_rows, b_rows, _, _), neg_limit) in enumerate(zip(self.blocks, limits)):
                 xa, xb = centres[:, a_rows], centres[:, b_rows]  # (3, |A|, m), (3, |B|, m)
+                cols = None
+                if cull:
+                    if counts[j] == 0:
+                        continue
+                    if counts[j] < m:
+                        cols = near[j].nonzero().squeeze(1)
+                        xa, xb = xa[:, :, cols], xb[:, :, cols]
                 d = xa[0].unsqueeze(1) - xb[0].unsqueeze(0)
                 acc = torch.addcmul(neg_limit, d, d)
                 for axis in (1, 2):
                     d = xa[axis].unsqueeze(1) - xb[axis].unsqueeze(0)
                     acc.addcmul_(d, d)
-                low = acc.view(-1, m).amin(0)
-                least = low if least is None else torch.minimum(least, low)
-            out.append(least <= 0)
+                low = acc.view(-1, acc.shape[-1]).amin(0) <= 0
+                if cols is None:
+                    hit |= low
+                else:
+                    hit[cols] |= low
+            out.append(hit)
         return torch.cat(out)
 
     def clearance(self, spheres: torch.Tensor) -> torch.Tensor:
@@ -299,6 +327,15 @@ class SelfPairs:
         a = spheres[:, self.first]
         b = spheres[:, self.second]
         return ((a[..., :3] - b[..., :3]).norm(dim=-1) - a[..., 3] - b[..., 3]).amin(-1)
+
+
+def _bounding(spheres: torch.Tensor) -> tuple[int, float]:
+    """(n, 4) spheres of one rigid link -> (anchor, reach): the member whose centre gives the
+    smallest bounding sphere of them all, and that sphere's radius (with rounding headroom)."""
+    c, r = spheres[:, :3].double().cpu(), spheres[:, 3].double().cpu()
+    span = (torch.cdist(c, c) + r[None]).amax(1)
+    best = int(torch.argmin(span))
+    return best, float(span[best]) * (1 + 1e-6) + 1e-6
 
 
 def _rows(index: torch.Tensor) -> slice | torch.Tensor:

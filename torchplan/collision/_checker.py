@@ -173,7 +173,7 @@ class CollisionChecker:
             spheres0 = self._spheres(mid.unsqueeze(0))[0]
         self._num_spheres = spheres0.shape[0]
         self._groups = SphereGroups(robot.sphere_links.to(device), spheres0, config.group_size)
-        self._self = SelfPairs(pairs, robot.sphere_links, spheres0[:, 3])
+        self._self = SelfPairs(pairs, robot.sphere_links, spheres0)
         self._grid = None  # built on the first large enough batch, see _world_grid
         self._checked_spheres = 0
         self._num_obstacles = sum(int(v.max()) for v in self.world.counts.values())
