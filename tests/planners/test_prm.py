@@ -203,6 +203,9 @@ def test_bad_input_raises_clear_errors():
         ("search", "bfs"),
         ("shortcut_rounds", -1),
         ("batch_size", 0),
+        ("tree_samples", -1),
+        ("lazy_neighbourhood", 1.5),
+        ("round_iterations", 0),
     ]:
         with pytest.raises(InputError, match=field):
             PRMConfig(**{field: value})
@@ -525,3 +528,50 @@ def test_non_lazy_roadmaps_certify_the_edges_of_returned_paths():
     # the proven marks survive a save / load round trip
     again = PRM.from_state_dict(prm.state_dict(), checker)
     assert torch.equal(again.roadmap["proven"], roadmap["proven"])
+
+
+def test_components_match_scipy_and_trees_hold_only_connected_milestones():
+    """The roadmap's known-valid components against scipy; tree samples step from them."""
+    sp = pytest.importorskip("scipy.sparse")
+    from scipy.sparse.csgraph import connected_components
+
+    from torchplan.planners.prm import _SCREENED, _VALID
+
+    space = unit_square()
+    valid = discs_validity(*random_discs(12, seed=4))
+    prm = PRM(valid, PRMConfig(knn="exact", num_samples=1200, seed=0), space=space)
+    prm.build()
+    maps = prm._maps
+    g = torch.Generator().manual_seed(0)
+    maps.state[torch.rand(maps.state.shape, generator=g) < 0.3] = _VALID
+    label = maps.components()
+    ok = (maps.state == _VALID).numpy()
+    n = maps.num_milestones
+    adj = sp.coo_matrix(
+        (ok[ok].astype(float), (maps.eu.numpy()[ok], maps.ev.numpy()[ok])), shape=(n, n)
+    )
+    count, ref = connected_components(adj, directed=False)
+    assert len(torch.unique(label)) == count
+    # same partition: the label is the smallest vertex of its scipy component
+    ref = torch.from_numpy(ref).long()
+    smallest = torch.full((count,), n, dtype=torch.long).scatter_reduce(
+        0, ref, torch.arange(n), "amin"
+    )
+    assert torch.equal(label, smallest[ref])
+    # screened unknown edges join components only when asked for
+    unknown = (maps.state == 0).nonzero().squeeze(1)[:50]
+    maps.proven[unknown] |= _SCREENED
+    assert len(torch.unique(maps.components(screened=True))) <= count
+    assert torch.equal(maps.components(), label)
+
+    nodes = torch.tensor([[0.1, 0.1], [0.12, 0.1], [0.9, 0.9]])
+    tree = torch.tensor([0, 0, 1])
+    q, index = maps._tree_samples(nodes, tree, 2, 64)
+    q2, _ = maps._tree_samples(nodes, tree, 2, 64)
+    assert q.shape == (128, 2) and index.shape == (128,)
+    assert not torch.equal(q, q2)  # a counter moves on: new samples
+    own = torch.cdist(q, nodes).masked_fill(
+        tree[None] != torch.arange(2).repeat_interleave(64)[:, None], 9
+    )
+    hi = math.exp(maps._step_range()[1])
+    assert bool((own.amin(1) <= hi * (1 + 1e-5)).all())  # a step from a node of its own tree

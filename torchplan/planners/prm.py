@@ -113,12 +113,29 @@ class PRMConfig:
             between batches of work, so a call may overrun by one batch.
         knn: "auto" (LSH when available, else exact), "lsh" (``torchplan.knn.LSHIndex``) or
             "exact" (``knn_brute``).
-        lsh: an ``LSHConfig`` for the LSH index, None for its defaults.
+        lsh: an ``LSHConfig`` for the LSH index; None: its defaults with one table (a roadmap
+            needs near neighbours, not exactly the nearest: about 0.9 of them at a fraction of
+            the cost of growing tables to recall 0.95).
         resolution: largest step between checked configurations of a motion, in the space's
             metric; None = the space's own resolution.
         focus_samples: extra samples drawn around each unsolved start and goal in every round
             of a ``plan`` call (0 disables; at most half the round's samples in all), for starts
             and goals in cramped places.
+        tree_samples: extra samples per unsolved start and goal in every round after the first,
+            grown out of the milestones likely connected to it (by edges checked, or passed by
+            the coarse screen) as a batched RRT would: each is a step, log-uniform as for
+            ``focus_samples``, from the nearest of those milestones toward a uniform random
+            configuration. The connected parts of the roadmap around a start and a goal thus
+            reach out of cramped spots (a hand inside a cage) where uniform samples rarely land
+            (0 disables; shares the half-round cap).
+        lazy_neighbourhood: lazy PRM screens, with each found path, up to this many unknown
+            roadmap edges that leave the path's milestones, at 8 x the resolution (0: the path
+            alone). The blocked ones are dropped at once, in one batch of checks, instead of
+            one search each: far fewer searches where passages are narrow.
+        round_iterations: lazy iterations (searches) per roadmap before it grows again (None:
+            until no path is left on it). A roadmap without a passage can take thousands of
+            searches to prove so, one blocked edge at a time; growing sooner lets new samples
+            (``tree_samples``) fill the passage.
         witness_penalty: if > 0, samples invalid everywhere (about a quarter as many as the
             valid ones) are kept as witnesses of blocked space, and an unchecked edge with one
             of its milestone's 4 nearest witnesses inside its ellipse costs
@@ -163,6 +180,9 @@ class PRMConfig:
     lsh: object | None = None
     resolution: float | None = None
     focus_samples: int = 256
+    tree_samples: int = 256
+    lazy_neighbourhood: int = 1024
+    round_iterations: int | None = 32
     witness_penalty: float = 0.0
     learn_witnesses: bool = False
     shortcut_rounds: int = 12
@@ -187,6 +207,8 @@ class PRMConfig:
         wp = self.witness_penalty
         if isinstance(wp, bool) or not isinstance(wp, (int, float)) or not wp >= 0:
             raise InputError(f"PRMConfig(witness_penalty): expected a number >= 0, got {wp!r}")
+        if self.round_iterations is not None:
+            check_positive_int(self.round_iterations, "PRMConfig(round_iterations)")
         for name in ("time_limit", "resolution", "path_resolution", "search_delta"):
             value = getattr(self, name)
             if value is None:
@@ -195,7 +217,13 @@ class PRMConfig:
                 raise InputError(
                     f"PRMConfig({name}): expected a positive number or None, got {value!r}"
                 )
-        for name in ("focus_samples", "shortcut_rounds", "shortcut_attempts"):
+        for name in (
+            "focus_samples",
+            "tree_samples",
+            "lazy_neighbourhood",
+            "shortcut_rounds",
+            "shortcut_attempts",
+        ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise InputError(f"PRMConfig({name}): expected an int >= 0, got {value!r}")
@@ -372,7 +400,8 @@ class _Neighbours:
         if method == "lsh" and points.shape[0] > 0:
             from torchplan.knn import LSHConfig, LSHIndex
 
-            self.index = LSHIndex(points, lsh_config if lsh_config is not None else LSHConfig())
+            config = lsh_config if lsh_config is not None else LSHConfig(num_tables=1)
+            self.index = LSHIndex(points, config)
 
     def all_knn(self, k: int) -> KNNResult:
         n = self.points.shape[0]
@@ -403,6 +432,7 @@ class _Neighbours:
 # --- the roadmap engine ---------------------------------------------------------------------
 
 _UNKNOWN, _VALID, _INVALID = 0, 1, 2
+_PROVEN, _SCREENED = 1, 2  # bits of _Roadmaps.proven
 
 
 class _Timer:
@@ -450,6 +480,7 @@ class _Roadmaps:
         device, dtype = space.device, space.dtype
         self.samples_drawn = 0
         self.focus_drawn = 0
+        self.grow_rate: float | None = None  # seconds per sample of the last growth
         self.rounds = 0
         self.milestones = torch.empty(0, space.dof, dtype=dtype, device=device)
         self.member = torch.empty(self.num_problems, 0, dtype=torch.bool, device=device)
@@ -458,8 +489,9 @@ class _Roadmaps:
         self.ep = torch.empty(0, dtype=torch.int64, device=device)
         self.cost = torch.empty(0, dtype=dtype, device=device)
         self.state = torch.empty(0, dtype=torch.int8, device=device)
-        # 1 where a valid edge is certified; with a certifier, non-lazy roadmaps check their
-        # edges at the resolution (cheap, early exits) and certify only the edges of found paths
+        # bit 0 (_PROVEN): a valid edge is certified; with a certifier, non-lazy roadmaps check
+        # their edges at the resolution (cheap, early exits) and certify only the edges of
+        # found paths. Bit 1 (_SCREENED): an unknown edge passed the lazy coarse screen
         self.proven = torch.empty(0, dtype=torch.int8, device=device)
         self.suspect = torch.empty(0, dtype=torch.int8, device=device)  # witnesses near, <= 3
         self.embed_length = torch.empty(0, dtype=dtype, device=device)
@@ -490,24 +522,39 @@ class _Roadmaps:
         timer: _Timer,
         deadline: float | None,
         focus: torch.Tensor | None = None,
+        trees: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> None:
         """Draw ``count`` more samples, keep the valid ones, relink, and (non-lazy) check edges.
 
         ``focus`` (F, dof): configurations (unsolved starts and goals) around which
         ``config.focus_samples`` extra samples each are drawn, at log-uniform distances from
         twice the resolution to a tenth of the space's diameter: a start or goal in a cramped
-        spot then gets milestones it can reach.
+        spot then gets milestones it can reach. ``trees``: (nodes (N, dof), tree (N,) int64 in
+        [0, F)), the configurations likely connected to each focus row, from which
+        ``config.tree_samples`` more each are grown (see :class:`PRMConfig`).
         """
         space, device = self.space, self.space.device
+        t0 = time.perf_counter()
         with timer("sampling"):
             index = torch.arange(self.samples_drawn, self.samples_drawn + count, device=device)
             q = space.sample(index, self.config.seed)
             lottery = hash_uniform(self.config.seed, index, 1, stream=13)[:, 0]
-            per = self.config.focus_samples
+            per, per_tree = self.config.focus_samples, self.config.tree_samples
+            if trees is None:
+                per_tree = 0
             if focus is not None and focus.shape[0] > 0:  # at most half the round's samples
-                per = min(per, max(8, count // (2 * focus.shape[0])))
+                cap = max(8, count // (2 * focus.shape[0]))
+                if per + per_tree > cap:
+                    per, per_tree = (
+                        cap * per // (per + per_tree),
+                        cap * per_tree // (per + per_tree),
+                    )
+            extra = []
             if focus is not None and focus.shape[0] > 0 and per > 0:
-                near, near_index = self._focus_samples(focus, per)
+                extra.append(self._focus_samples(focus, per))
+            if focus is not None and focus.shape[0] > 0 and per_tree > 0:
+                extra.append(self._tree_samples(*trees, focus.shape[0], per_tree))
+            for near, near_index in extra:
                 q = torch.cat([q, near])
                 lottery = torch.cat(
                     [lottery, hash_uniform(self.config.seed, near_index, 1, stream=14)[:, 0]]
@@ -536,20 +583,98 @@ class _Roadmaps:
             self.check_unknown_edges(timer, deadline)
         with timer("graph"):
             self._build_graph()
+        self.grow_rate = (time.perf_counter() - t0) / max(self.samples_drawn, 1)
 
-    def _focus_samples(self, focus: torch.Tensor, per: int) -> torch.Tensor:
+    def growth_fits(self, deadline: float | None, count: int) -> bool:
+        """Whether growing by ``count`` samples likely ends before ``deadline``: the last
+        growth's seconds per sample drawn so far, times the samples after this one (relinking
+        redoes the kNN of every milestone), with a 1.5x margin."""
+        if deadline is None or self.grow_rate is None:
+            return True
+        need = 1.5 * self.grow_rate * (self.samples_drawn + count)
+        return time.perf_counter() + need < deadline
+
+    def _step_range(self) -> tuple[float, float]:
+        """Log of the smallest and largest step of focus and tree samples."""
+        return (
+            math.log(2.0 * self.resolution),
+            math.log(max(0.1 * self.space.extent, 4.0 * self.resolution)),
+        )
+
+    def _focus_samples(self, focus: torch.Tensor, per: int) -> tuple[torch.Tensor, torch.Tensor]:
         space, dof = self.space, self.space.dof
         n = focus.shape[0] * per
         index = torch.arange(self.focus_drawn, self.focus_drawn + n, device=focus.device)
         self.focus_drawn += n
         u = hash_uniform(self.config.seed, index, 2 * dof + 1, stream=11, dtype=space.dtype)
         noise = torch.sqrt(-2.0 * torch.log1p(-u[:, :dof])) * torch.cos(2 * math.pi * u[:, dof:-1])
-        lo, hi = (
-            math.log(2.0 * self.resolution),
-            math.log(max(0.1 * space.extent, 4.0 * self.resolution)),
-        )
+        lo, hi = self._step_range()
         scale = torch.exp(lo + u[:, -1] * (hi - lo))
         return space.perturb(focus.repeat_interleave(per, 0), noise, scale), index
+
+    def _tree_samples(
+        self, nodes: torch.Tensor, tree: torch.Tensor, num_trees: int, per: int, cap: int = 512
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``per`` samples per tree: a step from its node nearest a uniform random target
+        toward it (nodes (N, dof), tree (N,) in [0, num_trees); at most ``cap`` nodes of a tree,
+        drawn by lottery, compete)."""
+        space, device = self.space, nodes.device
+        n = num_trees * per
+        index = torch.arange(self.focus_drawn, self.focus_drawn + n, device=device)
+        self.focus_drawn += n
+        target = space.sample(index, self.config.seed ^ 0x7E4A5EED)
+        # nodes of each tree in a padded (num_trees, width) table, in lottery order
+        ticket = hash_uniform(
+            self.config.seed,
+            torch.arange(tree.numel(), device=device),
+            1,
+            stream=16,
+            dtype=torch.float64,
+        )[:, 0]
+        order = torch.argsort(tree.to(torch.float64) + ticket)  # by tree, shuffled within
+        tree_sorted = tree[order]
+        counts = torch.bincount(tree_sorted, minlength=num_trees)
+        rank = (
+            torch.arange(tree.numel(), device=device)
+            - (torch.cumsum(counts, 0) - counts)[tree_sorted]
+        )
+        keep = rank < cap
+        width = max(1, min(cap, int(counts.max())))
+        table = torch.full((num_trees, width), -1, dtype=torch.int64, device=device)
+        table[tree_sorted[keep], rank[keep]] = order[keep]
+        rows = table.repeat_interleave(per, 0)  # (n, width)
+        d = space.distance(target[:, None, :], nodes[rows.clamp(min=0)])
+        d = d.masked_fill(rows < 0, float("inf"))
+        dist, j = d.min(1)
+        near = nodes[rows.gather(1, j[:, None]).squeeze(1).clamp(min=0)]
+        u = hash_uniform(self.config.seed, index, 1, stream=15, dtype=space.dtype)[:, 0]
+        lo, hi = self._step_range()
+        step = torch.exp(lo + u * (hi - lo))
+        t = (step / dist.clamp(min=1e-12)).clamp(max=1.0)
+        return space.interpolate(near, target, t), index
+
+    def components(self, screened: bool = False) -> torch.Tensor:
+        """(P * U,) int64 label of each vertex: the smallest vertex joined to it by edges
+        known valid (and, with ``screened``, unknown edges that passed the coarse screen);
+        min-label propagation with pointer jumping, a host sync per sweep."""
+        u_count = self.num_milestones
+        label = torch.arange(self.num_problems * u_count, device=self.space.device)
+        good = self.state == _VALID
+        if screened:
+            good |= (self.state == _UNKNOWN) & ((self.proven & _SCREENED) != 0)
+        valid = good.nonzero().squeeze(1)
+        if valid.numel() == 0:
+            return label
+        a = self.ep[valid] * u_count + self.eu[valid]
+        b = self.ep[valid] * u_count + self.ev[valid]
+        while True:
+            new = label.clone()
+            new.scatter_reduce_(0, a, label[b], "amin")
+            new.scatter_reduce_(0, b, label[a], "amin")
+            new = new[new]
+            if torch.equal(new, label):
+                return label
+            label = new
 
     def _link(self, nbr: torch.Tensor, nbr_dist: torch.Tensor) -> None:
         """Edges from the kNN lists (N, kc): per problem the first k candidates valid in it,
@@ -704,7 +829,7 @@ class _Roadmaps:
         """(n,) bool: valid edges still to be certified (none without a certifier)."""
         if self.certify is None:
             return torch.zeros_like(edges, dtype=torch.bool)
-        return (self.state[edges] == _VALID) & (self.proven[edges] == 0)
+        return (self.state[edges] == _VALID) & ((self.proven[edges] & _PROVEN) == 0)
 
     def set_edge_states(
         self, edges: torch.Tensor, ok: torch.Tensor, proven: bool = False
@@ -713,7 +838,7 @@ class _Roadmaps:
         entries of invalid edges and return them."""
         self.state[edges] = torch.where(ok, _VALID, _INVALID).to(torch.int8)
         if proven:
-            self.proven[edges[ok]] = 1
+            self.proven[edges[ok]] = _PROVEN
         if self.graph is None:
             return None
         blocked = self.entry_of[edges[~ok]].reshape(-1)
@@ -788,6 +913,30 @@ class _Queries:
         """(F, dof) starts and goals of the open queries."""
         open_ = self.open()
         return torch.cat([self.starts[open_], self.goals[open_]])
+
+    def trees(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """The configurations likely connected to each row of :meth:`focus`: (nodes (N, dof),
+        tree (N,) int64 row), the row itself first, then the milestones of the components (of
+        edges known valid or passed by the coarse screen) that its links not known blocked
+        reach. None before the first connection."""
+        maps = self.maps
+        focus = self.focus()
+        f_count, u_count = focus.shape[0], maps.num_milestones
+        if f_count == 0 or u_count == 0 or not hasattr(self, "conn"):
+            return None
+        device = focus.device
+        pp, bb = self.open().nonzero(as_tuple=True)
+        rp, rs = torch.cat([pp, pp]), torch.cat([bb, self.b_count + bb])
+        links, ok = self.conn[rp, rs], self.conn_state[rp, rs] != _INVALID  # (F, k)
+        label = maps.components(screened=True)
+        root = label[rp[:, None] * u_count + links.clamp(min=0)]
+        owner = torch.full_like(label, -1)
+        row = torch.arange(f_count, device=device)[:, None].expand_as(root)
+        owner[root[ok]] = row[ok]
+        tree = owner[label]
+        w = (tree >= 0).nonzero().squeeze(1)
+        nodes = torch.cat([focus, maps.milestones[w % u_count]])
+        return nodes, torch.cat([torch.arange(f_count, device=device), tree[w]])
 
     def connect(self, timer: _Timer) -> None:
         """Link every start and goal to k milestones valid in its problem (kNN on the roadmap)."""
@@ -882,8 +1031,9 @@ class _Queries:
         self.conn_state[pp, qq, jj] = torch.where(ok[:n], _VALID, _INVALID).to(torch.int8)
         self.direct_state[dp, db] = torch.where(ok[n:], _VALID, _INVALID).to(torch.int8)
 
-    def search_round(self, timer: _Timer, deadline) -> torch.Tensor:
-        """Lazy iterations on the current roadmap until every open query is solved or cut off.
+    def search_round(self, timer: _Timer, deadline, cap: int | None = None) -> torch.Tensor:
+        """Lazy iterations on the current roadmap until every open query is solved or cut off,
+        or ``cap`` iterations have run.
 
         Returns the (P, B) mask of open queries that have no path on this roadmap.
         """
@@ -909,10 +1059,14 @@ class _Queries:
             else ("dense" if device.type == "cuda" else "frontier")
         )
         search, blocked, raised = None, None, None
+        iterations = 0
         while True:
             active = self.open() & ~cut_off  # (P, B)
             if not bool(active.any()):
                 break
+            if cap is not None and iterations >= cap:
+                break  # grow the roadmap before searching on
+            iterations += 1
             if deadline is not None and time.perf_counter() > deadline:
                 raise BudgetExceeded
             self.lazy_iterations += 1
@@ -993,10 +1147,14 @@ class _Queries:
                     if v_count > 0
                     else entries
                 )
+                extra = self._around(verts, edge_ids) if v_count > 0 else None
             with timer("local_planning"):
                 blocked, raised = self._check_path(
                     fp, fb, via_graph, s_slot, g_slot, edge_ids, deadline
                 )
+                near = self._check_around(extra, deadline)
+                if near is not None:
+                    blocked = near if blocked is None else torch.cat([blocked, near])
             # a path is done when every piece of it is known valid
             g_ok = torch.where(
                 via_graph,
@@ -1013,6 +1171,65 @@ class _Queries:
                 sel = g_ok.nonzero().squeeze(1)
                 self._record(fp[sel], fb[sel], via_graph[sel], verts[sel], nv[sel])
         return cut_off & self.open()
+
+    def _around(self, verts: torch.Tensor, edge_ids: torch.Tensor) -> torch.Tensor | None:
+        """Unknown roadmap edges leaving the vertices of found paths (F, W), not on a path;
+        at most ``config.lazy_neighbourhood``, those nearest the path starts first."""
+        maps = self.maps
+        budget = maps.config.lazy_neighbourhood
+        if budget <= 0 or verts.numel() == 0:
+            return None
+        graph = maps.graph
+        # path order: column by column, so every path gets its first vertices' edges
+        v = verts.T.reshape(-1)
+        v = v[v >= 0]
+        lo, hi = graph.indptr[v], graph.indptr[v + 1]
+        count = hi - lo
+        total = int(count.sum())
+        if total == 0:
+            return None
+        owner = torch.repeat_interleave(
+            torch.arange(v.numel(), device=v.device), count, output_size=total
+        )
+        offset = torch.arange(total, device=v.device) - (torch.cumsum(count, 0) - count)[owner]
+        entry = lo[owner] + offset
+        eid = graph.edge_id[entry]
+        keep = (maps.state[eid] == _UNKNOWN) & ((maps.proven[eid] & _SCREENED) == 0)
+        keep &= torch.isfinite(graph.weight[entry])
+        eid = eid[keep]
+        on_path = edge_ids[edge_ids >= 0]
+        if on_path.numel() > 0:
+            eid = eid[~torch.isin(eid, on_path)]
+        # first occurrence of each edge, in path order
+        uniq, inverse = torch.unique(eid, return_inverse=True)
+        first = torch.full_like(uniq, eid.numel()).scatter_reduce_(
+            0, inverse, torch.arange(eid.numel(), device=eid.device), "amin"
+        )
+        return uniq[torch.argsort(first)][:budget]
+
+    def _check_around(
+        self, extra: torch.Tensor | None, deadline, coarse: float = 8.0
+    ) -> torch.Tensor | None:
+        """Screen the roadmap edges ``extra`` at ``coarse`` x the resolution: the blocked ones
+        are blocked at any resolution; the others stay unknown (checked in full when a path
+        uses them) and are not screened again. Returns the graph entries now blocked."""
+        maps = self.maps
+        if extra is None or extra.numel() == 0:
+            return None
+        ok = check_motions(
+            maps.space,
+            maps.validity,
+            maps.milestones[maps.eu[extra]],
+            maps.milestones[maps.ev[extra]],
+            coarse * maps.resolution,
+            problem=maps.ep[extra] if maps.validity.stacked else None,
+            batch_size=maps.config.batch_size,
+            deadline=deadline,
+            stats=maps.stats,
+        )
+        maps.proven[extra[ok]] |= _SCREENED
+        bad = extra[~ok]
+        return maps.set_edge_states(bad, torch.zeros_like(bad, dtype=torch.bool))
 
     def _check_path(
         self, fp, fb, via_graph, s_slot, g_slot, edge_ids, deadline
@@ -1182,15 +1399,24 @@ def _solve(maps: _Roadmaps, starts: torch.Tensor, goals: torch.Tensor, timings: 
                 queries.screen_connections(timer, deadline)
             else:
                 queries.check_connections(timer, deadline)
-            queries.search_round(timer, deadline)
+            budget = cfg.sample_budget - maps.samples_drawn
+            # the last roadmap (no samples left, or no time to grow again) is searched until
+            # no path is left on it
+            last = budget <= 0 or not maps.growth_fits(deadline, min(maps.samples_drawn, budget))
+            queries.search_round(timer, deadline, None if last else cfg.round_iterations)
             if not bool(queries.open().any()):
                 break
-            budget = cfg.sample_budget - maps.samples_drawn
             if budget <= 0:
                 break
             if deadline is not None and time.perf_counter() > deadline:
                 raise BudgetExceeded
-            maps.grow(min(maps.samples_drawn, budget), timer, deadline, focus=queries.focus())
+            maps.grow(
+                min(maps.samples_drawn, budget),
+                timer,
+                deadline,
+                focus=queries.focus(),
+                trees=queries.trees(),
+            )
     except BudgetExceeded:
         failure = PlanStatus.TIME_LIMIT
         if maps.graph is None or maps.graph.num_vertices != maps.num_problems * maps.num_milestones:
@@ -1379,7 +1605,7 @@ class PRM:
             "edges": torch.stack([m.eu, m.ev], 1),
             "cost": m.cost,
             "state": m.state,
-            "proven": m.proven.bool(),
+            "proven": (m.proven & _PROVEN).bool(),
             "graph": m.graph,
         }
 
