@@ -180,9 +180,9 @@ class PRMConfig:
     lsh: object | None = None
     resolution: float | None = None
     focus_samples: int = 256
-    tree_samples: int = 256
+    tree_samples: int = 1024
     lazy_neighbourhood: int = 1024
-    round_iterations: int | None = 32
+    round_iterations: int | None = 128
     witness_penalty: float = 0.0
     learn_witnesses: bool = False
     shortcut_rounds: int = 12
@@ -585,14 +585,14 @@ class _Roadmaps:
             self._build_graph()
         self.grow_rate = (time.perf_counter() - t0) / max(self.samples_drawn, 1)
 
-    def growth_fits(self, deadline: float | None, count: int) -> bool:
-        """Whether growing by ``count`` samples likely ends before ``deadline``: the last
-        growth's seconds per sample drawn so far, times the samples after this one (relinking
-        redoes the kNN of every milestone), with a 1.5x margin."""
+    def fitting_count(self, deadline: float | None, count: int) -> int:
+        """The most samples, up to ``count``, whose growth likely ends before ``deadline``:
+        from the last growth's seconds per sample drawn so far, times the samples after this
+        one (relinking redoes the kNN of every milestone), with a 2x margin."""
         if deadline is None or self.grow_rate is None:
-            return True
-        need = 1.5 * self.grow_rate * (self.samples_drawn + count)
-        return time.perf_counter() + need < deadline
+            return count
+        avail = (deadline - time.perf_counter()) / (2.0 * self.grow_rate) - self.samples_drawn
+        return int(min(max(avail, 0), count))
 
     def _step_range(self) -> tuple[float, float]:
         """Log of the smallest and largest step of focus and tree samples."""
@@ -1402,7 +1402,8 @@ def _solve(maps: _Roadmaps, starts: torch.Tensor, goals: torch.Tensor, timings: 
             budget = cfg.sample_budget - maps.samples_drawn
             # the last roadmap (no samples left, or no time to grow again) is searched until
             # no path is left on it
-            last = budget <= 0 or not maps.growth_fits(deadline, min(maps.samples_drawn, budget))
+            count = min(maps.samples_drawn, budget)
+            last = budget <= 0 or maps.fitting_count(deadline, count) < count
             queries.search_round(timer, deadline, None if last else cfg.round_iterations)
             if not bool(queries.open().any()):
                 break
@@ -1410,8 +1411,11 @@ def _solve(maps: _Roadmaps, starts: torch.Tensor, goals: torch.Tensor, timings: 
                 break
             if deadline is not None and time.perf_counter() > deadline:
                 raise BudgetExceeded
+            fit = maps.fitting_count(deadline, count)
+            if fit < min(count, 256):
+                raise BudgetExceeded  # too little time left to grow the roadmap usefully
             maps.grow(
-                min(maps.samples_drawn, budget),
+                fit,
                 timer,
                 deadline,
                 focus=queries.focus(),
