@@ -649,7 +649,7 @@ def _parser(prog: str) -> argparse.ArgumentParser:
         "--time-limit",
         type=float,
         default=None,
-        help="seconds per MotionBenchMaker problem and planner (10; quick 3)",
+        help="seconds per MotionBenchMaker problem and planner (PRMConfig's default, 30; quick 3)",
     )
     p.add_argument("--mbm-root", default=None, help="folder of the scenarios (default: shared)")
     p.add_argument(
@@ -710,9 +710,11 @@ def _parser(prog: str) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None, prog: str = "torchplan bench prm") -> int:
+    from torchplan.planners import PRMConfig
+
     args = _parser(prog).parse_args(argv)
     q = args.quick
-    args.time_limit = args.time_limit or (3.0 if q else 10.0)
+    args.time_limit = args.time_limit or (3.0 if q else PRMConfig().time_limit)
     args.mbm_per_scenario = args.mbm_per_scenario or (1 if q else None)
     args.seeds = args.seeds or (1 if q else 20)
     args.ompl_seeds = args.ompl_seeds or (1 if q else 3)

@@ -588,10 +588,10 @@ class _Roadmaps:
     def fitting_count(self, deadline: float | None, count: int) -> int:
         """The most samples, up to ``count``, whose growth likely ends before ``deadline``:
         from the last growth's seconds per sample drawn so far, times the samples after this
-        one (relinking redoes the kNN of every milestone), with a 2x margin."""
+        one (relinking redoes the kNN of every milestone), with a 1.25x margin."""
         if deadline is None or self.grow_rate is None:
             return count
-        avail = (deadline - time.perf_counter()) / (2.0 * self.grow_rate) - self.samples_drawn
+        avail = (deadline - time.perf_counter()) / (1.25 * self.grow_rate) - self.samples_drawn
         return int(min(max(avail, 0), count))
 
     def _step_range(self) -> tuple[float, float]:
