@@ -575,3 +575,27 @@ def test_components_match_scipy_and_trees_hold_only_connected_milestones():
     )
     hi = math.exp(maps._step_range()[1])
     assert bool((own.amin(1) <= hi * (1 + 1e-5)).all())  # a step from a node of its own tree
+
+
+@pytest.mark.parametrize(
+    "extras",
+    [
+        {},  # the defaults: screening around paths, tree samples, capped lazy rounds
+        {"lazy_neighbourhood": 0, "tree_samples": 0, "round_iterations": None},  # plain lazy PRM
+        {"round_iterations": 1, "num_samples": 200},  # grows after every search
+    ],
+)
+def test_narrow_passage_options_keep_paths_valid_and_screening_apart(extras):
+    space = unit_square()
+    plan_world, true_world = wall_validity(gap=0.03, margin=RES / 2), wall_validity(gap=0.03)
+    start, goal = torch.tensor([0.1, 0.5]), torch.tensor([0.9, 0.45])
+    cfg = PRMConfig(**{"knn": "exact", "num_samples": 1500, "seed": 2, **extras})
+    prm = PRM(plan_world, cfg, space=space)
+    r = prm.plan(start, goal)
+    assert bool(r.success)
+    assert_paths_valid(r, space, true_world, RES / 10)
+    road = prm.roadmap
+    # "proven" speaks of checked edges only: screened unknown edges are not reported proven
+    assert not bool((road["proven"] & (road["state"] != 1)).any())
+    if extras.get("lazy_neighbourhood", 1) > 0:
+        assert bool((prm._maps.proven & 2).any())  # some edges around paths were screened
