@@ -110,7 +110,10 @@ class PRMConfig:
         seed: seed of the sampling (samples are a pure function of seed and sample number).
         max_samples: total sample budget over all rounds; None = 32 x num_samples.
         time_limit: seconds per ``plan`` / ``plan_batch`` call (> 0), None for no limit. Checked
-            between batches of work, so a call may overrun by one batch.
+            between batches of work, so a call may overrun by one batch; a growth round that
+            would not end in time is made smaller (from the last round's cost), so near the
+            limit the roadmap depends on timing. With None, results are a pure function of
+            the seed.
         knn: "auto" (LSH when available, else exact), "lsh" (``torchplan.knn.LSHIndex``) or
             "exact" (``knn_brute``).
         lsh: an ``LSHConfig`` for the LSH index; None: its defaults with one table (a roadmap
