@@ -33,6 +33,7 @@ __all__ = [
     "SearchResult",
     "extract_paths",
     "graph_from_edges",
+    "out_entries",
     "shortest_paths",
 ]
 
@@ -99,6 +100,20 @@ def graph_from_edges(
     indptr = torch.zeros(num_vertices + 1, dtype=torch.int64, device=u.device)
     indptr[1:] = torch.cumsum(counts, 0)
     return Graph(indptr, src, dst, w, eid)
+
+
+def out_entries(graph: Graph, u: torch.Tensor, degree: torch.Tensor | None = None):
+    """The out-entries of vertices ``u`` (n,): (owner (A,) index into ``u``, entry (A,) index
+    into the graph's CSR arrays), vertex by vertex. ``degree``: their out-degrees, if known."""
+    if degree is None:
+        degree = graph.indptr[u + 1] - graph.indptr[u]
+    total = int(degree.sum())
+    owner = torch.repeat_interleave(
+        torch.arange(u.numel(), device=u.device), degree, output_size=total
+    )
+    first = torch.cumsum(degree, 0) - degree
+    entry = graph.indptr[u][owner] + (torch.arange(total, device=u.device) - first[owner])
+    return owner, entry
 
 
 class SearchResult(NamedTuple):
@@ -329,14 +344,8 @@ class GraphSearch:
             # unaffected neighbours of the affected vertices relax into them again
             idx = affected.nonzero().squeeze(1)
             u = idx % v_count
-            deg = self.degree[u]
-            n = int(deg.sum())
-            if n > 0:
-                owner = torch.repeat_interleave(
-                    torch.arange(idx.numel(), device=idx.device), deg, output_size=n
-                )
-                first = torch.cumsum(deg, 0) - deg
-                entry = graph.indptr[u][owner] + (torch.arange(n, device=idx.device) - first[owner])
+            owner, entry = out_entries(graph, u, self.degree[u])
+            if entry.numel() > 0:
                 nb = (idx // v_count)[owner] * v_count + graph.dst[entry]
                 nb = nb[~affected[nb] & torch.isfinite(dist[nb])]
                 self.dirty[nb] = True
@@ -477,13 +486,10 @@ def _relax_frontier(graph, flat, pflat, dirty, idx, degree, v_count, max_pairs):
     for a, b in itertools.pairwise(bounds):
         if b <= a:
             continue
-        part, d = idx[a:b], deg[a:b]
-        n = int(d.sum())
-        if n == 0:
+        part = idx[a:b]
+        owner, entry = out_entries(graph, u[a:b], deg[a:b])
+        if entry.numel() == 0:
             continue
-        owner = torch.repeat_interleave(torch.arange(b - a, device=idx.device), d, output_size=n)
-        first = torch.cumsum(d, 0) - d
-        entry = graph.indptr[u[a:b]][owner] + (torch.arange(n, device=idx.device) - first[owner])
         cand = flat[part][owner] + graph.weight[entry]
         target = (part // v_count)[owner] * v_count + graph.dst[entry]
         better = cand < flat[target]

@@ -49,6 +49,7 @@ from torchplan.planners.graph import (
     GraphSearch,
     extract_paths,
     graph_from_edges,
+    out_entries,
     shortest_paths,
 )
 from torchplan.planners.local import (
@@ -810,22 +811,26 @@ class _Roadmaps:
         entry_of[graph.edge_id[order].view(-1, 2)[:, 0]] = order.view(-1, 2)
         self.graph, self.entry_of = graph, entry_of
 
+    def check_edges(self, edges: torch.Tensor, resolution: float, deadline) -> torch.Tensor:
+        """(E,) bool: roadmap edges ``edges`` valid at states ``resolution`` apart."""
+        return check_motions(
+            self.space,
+            self.validity,
+            self.milestones[self.eu[edges]],
+            self.milestones[self.ev[edges]],
+            resolution,
+            problem=self.ep[edges] if self.validity.stacked else None,
+            batch_size=self.config.batch_size,
+            deadline=deadline,
+            stats=self.stats,
+        )
+
     def check_unknown_edges(self, timer: _Timer, deadline: float | None) -> None:
         todo = (self.state == _UNKNOWN).nonzero().squeeze(1)
         if todo.numel() == 0:
             return
         with timer("local_planning"):
-            ok = check_motions(
-                self.space,
-                self.validity,
-                self.milestones[self.eu[todo]],
-                self.milestones[self.ev[todo]],
-                self.resolution,
-                problem=self.ep[todo] if self.validity.stacked else None,
-                batch_size=self.config.batch_size,
-                deadline=deadline,
-                stats=self.stats,
-            )
+            ok = self.check_edges(todo, self.resolution, deadline)
             self.set_edge_states(todo, ok)  # valid at the resolution; certified when used
 
     def unproven(self, edges: torch.Tensor) -> torch.Tensor:
@@ -1186,16 +1191,9 @@ class _Queries:
         # path order: column by column, so every path gets its first vertices' edges
         v = verts.T.reshape(-1)
         v = v[v >= 0]
-        lo, hi = graph.indptr[v], graph.indptr[v + 1]
-        count = hi - lo
-        total = int(count.sum())
-        if total == 0:
+        _, entry = out_entries(graph, v)
+        if entry.numel() == 0:
             return None
-        owner = torch.repeat_interleave(
-            torch.arange(v.numel(), device=v.device), count, output_size=total
-        )
-        offset = torch.arange(total, device=v.device) - (torch.cumsum(count, 0) - count)[owner]
-        entry = lo[owner] + offset
         eid = graph.edge_id[entry]
         keep = (maps.state[eid] == _UNKNOWN) & ((maps.proven[eid] & _SCREENED) == 0)
         keep &= torch.isfinite(graph.weight[entry])
@@ -1219,17 +1217,7 @@ class _Queries:
         maps = self.maps
         if extra is None or extra.numel() == 0:
             return None
-        ok = check_motions(
-            maps.space,
-            maps.validity,
-            maps.milestones[maps.eu[extra]],
-            maps.milestones[maps.ev[extra]],
-            coarse * maps.resolution,
-            problem=maps.ep[extra] if maps.validity.stacked else None,
-            batch_size=maps.config.batch_size,
-            deadline=deadline,
-            stats=maps.stats,
-        )
+        ok = maps.check_edges(extra, coarse * maps.resolution, deadline)
         maps.proven[extra[ok]] |= _SCREENED
         bad = extra[~ok]
         return maps.set_edge_states(bad, torch.zeros_like(bad, dtype=torch.bool))
