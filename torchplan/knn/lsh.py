@@ -81,14 +81,14 @@ class LSHConfig:
     num_tables: int | None = None
     target_recall: float = 0.95
     max_tables: int = 8
-    recall_sample: int = 256
+    recall_sample: int = 1024
     num_hashes: int | None = None
     bucket_width: float | None = None
     width_factor: float = 2.5
     num_probes: int = 64
     query_probes: int | None = None
     bucket_budget: int = 64
-    tile_size: int = 32
+    tile_size: int = 96
     spherical: tuple[tuple[int, int], ...] = ()
     sign_hashes: int = 4
     k_hint: int = 15
@@ -287,15 +287,17 @@ class LSHIndex:
     def _estimate_recall(self) -> float:
         """Recall@k_hint of about ``recall_sample`` indexed points, tie-aware.
 
-        The sample is runs of ``tile_size`` points consecutive in the first table's order, so
-        they share scans as the tiles of an all-kNN pass do; runs start at random places.
+        The sample is random tiles of the all-kNN pass (``tile_size`` points consecutive in the
+        first table's order), so the first table's recall is estimated without bias; later
+        tables tile the sample by their own order, which underestimates their gain a little.
         """
         cfg, n = self.config, len(self)
         k = min(cfg.k_hint, n - 1)
         tile = cfg.tile_size
         runs = max(1, min(cfg.recall_sample, n) // tile)
         gen = torch.Generator().manual_seed(cfg.seed + 104729)
-        first = torch.randint(0, max(1, n - tile + 1), (runs,), generator=gen)
+        # aligned like the all-kNN pass's tiles: its first table scores these points exactly
+        first = torch.randint(0, max(1, n // tile), (runs,), generator=gen) * tile
         pos = (first[:, None] + torch.arange(min(tile, n))[None, :]).reshape(-1)
         ids = self.tables[0].perm[torch.unique(pos).to(self.device)]
         qx = self._x[ids]
@@ -448,9 +450,9 @@ class LSHIndex:
         q_count = qx.shape[0]
         best_d = qx.new_full((q_count, k), float("inf"))
         best_i = torch.full((q_count, k), -1, dtype=torch.int64, device=qx.device)
-        for table in self.tables:
+        for j, table in enumerate(self.tables):
             d, i = self._search_table(table, qx, k, self_ids, probes, tile)
-            best_d, best_i = _merge(best_d, best_i, d, i, k)
+            best_d, best_i = (d, i) if j == 0 else _merge(best_d, best_i, d, i, k)
             yield best_i
 
     def _search_table(
@@ -564,10 +566,14 @@ class LSHIndex:
                     # a moved coordinate sits on the boundary it crossed
                     pfrac = torch.where(hit[:, :m], 1 - 1e-6, torch.where(hit[:, m:], 0.0, pfrac))
                 start[big] = _window_start(t, start[big], count[big], morton_keys(pfrac), budget)
-        out_start = torch.zeros(nt, u, dtype=torch.int64, device=qx.device)
-        out_len = torch.zeros(nt, u, dtype=torch.int64, device=qx.device)
-        out_start[first] = start
-        out_len[first] = count.clamp(max=budget)
+        # left-aligned: a tile's distinct cells first, so later passes skip the repeats
+        rank = torch.cumsum(first, 1) - 1
+        width = max(1, int(rank[:, -1].max()) + 1) if nt else 1  # one host sync
+        tr, tc = torch.nonzero(first, as_tuple=True)
+        out_start = torch.zeros(nt, width, dtype=torch.int64, device=qx.device)
+        out_len = torch.zeros(nt, width, dtype=torch.int64, device=qx.device)
+        out_start[tr, rank[tr, tc]] = start
+        out_len[tr, rank[tr, tc]] = count.clamp(max=budget)
         return out_start, out_len, home
 
     def _tile_topk(
@@ -862,23 +868,17 @@ def _plan_batches(widths: list[int], budget_cols: int) -> list[tuple[int, int]]:
 def _expand_windows(start: torch.Tensor, length: torch.Tensor, width: int) -> torch.Tensor:
     """Positions of each row's windows laid end to end: (NT, U) windows -> (NT, width), -1 pad."""
     nt, u = length.shape
-    flat = length.reshape(-1)
-    ends = torch.cumsum(flat, 0)
-    total = int(ends[-1]) if flat.numel() else 0
-    out = start.new_full((nt, width), -1)
-    if total == 0:
-        return out
-    # window index of every output slot, without repeat_interleave: mark each window's first slot
-    nonempty = torch.nonzero(flat).squeeze(1)
-    marks = torch.zeros(total, dtype=torch.int64, device=start.device)
-    marks[(ends - flat)[nonempty]] = 1
-    window = nonempty[torch.cumsum(marks, 0) - 1]
-    slot = torch.arange(total, device=start.device)
-    pos = start.reshape(-1)[window] + (slot - (ends - flat)[window])
-    row = torch.div(window, u, rounding_mode="floor")
-    row_first = (ends.view(nt, u)[:, -1] - length.sum(1))[row]
-    out[row, slot - row_first] = pos
-    return out
+    dev = start.device
+    # a last window per row pads it to ``width``: the slots then come out in row-major order
+    pad = width - length.sum(1, keepdim=True)
+    lens = torch.cat([length, pad], 1).reshape(-1)
+    starts = torch.cat([start, torch.zeros_like(pad)], 1).reshape(-1)
+    window = torch.repeat_interleave(
+        torch.arange(lens.numel(), device=dev), lens, output_size=nt * width
+    )
+    offset = torch.arange(nt * width, device=dev) - (torch.cumsum(lens, 0) - lens)[window]
+    pos = starts[window] + offset
+    return torch.where(window % (u + 1) == u, -1, pos).view(nt, width)
 
 
 def smallest_k(d: torch.Tensor, k: int, group: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
