@@ -81,14 +81,14 @@ class LSHConfig:
     num_tables: int | None = None
     target_recall: float = 0.95
     max_tables: int = 8
-    recall_sample: int = 1024
+    recall_sample: int = 256
     num_hashes: int | None = None
     bucket_width: float | None = None
     width_factor: float = 2.5
     num_probes: int = 64
     query_probes: int | None = None
     bucket_budget: int = 64
-    tile_size: int = 96
+    tile_size: int = 32
     spherical: tuple[tuple[int, int], ...] = ()
     sign_hashes: int = 4
     k_hint: int = 15
@@ -287,17 +287,15 @@ class LSHIndex:
     def _estimate_recall(self) -> float:
         """Recall@k_hint of about ``recall_sample`` indexed points, tie-aware.
 
-        The sample is random tiles of the all-kNN pass (``tile_size`` points consecutive in the
-        first table's order), so the first table's recall is estimated without bias; later
-        tables tile the sample by their own order, which underestimates their gain a little.
+        The sample is runs of ``tile_size`` points consecutive in the first table's order, so
+        they share scans as the tiles of an all-kNN pass do; runs start at random places.
         """
         cfg, n = self.config, len(self)
         k = min(cfg.k_hint, n - 1)
         tile = cfg.tile_size
         runs = max(1, min(cfg.recall_sample, n) // tile)
         gen = torch.Generator().manual_seed(cfg.seed + 104729)
-        # aligned like the all-kNN pass's tiles: its first table scores these points exactly
-        first = torch.randint(0, max(1, n // tile), (runs,), generator=gen) * tile
+        first = torch.randint(0, max(1, n - tile + 1), (runs,), generator=gen)
         pos = (first[:, None] + torch.arange(min(tile, n))[None, :]).reshape(-1)
         ids = self.tables[0].perm[torch.unique(pos).to(self.device)]
         qx = self._x[ids]
