@@ -15,6 +15,7 @@ from typing import Any, NamedTuple
 
 import torch
 
+from torchplan._segments import segments
 from torchplan.collision._broadphase import SelfPairs, SphereGroups, WorldGrid
 from torchplan.errors import (
     DeviceError,
@@ -460,11 +461,8 @@ class CollisionChecker:
         total = int(count.sum())
         if total == 0:
             return
-        rep = torch.repeat_interleave(edges, count, output_size=total)
-        first = torch.cumsum(count, 0) - count
-        within = torch.arange(total, device=edges.device) - torch.repeat_interleave(
-            first, count, output_size=total
-        )
+        owner, within = segments(count, total)
+        rep = edges[owner]
         index = offset + stride * within
         step = self.config.chunk_size
         for i in range(0, total, step):

@@ -21,6 +21,7 @@ from typing import Any
 
 import torch
 
+from torchplan._segments import segments
 from torchplan.envs._tasks import Maze2DTask, PandaReachTask, PianoMoverTask, Task
 from torchplan.errors import (
     BuildError,
@@ -435,16 +436,12 @@ class EnvCore:
         width = int(total.max())
         flat_pieces = pieces.reshape(-1)
         count = int(flat_pieces.sum())
-        seg = torch.repeat_interleave(
-            torch.arange(flat_pieces.numel(), device=self.device), flat_pieces, output_size=count
-        )
-        first = torch.cumsum(flat_pieces, 0) - flat_pieces
-        j = torch.arange(count, device=self.device) - first[seg]
+        seg, j = segments(flat_pieces, count)
         t = j.to(torch.float32) / flat_pieces[seg].to(torch.float32)
         states = self.space.interpolate(a.reshape(-1, dof)[seg], b.reshape(-1, dof)[seg], t)
         row = seg // (num - 1)
         start_of_row = torch.cumsum(pieces.sum(1), 0) - pieces.sum(1)
-        pos = first[seg] - start_of_row[row] + j
+        pos = torch.arange(count, device=self.device) - start_of_row[row]  # slot in its row
         last = waypoints[torch.arange(p, device=self.device), lengths - 1]
         out = last.unsqueeze(1).expand(p, width, dof).clone()
         out[row, pos] = states.to(out.dtype)

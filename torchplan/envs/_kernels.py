@@ -23,6 +23,7 @@ from typing import NamedTuple
 
 import torch
 
+from torchplan._segments import segments
 from torchplan.collision._broadphase import link_sphere_groups
 
 __all__ = ["BoxScenes", "DiscScenes", "SphereRobotClearance", "disc_clearance"]
@@ -212,10 +213,7 @@ class SphereRobotClearance:
                 # every sphere pair of the near group pairs, flat
                 count = self.pair_count.index_select(0, pair)
                 total = int(count.sum())
-                which = torch.repeat_interleave(count, output_size=total)
-                within = (
-                    torch.arange(total, device=x.device) - (torch.cumsum(count, 0) - count)[which]
-                )
+                which, within = segments(count, total)
                 slot = self.pair_start.index_select(0, pair.index_select(0, which)) + within
                 ij = self.sorted_pairs.index_select(0, slot)
                 rows = row.index_select(0, which)

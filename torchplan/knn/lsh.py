@@ -25,6 +25,7 @@ from functools import lru_cache
 
 import torch
 
+from torchplan._segments import segments
 from torchplan.errors import InputError, check_positive_int
 from torchplan.knn.brute import (
     KNNResult,
@@ -435,32 +436,16 @@ class LSHIndex:
         *_, best = self._search_tables(qx, k, self_ids, probes)
         return finalize(qx, self._x, best)
 
-    def _search_tables(
-        self,
-        qx: torch.Tensor,
-        k: int,
-        self_ids: torch.Tensor | None,
-        probes: int,
-        tile: int | None = None,
-    ):
-        """Yield the (Q, k) ids found after each table in turn (the autotuner reads prefixes).
-        ``tile`` overrides the config's tile size."""
-        q_count = qx.shape[0]
-        best_d = qx.new_full((q_count, k), float("inf"))
-        best_i = torch.full((q_count, k), -1, dtype=torch.int64, device=qx.device)
-        for j, table in enumerate(self.tables):
-            d, i = self._search_table(table, qx, k, self_ids, probes, tile)
-            best_d, best_i = (d, i) if j == 0 else _merge(best_d, best_i, d, i, k)
+    def _search_tables(self, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None, probes: int):
+        """Yield the (Q, k) ids found after each table in turn (the autotuner reads prefixes)."""
+        best_d = best_i = None
+        for table in self.tables:
+            d, i = self._search_table(table, qx, k, self_ids, probes)
+            best_d, best_i = (d, i) if best_d is None else _merge(best_d, best_i, d, i, k)
             yield best_i
 
     def _search_table(
-        self,
-        t: _Table,
-        qx: torch.Tensor,
-        k: int,
-        self_ids: torch.Tensor | None,
-        probes: int,
-        tile: int | None = None,
+        self, t: _Table, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None, probes: int
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The k best candidates of every query in one table: (Q, k) squared dists and ids.
 
@@ -470,7 +455,7 @@ class LSHIndex:
         """
         cfg = self.config
         q_count = qx.shape[0]
-        tile = tile or cfg.tile_size
+        tile = cfg.tile_size
         p1 = 1 + (probes if t.hash.num_pstable else 0)
         order = t.perm if self_ids is not None else _table_order(t, qx)
         xs = self._x[t.perm]
@@ -866,15 +851,11 @@ def _plan_batches(widths: list[int], budget_cols: int) -> list[tuple[int, int]]:
 def _expand_windows(start: torch.Tensor, length: torch.Tensor, width: int) -> torch.Tensor:
     """Positions of each row's windows laid end to end: (NT, U) windows -> (NT, width), -1 pad."""
     nt, u = length.shape
-    dev = start.device
     # a last window per row pads it to ``width``: the slots then come out in row-major order
     pad = width - length.sum(1, keepdim=True)
     lens = torch.cat([length, pad], 1).reshape(-1)
     starts = torch.cat([start, torch.zeros_like(pad)], 1).reshape(-1)
-    window = torch.repeat_interleave(
-        torch.arange(lens.numel(), device=dev), lens, output_size=nt * width
-    )
-    offset = torch.arange(nt * width, device=dev) - (torch.cumsum(lens, 0) - lens)[window]
+    window, offset = segments(lens, nt * width)
     pos = starts[window] + offset
     return torch.where(window % (u + 1) == u, -1, pos).view(nt, width)
 

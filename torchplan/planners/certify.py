@@ -38,6 +38,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from torchplan._segments import segments
 from torchplan.errors import InputError
 from torchplan.planners.space import (
     BoxSpace,
@@ -427,12 +428,9 @@ def certify_motions(
         guess = (0.5 * (ra + rb)).clamp(min=1e-12)
         n = torch.ceil(gap / (2.0 * guess)).clamp(1, per_gap).to(torch.int64)
         total = int(n.sum())
-        owner = torch.repeat_interleave(
-            torch.arange(ie.numel(), device=device), n, output_size=total
-        )
-        first = torch.cumsum(n, 0) - n
-        k = (torch.arange(total, device=device) - first[owner]).to(dtype)
-        t = ta[owner] + ra[owner] + gap[owner] * (k + 0.5) / n[owner].to(dtype)
+        owner, k = segments(n, total)
+        first = torch.cumsum(n, 0) - n  # each gap's first new state
+        t = ta[owner] + ra[owner] + gap[owner] * (k.to(dtype) + 0.5) / n[owner].to(dtype)
         e_new = ie[owner]
         states = space.interpolate(q0[e_new], q1[e_new], t)
         r_new = _radius(evaluate(states, e_new), lip[e_new])
@@ -441,13 +439,8 @@ def certify_motions(
         if alive is not None:
             alive[group[e_new[hit]]] = False
         # each interval becomes n + 1: (ta, t_0), (t_0, t_1), ..., (t_{n-1}, tb)
-        slot = first + torch.arange(ie.numel(), device=device)  # where each interval's first
-        pieces = total + ie.numel()  # sub-interval goes in the new flat list
-        pos = torch.arange(pieces, device=device)
-        parent = torch.repeat_interleave(
-            torch.arange(ie.numel(), device=device), n + 1, output_size=pieces
-        )
-        j = pos - slot[parent]  # 0..n within the parent
+        pieces = total + ie.numel()
+        parent, j = segments(n + 1, pieces)  # j: 0..n within the parent
         lo_idx = first[parent] + j - 1  # new state before the piece (-1: the parent's start)
         hi_idx = first[parent] + j  # new state after it (n: the parent's end)
         is_first, is_last = j == 0, j == n[parent]

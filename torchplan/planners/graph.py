@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 import torch
 
+from torchplan._segments import segments
 from torchplan.errors import InputError, check_tensor, describe
 
 __all__ = [
@@ -107,13 +108,8 @@ def out_entries(graph: Graph, u: torch.Tensor, degree: torch.Tensor | None = Non
     into the graph's CSR arrays), vertex by vertex. ``degree``: their out-degrees, if known."""
     if degree is None:
         degree = graph.indptr[u + 1] - graph.indptr[u]
-    total = int(degree.sum())
-    owner = torch.repeat_interleave(
-        torch.arange(u.numel(), device=u.device), degree, output_size=total
-    )
-    first = torch.cumsum(degree, 0) - degree
-    entry = graph.indptr[u][owner] + (torch.arange(total, device=u.device) - first[owner])
-    return owner, entry
+    owner, within = segments(degree)
+    return owner, graph.indptr[u][owner] + within
 
 
 class SearchResult(NamedTuple):
