@@ -250,3 +250,47 @@ def test_multi_word_codes():
     # the same cells as a single-query scan, so at least as many neighbours found
     alone = LSHIndex(pts, LSHConfig(num_hashes=24, bucket_width=0.05, num_probes=8, tile_size=1))
     assert (res.idx >= 0).sum() >= (alone.all_knn(5).idx >= 0).sum()
+
+
+def test_auto_config_reaches_its_target():
+    """Tuned on all of a small set, the chosen configuration reaches the target there; tuned on
+    a quarter of a larger one, it carries over to the whole within the tuner's margin."""
+    pts = uniform(3000, 5, seed=8)
+    cfg = LSHConfig.auto(pts, 10, 0.9, time_budget=3.0)
+    assert isinstance(cfg, LSHConfig) and cfg.k_hint == 10 and cfg.num_tables >= 1
+    res = LSHIndex(pts, cfg).all_knn(10)
+    assert knn_quality(res, knn_brute(pts, 10)).recall >= 0.9
+    from torchplan.knn.autotune import auto_config
+
+    big = uniform(12000, 5, seed=9)
+    cfg = auto_config(big, 10, 0.9, sample=3000, time_budget=3.0)
+    res = LSHIndex(big, cfg).all_knn(10)
+    assert knn_quality(res, knn_brute(big, 10)).recall >= 0.9 - 0.01
+
+
+def test_auto_config_widens_windows_of_unbounded_cells():
+    """With fewer hashes than dimensions a cell holds more points at full size than on the
+    tuning sample: the window budget grows with it, and configurations whose cells would more
+    than double in occupancy are not considered."""
+    from torchplan.knn.autotune import window_budget
+
+    base = LSHConfig.bucket_budget
+    assert window_budget(8, 7.0, 10.0) == base  # bounded cells: same occupancy at any N
+    assert window_budget(7, 7.0, 50.0) == base
+    grown = window_budget(6, 7.0, 8.0)  # 8 ** (1 / 7) = 1.35 times the points per cell
+    assert grown == 176 and grown % 16 == 0
+    assert window_budget(4, 7.0, 10.0) is None  # 10 ** (3 / 7) = 2.7
+    assert window_budget(4, 7.0, 1.0) == base  # tuned on all of the data
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        ((uniform(100, 3), 10, 1.0), "target_recall"),
+        ((uniform(100, 3), 100, 0.9), "k"),
+        ((torch.zeros(0, 3), 5, 0.9), "points"),
+    ],
+)
+def test_auto_config_bad_input(args, match):
+    with pytest.raises(InputError, match=match):
+        LSHConfig.auto(*args)

@@ -2,15 +2,19 @@
 
 The bucket width is expressed relative to the k-th neighbour distance (``width_factor``), which
 LSHIndex estimates per data set, so parameters tuned on a random subset carry over to the whole
-set: the cells hold about the same number of neighbours. For each candidate (hashes, width,
-probes, tile size) one index with a few tables is built on the subset, ``all_knn`` is scored
-against the exact answer after every table, and the fastest configuration whose recall clears
-the target (with a small margin) wins.
+set: the cells hold about the same number of neighbours. Not quite where M is below the data's
+intrinsic dimension D: a cell is then unbounded along D - M directions and holds
+(N / sample)^((D - M) / D) times more points at full size, so the chosen window budget grows by
+that factor (and candidates whose cells would more than double are skipped). For each
+candidate (hashes, width, probes, tile size) one index with a few tables is built on the subset,
+``all_knn`` is scored against the exact answer after every table, and the fastest configuration
+whose recall clears the target (with a small margin) wins.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 import time
 from dataclasses import replace
 
@@ -18,10 +22,20 @@ import torch
 
 from torchplan.errors import InputError, check_positive_int
 from torchplan.knn.brute import check_points, check_weights, knn_brute
-from torchplan.knn.lsh import LSHConfig, LSHIndex, default_num_hashes
+from torchplan.knn.lsh import LSHConfig, LSHIndex, default_num_hashes, estimate_scale
 from torchplan.knn.quality import knn_quality
 
-__all__ = ["auto_config"]
+__all__ = ["auto_config", "window_budget"]
+
+
+def window_budget(num_hashes: int, intrinsic_dim: float, scale_up: float) -> int | None:
+    """The bucket budget at full size for a configuration tuned on a sample ``scale_up`` times
+    smaller: the default budget times the growth of a cell's occupancy, or None where that
+    growth exceeds 2 (such cells would be scanned in ever smaller parts as N grows)."""
+    grow = scale_up ** max(0.0, (intrinsic_dim - num_hashes) / intrinsic_dim)
+    if grow > 2.0:
+        return None
+    return math.ceil(LSHConfig.bucket_budget * grow / 16) * 16
 
 
 def auto_config(
@@ -59,6 +73,8 @@ def auto_config(
     take = torch.randperm(n, generator=gen)[: min(n, sample)].to(points.device)
     sub = points[take]
     exact = knn_brute(sub, k, weights=w)
+    _, intrinsic = estimate_scale(sub if w is None else sub * w, k, seed=seed)
+    scale_up = n / sub.shape[0]
     m0 = default_num_hashes(dim)
     hashes = sorted({max(2, m0 - 2), m0, min(12, m0 + 2)})
     widths = (2.0, 2.5, 3.0, 4.0)
@@ -70,11 +86,15 @@ def auto_config(
     for (probes, tile), m, wf in itertools.product(schemes, hashes, widths):
         if time.perf_counter() - start > time_budget and best is not None:
             break
+        full_budget = window_budget(m, intrinsic, scale_up)
+        if full_budget is None:
+            continue
         max_tables = 4 if probes else 48
         cfg = LSHConfig(
             num_tables=max_tables, num_hashes=m, width_factor=wf, num_probes=probes,
             tile_size=tile, k_hint=k, seed=seed,
         )  # fmt: skip
+        full = replace(cfg, bucket_budget=full_budget)
         t0 = time.perf_counter()
         index = LSHIndex(sub, cfg, weights=w)
         build_per_table = (time.perf_counter() - t0) / max_tables
@@ -83,11 +103,11 @@ def auto_config(
             elapsed = time.perf_counter() - t0 + build_per_table * tables
             recall = knn_quality(res, exact).recall
             if fallback is None or recall > fallback[0]:
-                fallback = (recall, replace(cfg, num_tables=tables))
+                fallback = (recall, replace(full, num_tables=tables))
             if best is not None and elapsed > best[0]:
                 break  # already slower than the best found
             if recall >= target_recall + margin:
-                best = (elapsed, -recall, replace(cfg, num_tables=tables))
+                best = (elapsed, -recall, replace(full, num_tables=tables))
                 break
     if best is not None:
         return best[2]

@@ -88,8 +88,8 @@ class LSHConfig:
     width_factor: float = 2.5
     num_probes: int = 64
     query_probes: int | None = None
-    bucket_budget: int = 64
-    tile_size: int = 32
+    bucket_budget: int = 128
+    tile_size: int = 96
     spherical: tuple[tuple[int, int], ...] = ()
     sign_hashes: int = 4
     k_hint: int = 15

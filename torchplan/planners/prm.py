@@ -117,9 +117,9 @@ class PRMConfig:
             the seed.
         knn: "auto" (LSH when available, else exact), "lsh" (``torchplan.knn.LSHIndex``) or
             "exact" (``knn_brute``).
-        lsh: an ``LSHConfig`` for the LSH index; None: its defaults with one table (a roadmap
-            needs near neighbours, not exactly the nearest: about 0.9 of them at a fraction of
-            the cost of growing tables to recall 0.95).
+        lsh: an ``LSHConfig`` for the LSH index; None: one table, tiles of 32 queries and
+            windows of 64 points (a roadmap needs near neighbours, not exactly the nearest:
+            about 0.9 of them at a fraction of the cost of recall 0.95).
         resolution: largest step between checked configurations of a motion, in the space's
             metric; None = the space's own resolution.
         focus_samples: extra samples drawn around each unsolved start and goal in every round
@@ -404,7 +404,9 @@ class _Neighbours:
         if method == "lsh" and points.shape[0] > 0:
             from torchplan.knn import LSHConfig, LSHIndex
 
-            config = lsh_config if lsh_config is not None else LSHConfig(num_tables=1)
+            config = lsh_config
+            if config is None:
+                config = LSHConfig(num_tables=1, tile_size=32, bucket_budget=64)
             self.index = LSHIndex(points, config)
 
     def all_knn(self, k: int) -> KNNResult:
