@@ -1,8 +1,9 @@
 """``torchplan bench knn``: LSH kNN against brute force, cKDTree, faiss and hnswlib.
 
 Every method sees the same points (uniform in the unit cube, seeded) and the same number of
-threads, in one process; recall@k is measured against ``knn_brute``. Peak memory comes from a
-fresh process per method (``--memory``). Sections:
+threads, in one process; recall@k is measured against ``knn_brute``. Times are the median of
+``--repeat`` runs (interleaved across methods; methods slower than 20 s run once). Peak memory
+comes from a fresh process per method (``--memory``). Sections:
 
 - ``main``: build + all-kNN time and recall at (n, d) = (200k, 7) and (50k, 14);
 - ``scaling``: LSH time and peak memory from 100k to 1M points (d = 7);
@@ -168,19 +169,36 @@ def _recall(idx: torch.Tensor, points: torch.Tensor, exact) -> float:
 # ---------------------------------------------------------------------------- sections
 
 
-def section_main(sizes, methods, threads, device, memory, log) -> list[dict]:
+def section_main(sizes, methods, threads, device, memory, log, repeat=1) -> list[dict]:
     from torchplan.knn import knn_brute
 
     rows = []
     for n, dim in sizes:
         points = uniform_points(n, dim, device=device)
         exact = None
-        for name in progress(methods, desc=f"main n={n} d={dim}"):
-            if name in ("faiss", "hnswlib", "ckdtree") and not have(_MODULE[name]):
-                continue
-            out = run_method(name, points, threads)
-            if name == "brute":
-                exact = out
+        present = [
+            m
+            for m in methods
+            if not (m in ("faiss", "hnswlib", "ckdtree") and not have(_MODULE[m]))
+        ]
+        runs: dict[str, list[dict]] = {}
+        # Rounds interleave the methods, so drifting machine load hits them alike; methods
+        # slower than _REPEAT_UNDER_S run once.
+        for round_ in range(repeat):
+            todo = [
+                m
+                for m in present
+                if round_ == 0 or runs[m][0]["build_s"] + runs[m][0]["query_s"] < _REPEAT_UNDER_S
+            ]
+            desc = f"main n={n} d={dim}" + (f" round {round_ + 1}/{repeat}" if repeat > 1 else "")
+            for name in progress(todo, desc=desc):
+                out = run_method(name, points, threads)
+                if name == "brute" and exact is None:
+                    exact = out
+                runs.setdefault(name, []).append(out)
+                log(f"  n={n} d={dim} {name}: {out['build_s'] + out['query_s']:.3f} s")
+        for name in present:
+            out = _median_run(runs[name])
             rows.append(
                 {
                     "n": n,
@@ -189,11 +207,12 @@ def section_main(sizes, methods, threads, device, memory, log) -> list[dict]:
                     "build_s": out["build_s"],
                     "query_s": out["query_s"],
                     "total_s": out["build_s"] + out["query_s"],
+                    "runs": len(runs[name]),
+                    "all_total_s": [r["build_s"] + r["query_s"] for r in runs[name]],
                     "_idx": out["idx"],
                     **{key: out[key] for key in ("config", "tuning_s") if key in out},
                 }
             )
-            log(f"  n={n} d={dim} {name}: {rows[-1]['total_s']:.3f} s")
         ref = knn_brute(points, K) if exact is None else None
         for row in rows:
             if row["n"] == n and row["d"] == dim and "_idx" in row:
@@ -227,6 +246,13 @@ def section_main(sizes, methods, threads, device, memory, log) -> list[dict]:
 
 
 _MODULE = {"faiss": "faiss", "hnswlib": "hnswlib", "ckdtree": "scipy"}
+_REPEAT_UNDER_S = 20.0  # methods faster than this (first run) are timed ``repeat`` times
+
+
+def _median_run(runs: list[dict]) -> dict:
+    """The run with the median total time (the lower middle one for an even count)."""
+    order = sorted(range(len(runs)), key=lambda i: runs[i]["build_s"] + runs[i]["query_s"])
+    return runs[order[(len(runs) - 1) // 2]]
 
 
 def _as_result(out, points):
@@ -237,11 +263,12 @@ def _as_result(out, points):
     return KNNResult(d, idx)
 
 
-def section_scaling(sizes, dim, threads, device, memory, log) -> list[dict]:
+def section_scaling(sizes, dim, threads, device, memory, log, repeat=1) -> list[dict]:
     rows = []
     for n in progress(sizes, desc="scaling"):
         points = uniform_points(n, dim, device=device)
-        out = run_method("lsh", points, threads)
+        runs = [run_method("lsh", points, threads) for _ in range(repeat)]
+        out = _median_run(runs)
         row = {
             "n": n,
             "d": dim,
@@ -249,6 +276,8 @@ def section_scaling(sizes, dim, threads, device, memory, log) -> list[dict]:
             "build_s": out["build_s"],
             "query_s": out["query_s"],
             "total_s": out["build_s"] + out["query_s"],
+            "runs": repeat,
+            "all_total_s": [r["build_s"] + r["query_s"] for r in runs],
         }
         del out, points
         if memory:
@@ -444,6 +473,12 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench knn") -> in
         default="main,scaling,paper,cuckoo",
         help="comma-separated: main, scaling, paper, cuckoo, fig5",
     )
+    parser.add_argument(
+        "--repeat",
+        type=int,
+        default=None,
+        help="timed runs per method in main and scaling, median reported (default 3; --quick: 1)",
+    )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--device", default="cpu")
     parser.add_argument(
@@ -459,6 +494,9 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench knn") -> in
 
     torch.set_num_threads(args.threads)
     memory = (not args.quick) if args.memory is None else args.memory
+    repeat = (1 if args.quick else 3) if args.repeat is None else args.repeat
+    if repeat < 1:
+        parser.error(f"--repeat: expected >= 1, got {repeat}")
     sections = {s.strip() for s in args.sections.split(",") if s.strip()}
     if args.plot:
         sections |= {"paper", "fig5"}
@@ -468,10 +506,14 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench knn") -> in
     if "main" in sections:
         sizes = [(20_000, 7), (5_000, 14)] if q else [(200_000, 7), (50_000, 14)]
         methods = [m for m in METHODS if m != "lsh-auto"] if q else METHODS
-        results["main"] = section_main(sizes, methods, args.threads, args.device, memory, log)
+        results["main"] = section_main(
+            sizes, methods, args.threads, args.device, memory, log, repeat
+        )
     if "scaling" in sections:
         sizes = [10_000, 40_000] if q else [100_000, 1_000_000]
-        results["scaling"] = section_scaling(sizes, 7, args.threads, args.device, memory, log)
+        results["scaling"] = section_scaling(
+            sizes, 7, args.threads, args.device, memory, log, repeat
+        )
         s = results["scaling"]
         results["scaling_ratio"] = s[-1]["total_s"] / s[0]["total_s"]
     if "paper" in sections:
@@ -488,11 +530,12 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench knn") -> in
     print()
     if "main" in results:
         print("build + all-kNN, k = 15, uniform points (recall against knn_brute)")
-        cols = ["n", "d", "method", "build_s", "query_s", "total_s", "x_brute", "recall"]
+        cols = ["n", "d", "method", "runs", "build_s", "query_s", "total_s", "x_brute", "recall"]
         print(format_table(results["main"], cols + (["peak_mb"] if memory else [])))
     if "scaling" in results:
         print(f"\nscaling (d = 7): time ratio {results['scaling_ratio']:.2f}")
-        print(format_table(results["scaling"]))
+        cols = ["n", "d", "method", "runs", "build_s", "query_s", "total_s"]
+        print(format_table(results["scaling"], cols + (["peak_mb"] if memory else [])))
     if "paper" in results:
         p = results["paper"]
         print(f"\npaper Fig. 4 (n = {p['n']}, d = {p['d']}): points sharing >= 14 of 15")
