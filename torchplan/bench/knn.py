@@ -185,18 +185,14 @@ def section_main(sizes, methods, threads, device, memory, log, repeat=1) -> list
         # Rounds interleave the methods, so drifting machine load hits them alike; methods
         # slower than _REPEAT_UNDER_S run once.
         for round_ in range(repeat):
-            todo = [
-                m
-                for m in present
-                if round_ == 0 or runs[m][0]["build_s"] + runs[m][0]["query_s"] < _REPEAT_UNDER_S
-            ]
+            todo = [m for m in present if round_ == 0 or _total(runs[m][0]) < _REPEAT_UNDER_S]
             desc = f"main n={n} d={dim}" + (f" round {round_ + 1}/{repeat}" if repeat > 1 else "")
             for name in progress(todo, desc=desc):
                 out = run_method(name, points, threads)
                 if name == "brute" and exact is None:
                     exact = out
                 runs.setdefault(name, []).append(out)
-                log(f"  n={n} d={dim} {name}: {out['build_s'] + out['query_s']:.3f} s")
+                log(f"  n={n} d={dim} {name}: {_total(out):.3f} s")
         for name in present:
             out = _median_run(runs[name])
             rows.append(
@@ -206,9 +202,9 @@ def section_main(sizes, methods, threads, device, memory, log, repeat=1) -> list
                     "method": name,
                     "build_s": out["build_s"],
                     "query_s": out["query_s"],
-                    "total_s": out["build_s"] + out["query_s"],
+                    "total_s": _total(out),
                     "runs": len(runs[name]),
-                    "all_total_s": [r["build_s"] + r["query_s"] for r in runs[name]],
+                    "all_total_s": [_total(r) for r in runs[name]],
                     "_idx": out["idx"],
                     **{key: out[key] for key in ("config", "tuning_s") if key in out},
                 }
@@ -249,10 +245,13 @@ _MODULE = {"faiss": "faiss", "hnswlib": "hnswlib", "ckdtree": "scipy"}
 _REPEAT_UNDER_S = 20.0  # methods faster than this (first run) are timed ``repeat`` times
 
 
+def _total(run: dict) -> float:
+    return run["build_s"] + run["query_s"]
+
+
 def _median_run(runs: list[dict]) -> dict:
     """The run with the median total time (the lower middle one for an even count)."""
-    order = sorted(range(len(runs)), key=lambda i: runs[i]["build_s"] + runs[i]["query_s"])
-    return runs[order[(len(runs) - 1) // 2]]
+    return sorted(runs, key=_total)[(len(runs) - 1) // 2]
 
 
 def _as_result(out, points):
@@ -275,9 +274,9 @@ def section_scaling(sizes, dim, threads, device, memory, log, repeat=1) -> list[
             "method": "lsh",
             "build_s": out["build_s"],
             "query_s": out["query_s"],
-            "total_s": out["build_s"] + out["query_s"],
+            "total_s": _total(out),
             "runs": repeat,
-            "all_total_s": [r["build_s"] + r["query_s"] for r in runs],
+            "all_total_s": [_total(r) for r in runs],
         }
         del out, points
         if memory:
@@ -393,7 +392,7 @@ def section_fig5(sizes, dim, methods, threads, device, log) -> list[dict]:
             if name in _MODULE and not have(_MODULE[name]):
                 continue
             out = run_method(name, points, threads)
-            rows.append({"n": n, "method": name, "total_s": out["build_s"] + out["query_s"]})
+            rows.append({"n": n, "method": name, "total_s": _total(out)})
             log(f"  fig5 n={n} {name}: {rows[-1]['total_s']:.3f} s")
     return rows
 
