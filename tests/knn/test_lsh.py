@@ -66,6 +66,25 @@ def test_default_grows_tables_for_high_dimensions():
     assert len(capped.tables) == 1 and capped.estimated_recall < 0.95
 
 
+def test_default_probes_are_the_fewest_that_reach_the_target():
+    """num_probes=None tries 32, 48 then 64 probes before adding tables: the build-time estimate
+    of the chosen count reaches the target, that of the next smaller one does not."""
+    from torchplan.knn.lsh import _PROBE_STEPS
+
+    pts = uniform(20000, 7, seed=5)
+    index = LSHIndex(pts)
+    assert index.num_probes in _PROBE_STEPS and index.estimated_recall >= 0.95
+    step = _PROBE_STEPS.index(index.num_probes)
+    if step:
+        fewer = LSHIndex(pts, LSHConfig(num_tables=1, num_probes=_PROBE_STEPS[step - 1]))
+        assert fewer._estimate_recall() < 0.95
+    q = knn_quality(index.all_knn(15), knn_brute(pts, 15))
+    assert q.recall >= 0.95, q.recall
+    # explicit counts are kept; with num_tables given there is no estimate and 64 probes
+    assert LSHIndex(pts, LSHConfig(num_probes=16, num_tables=None)).num_probes == 16
+    assert LSHIndex(pts, LSHConfig(num_tables=1)).num_probes == 64
+
+
 def test_query_external(device):
     pts = uniform(4000, 5, seed=1).to(device)
     qs = uniform(300, 5, seed=2).to(device)

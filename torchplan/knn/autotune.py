@@ -78,8 +78,9 @@ def auto_config(
     m0 = default_num_hashes(dim)
     hashes = sorted({max(2, m0 - 2), m0, min(12, m0 + 2)})
     widths = (2.0, 2.5, 3.0, 4.0)
-    # (probes, tile); tiles of 96 were measured faster than 32 at equal probes (uniform, d = 7, 14)
-    schemes = [(64, 96), (64, 32), (32, 16), (128, 32), (32, 8), (16, 16), (0, 32)]
+    # (probes, tile): tiles of 96 were measured faster than 32 at equal probes (uniform, d = 7,
+    # 14); at d = 14 tiles of 384 with 48 probes and fewer hashes were faster still
+    schemes = [(64, 96), (48, 384), (32, 96), (32, 384), (64, 32), (128, 32), (32, 16), (0, 32)]
     start = time.perf_counter()
     best: tuple[float, float, LSHConfig] | None = None  # (time, -recall, config)
     fallback: tuple[float, LSHConfig] | None = None

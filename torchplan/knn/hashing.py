@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["CodeLayout", "TableHash", "morton_keys", "universal_hash"]
+__all__ = ["CodeLayout", "TableHash", "cell_zorder", "morton_keys", "universal_hash"]
 
 _WORD_LIMIT = 1 << 62
 
@@ -187,14 +187,35 @@ def morton_keys(frac: torch.Tensor, bits: int | None = None) -> torch.Tensor:
     Sorting a bucket by this key lays its points out along a Z-order curve of the cell, so a
     window of consecutive positions is spatially local. At most 62 bits are used.
     """
-    n, m = frac.shape
+    m = frac.shape[1]
     m_used = min(m, 62)
     if bits is None:
         bits = max(1, min(16, 62 // max(1, m_used)))
     scale = float(1 << bits)
     q = (frac[:, :m_used] * scale).to(torch.int64).clamp_(0, (1 << bits) - 1)
-    out = torch.zeros(n, dtype=torch.int64, device=frac.device)
+    return _interleave(q, bits)
+
+
+def cell_zorder(cells: torch.Tensor, radix: torch.Tensor) -> torch.Tensor | None:
+    """Z-order keys of integer cells (N, M) with entries in ``[0, radix)`` (M,), or None (M = 0).
+
+    Cells sorted by this key (ties broken by the exact code) lie along a Z-order curve, so a
+    run of consecutive buckets is a compact clump of cells rather than a strip along the last
+    coordinate, as in lexicographic order: tiles of consecutive queries then share more probes.
+    Where the bits of all coordinates do not fit in 62, only their leading bits are used.
+    """
+    m = cells.shape[1]
+    if m == 0 or m > 62:
+        return None
+    need = max(1, int(radix.max() - 1).bit_length())  # one host sync (build time)
+    bits = min(need, 62 // m)
+    return _interleave(cells >> (need - bits), bits)
+
+
+def _interleave(q: torch.Tensor, bits: int) -> torch.Tensor:
+    """Bit ``b`` of column ``j`` of (N, M) non-negative ints -> bit ``b * M + (M - 1 - j)``."""
+    out = torch.zeros(q.shape[0], dtype=torch.int64, device=q.device)
     for b in range(bits - 1, -1, -1):
-        for j in range(m_used):
+        for j in range(q.shape[1]):
             out = (out << 1) | ((q[:, j] >> b) & 1)
     return out

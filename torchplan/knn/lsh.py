@@ -36,11 +36,12 @@ from torchplan.knn.brute import (
     knn_brute,
 )
 from torchplan.knn.cuckoo import CuckooTable
-from torchplan.knn.hashing import CodeLayout, TableHash, morton_keys, universal_hash
+from torchplan.knn.hashing import CodeLayout, TableHash, cell_zorder, morton_keys, universal_hash
 
 __all__ = ["LSHConfig", "LSHIndex"]
 
 _NO_KEY = torch.iinfo(torch.int64).max  # marks probes of cells outside the indexed range
+_PROBE_STEPS = (32, 48, 64)  # probe counts LSHConfig(num_probes=None) tries, fewest first
 _BLOCK_BYTES = 24 << 20  # one batch of tiles' distances (measured best between 8 and 64 MB)
 
 
@@ -50,7 +51,7 @@ class LSHConfig:
 
     Attributes:
         num_tables: L, the number of hash tables (>= 1). None starts from 1 (2 where the cells
-            have fewer than ``num_probes`` neighbours, 3**M - 1: low dimensions) and adds tables,
+            have fewer than 64 neighbours, 3**M - 1: low dimensions) and adds tables,
             up to ``max_tables``, until the recall@``k_hint`` estimated at build time reaches
             ``target_recall``: high-dimensional data needs more tables than low.
         target_recall: the recall@``k_hint`` that ``num_tables=None`` builds for, estimated on
@@ -64,6 +65,9 @@ class LSHConfig:
             the ``k_hint``-th neighbour, estimated from a sample at build time.
         width_factor: W / (k-th neighbour distance) when ``bucket_width`` is None.
         num_probes: extra buckets probed per table (multi-probe LSH); 0 is the paper's scheme.
+            None: 64 where ``num_tables`` is given; with ``num_tables=None`` the fewer of 32 and
+            64 whose estimated recall reaches ``target_recall`` (on uniform 7-D points 32
+            suffice and halve the probing), before any table is added.
         query_probes: probes for ``query()`` (points that are not indexed, which share fewer
             probes with their tile mates); None is twice ``num_probes``.
         bucket_budget: C, at most this many points scanned in each probed bucket per query.
@@ -86,7 +90,7 @@ class LSHConfig:
     num_hashes: int | None = None
     bucket_width: float | None = None
     width_factor: float = 2.5
-    num_probes: int = 64
+    num_probes: int | None = None
     query_probes: int | None = None
     bucket_budget: int = 128
     tile_size: int = 96
@@ -152,7 +156,7 @@ class LSHConfig:
             raise InputError(f"LSHConfig(width_factor): expected > 0, got {self.width_factor}")
         for name in ("num_probes", "query_probes"):
             value = getattr(self, name)
-            if value is None and name == "query_probes":
+            if value is None:
                 continue
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise InputError(f"LSHConfig({name}): expected an int >= 0, got {value!r}")
@@ -273,12 +277,18 @@ class LSHIndex:
         gen = torch.Generator().manual_seed(config.seed)
         num_tables = config.num_tables
         self.estimated_recall: float | None = None
+        adaptive = config.num_probes is None and num_tables is None and len(self) > 1
+        self.num_probes = _PROBE_STEPS[-1] if config.num_probes is None else config.num_probes
         if num_tables is None:
             neighbours = 3 ** min(self.num_hashes, 20) - 1
-            num_tables = min(2 if neighbours < config.num_probes else 1, config.max_tables)
+            num_tables = min(2 if neighbours < self.num_probes else 1, config.max_tables)
         self.tables = [self._build_table(gen) for _ in range(num_tables)]
         if config.num_tables is None and len(self) > 1:
-            self.estimated_recall = self._estimate_recall()
+            for probes in _PROBE_STEPS if adaptive else (self.num_probes,):
+                self.num_probes = probes  # fewer probes first: one host sync per step
+                self.estimated_recall = self._estimate_recall()
+                if self.estimated_recall >= config.target_recall:
+                    break
             while self.estimated_recall < config.target_recall and (
                 len(self.tables) < config.max_tables
             ):  # one host sync per added table (a build-time decision)
@@ -300,7 +310,7 @@ class LSHIndex:
         pos = (first[:, None] + torch.arange(min(tile, n))[None, :]).reshape(-1)
         ids = self.tables[0].perm[torch.unique(pos).to(self.device)]
         qx = self._x[ids]
-        *_, found = self._search_tables(qx, k + 1, None, cfg.num_probes)
+        *_, found = self._search_tables(qx, k + 1, None, self.num_probes)
         found = torch.where(found == ids[:, None], -1, found)  # the query itself does not count
         exact = knn_brute(self._x, k + 1, qx).dists[:, 1:]  # (S, k), the query itself dropped
         d = (self._x[found.clamp(min=0)] - qx[:, None]).square().sum(-1).sqrt()
@@ -331,6 +341,10 @@ class LSHIndex:
         perm = torch.sort(sec, stable=True).indices
         for w in range(code.shape[1] - 1, -1, -1):
             perm = perm[torch.sort(code[perm, w], stable=True).indices]
+        m = th.num_pstable  # buckets in Z-order of their p-stable cells (see cell_zorder)
+        zk = cell_zorder(g[:, :m] - layout.low[:m], layout.radix[:m])
+        if zk is not None:
+            perm = perm[torch.sort(zk[perm], stable=True).indices]
         code_sorted = code[perm]
         new = torch.ones(n, dtype=torch.bool, device=x.device)
         if n > 1:
@@ -384,6 +398,7 @@ class LSHIndex:
         other._x = self._x.to(device)
         other._centre_tiles = self._centre_tiles
         other.num_hashes = self.num_hashes
+        other.num_probes = self.num_probes
         other.intrinsic_dim = self.intrinsic_dim
         other.bucket_width = self.bucket_width
         other.estimated_recall = self.estimated_recall
@@ -404,7 +419,7 @@ class LSHIndex:
         k = check_positive_int(k, "LSHIndex.query(k)")
         qx = queries if self.weights is None else queries * self.weights
         cfg = self.config
-        probes = 2 * cfg.num_probes if cfg.query_probes is None else cfg.query_probes
+        probes = 2 * self.num_probes if cfg.query_probes is None else cfg.query_probes
         return self._search(qx - self._shift, k, self_ids=None, probes=probes)
 
     def all_knn(self, k: int) -> KNNResult:
@@ -417,14 +432,14 @@ class LSHIndex:
         """
         k = check_positive_int(k, "LSHIndex.all_knn(k)", upper=len(self) - 1)
         ids = torch.arange(len(self), device=self.device)
-        return self._search(self._x, k, self_ids=ids, probes=self.config.num_probes)
+        return self._search(self._x, k, self_ids=ids, probes=self.num_probes)
 
     def all_knn_by_tables(self, k: int) -> Iterator[KNNResult]:
         """``all_knn(k)`` after 1, 2, ..., L tables: how quality grows with L (the paper's
         Fig. 4) at the cost of one all-kNN pass."""
         k = check_positive_int(k, "LSHIndex.all_knn_by_tables(k)", upper=len(self) - 1)
         ids = torch.arange(len(self), device=self.device)
-        for best in self._search_tables(self._x, k, ids, self.config.num_probes):
+        for best in self._search_tables(self._x, k, ids, self.num_probes):
             yield finalize(self._x, self._x, best)
 
     # ------------------------------------------------------------------ search
@@ -461,45 +476,56 @@ class LSHIndex:
         xs = self._x[t.perm]
         xs = torch.cat([xs, xs.square().sum(1, keepdim=True)], 1)
         members = max(tile, (cfg.memory_budget // (p1 * 160)) // tile * tile)
-        out_d = qx.new_full((q_count, k), float("inf"))
-        out_i = torch.full((q_count, k), -1, dtype=torch.int64, device=qx.device)
+        work = None  # the distance blocks' buffer, reused: fresh large blocks cost page faults
+        # one spare row takes the padding rows' results (no masked writes)
+        out_d = qx.new_full((q_count + 1, k), float("inf"))
+        out_i = torch.full((q_count + 1, k), -1, dtype=torch.int64, device=qx.device)
         for s in range(0, q_count, members):
             rows = order[s : s + members]
             pad = (-rows.numel()) % tile
             if pad:
                 rows = torch.cat([rows, rows.new_full((pad,), -1)])
             nt = rows.numel() // tile
-            start, length, home = self._tile_probes(t, qx, rows, tile, probes)  # (NT, U), (NT, T)
+            if self_ids is not None:  # all-kNN: the queries are the points, in the table's order
+                q = xs[s : s + members, :-1]
+                q = torch.cat([q, q.new_zeros(pad, q.shape[1])]) if pad else q
+            else:
+                q = qx[rows.clamp(min=0)]
+            start, length, home = self._tile_probes(t, q, rows, tile, probes)  # (NT, U), (NT, T)
             width = length.sum(1)
             by_width = torch.argsort(width)
             widths = width[by_width].tolist()  # one host sync: plan the batches of tiles
             per_col = (qx.shape[1] + tile + 3) * qx.element_size()
             # batches of a few MB: the distance block then stays in cache for its selection
             block = min(cfg.memory_budget, _BLOCK_BYTES)
-            for lo, hi in _plan_batches(widths, block // per_col):
+            plan = _plan_batches(widths, block // per_col)
+            need = max(((hi - lo) * tile * _pad64(widths[hi - 1]) for lo, hi in plan), default=0)
+            if work is None or work.numel() < need:
+                work = qx.new_empty(need)
+            for lo, hi in plan:
                 sel = by_width[lo:hi]
-                colpos = _expand_windows(start[sel], length[sel], -(-widths[hi - 1] // 64) * 64)
-                d, i = self._tile_topk(t, xs, qx, rows.view(nt, tile)[sel], home[sel],
-                                       colpos, k, self_ids)  # fmt: skip
+                colpos = _expand_windows(start[sel], length[sel], _pad64(widths[hi - 1]))
+                d, i = self._tile_topk(t, xs, q.view(nt, tile, -1)[sel], rows.view(nt, tile)[sel],
+                                       home[sel], colpos, k, self_ids, work)  # fmt: skip
                 rw = rows.view(nt, tile)[sel].reshape(-1)
-                keep = rw >= 0
-                out_d[rw[keep]] = d[keep]
-                out_i[rw[keep]] = i[keep]
-        return out_d, out_i
+                rw = torch.where(rw >= 0, rw, q_count)
+                out_d[rw] = d
+                out_i[rw] = i
+        return out_d[:q_count], out_i[:q_count]
 
     def _tile_probes(
-        self, t: _Table, qx: torch.Tensor, rows: torch.Tensor, tile: int, probes: int
+        self, t: _Table, q: torch.Tensor, rows: torch.Tensor, tile: int, probes: int
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The windows each tile scans: its members' probed cells, each cell once.
 
         Args:
-            rows: (NT * T,) query ids in tile order, -1 for padding.
+            q: (NT * T, D) the queries in tile order; rows: (NT * T,) their ids, -1 for padding.
         Returns:
             start, length: (NT, U) windows (length 0 for repeats and empty cells), and the own
             bucket of every member (NT, T) (-1 if its cell holds no indexed point).
         """
         budget = self.config.bucket_budget
-        code, key, ok, frac, moves = _probe_codes(t, qx[rows.clamp(min=0)], probes)
+        code, key, ok, frac, moves = _probe_codes(t, q, probes)
         ok &= (rows >= 0)[:, None]
         r, p1, words = code.shape
         nt, u = r // tile, tile * p1
@@ -509,7 +535,7 @@ class LSHIndex:
         skey, o = torch.sort(torch.where(ok, by, _NO_KEY).view(nt, u), dim=1)
         first = skey != _NO_KEY
         first[:, 1:] &= skey[:, 1:] != skey[:, :-1]
-        all_entries = torch.arange(nt, device=qx.device)[:, None] * u + o  # sorted layout
+        all_entries = torch.arange(nt, device=q.device)[:, None] * u + o  # sorted layout
         entry = all_entries[first]  # (E,) flat ids of the distinct cells
         group, found = t.cuckoo.lookup(key.view(-1)[entry])
         group = torch.where(found, group, -1)
@@ -553,8 +579,8 @@ class LSHIndex:
         rank = torch.cumsum(first, 1) - 1
         width = max(1, int(rank[:, -1].max()) + 1) if nt else 1  # one host sync
         tr, tc = torch.nonzero(first, as_tuple=True)
-        out_start = torch.zeros(nt, width, dtype=torch.int64, device=qx.device)
-        out_len = torch.zeros(nt, width, dtype=torch.int64, device=qx.device)
+        out_start = torch.zeros(nt, width, dtype=torch.int64, device=q.device)
+        out_len = torch.zeros(nt, width, dtype=torch.int64, device=q.device)
         out_start[tr, rank[tr, tc]] = start
         out_len[tr, rank[tr, tc]] = count.clamp(max=budget)
         return out_start, out_len, home
@@ -563,12 +589,13 @@ class LSHIndex:
         self,
         t: _Table,
         xs: torch.Tensor,
-        qx: torch.Tensor,
+        q: torch.Tensor,
         rows: torch.Tensor,
         home: torch.Tensor,
         colpos: torch.Tensor,
         k: int,
         self_ids: torch.Tensor | None,
+        work: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Per member of each tile, the k nearest of the tile's columns.
 
@@ -576,7 +603,8 @@ class LSHIndex:
         their squared norms as a last column.
 
         Args:
-            rows: (NT, T) query ids (-1: padding); home: (NT, T) their own bucket.
+            q: (NT, T, D) the queries; rows: (NT, T) their ids (-1: padding); home: (NT, T)
+                their own bucket.
             colpos: (NT, C) sorted positions scanned by each tile (-1: padding).
         Returns:
             (NT * T, k) squared distances and point ids (approximate: matrix-product form).
@@ -586,7 +614,7 @@ class LSHIndex:
         valid = colpos >= 0
         flat = colpos.clamp(min=0).view(-1)
         b = xs.index_select(0, flat).view(nt, width, -1)  # (NT, C, D + 1): points, |x|^2
-        a = qx.index_select(0, rows.clamp(min=0).view(-1)).view(nt, tile, -1)  # (NT, T, D)
+        a = q  # (NT, T, D)
         if self._centre_tiles:  # distances of nearby points, computed near the origin
             centre = a[:, :1, :]
             a = a - centre
@@ -596,15 +624,19 @@ class LSHIndex:
         # [-2a, 1] . [b, |b|^2] = |b|^2 - 2 a.b ranks a row's columns like |a - b|^2 in one
         # matrix product; |a|^2 is added to the k kept.
         a_aug = torch.cat([a * -2.0, torch.ones_like(a[..., :1])], -1)
-        d2 = torch.bmm(a_aug, b.transpose(1, 2))
-        if self.config.num_probes == 0:  # the paper's scheme: only the query's own bucket
+        if work is None:
+            d2 = torch.bmm(a_aug, b.transpose(1, 2))
+        else:  # into the reused buffer
+            d2 = work[: nt * tile * width].view(nt, tile, width)
+            torch.bmm(a_aug, b.transpose(1, 2), out=d2)
+        if self.num_probes == 0:  # the paper's scheme: only the query's own bucket
             other = t.bpos[colpos.clamp(min=0)][:, None, :] != home[:, :, None]
             d2.masked_fill_(other, float("inf"))
         d2 = d2.view(nt * tile, width)
         extra = 1 if self_ids is not None else 0  # the point itself is among its candidates
         kk = min(k + extra, width)
         d, j = smallest_k(d2, kk)
-        tile_of = torch.arange(nt * tile, device=qx.device) // tile
+        tile_of = torch.arange(nt * tile, device=q.device) // tile
         i = torch.where(torch.isinf(d), -1, t.perm[colpos[tile_of[:, None], j].clamp(min=0)])
         d = (d + a.square().sum(-1).view(-1, 1)).clamp_(min=0.0)
         if extra:
@@ -619,7 +651,7 @@ class LSHIndex:
         return (
             f"LSHIndex(n={len(self)}, dim={self.points.shape[1]}, tables={len(self.tables)}, "
             f"hashes={self.num_hashes}, width={self.bucket_width:.4g}, "
-            f"probes={self.config.num_probes}, "
+            f"probes={self.num_probes}, "
             + (
                 ""
                 if self.estimated_recall is None
@@ -831,6 +863,10 @@ def _table_order(t: _Table, qx: torch.Tensor) -> torch.Tensor:
     return order[torch.sort(bucket[order], stable=True).indices]
 
 
+def _pad64(width: int) -> int:
+    return -(-width // 64) * 64
+
+
 def _plan_batches(widths: list[int], budget_cols: int) -> list[tuple[int, int]]:
     """Split tiles sorted by width into batches: each batch pads to its widest tile, so keep
     widths within a factor 2 (few, large batches) and the padded size within the budget."""
@@ -885,16 +921,12 @@ def _drop_self(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Remove each row's own id from its (R, k + 1) sorted candidates, keeping k."""
     is_self = idx == self_ids[:, None]
-    # rows without themselves lose their last entry instead
-    is_self[:, -1] |= ~is_self.any(1)
-    keep = ~is_self
-    pos = torch.cumsum(keep, 1) - 1
-    out_i = idx.new_full((idx.shape[0], idx.shape[1] - 1), -1)
-    out_d = d.new_full((d.shape[0], d.shape[1] - 1), float("inf"))
-    r, c = torch.nonzero(keep).T
-    out_i[r, pos[r, c]] = idx[r, c]
-    out_d[r, pos[r, c]] = d[r, c]
-    return out_i[:, :k], out_d[:, :k]
+    # the first position at or after which entries shift left by one; rows without
+    # themselves lose their last entry instead
+    cut = torch.where(is_self.any(1), is_self.to(torch.int8).argmax(1), idx.shape[1] - 1)
+    col = torch.arange(min(k, idx.shape[1] - 1), device=idx.device)
+    src = col + (col[None, :] >= cut[:, None])
+    return idx.gather(1, src), d.gather(1, src)
 
 
 def finalize(qx: torch.Tensor, x: torch.Tensor, idx: torch.Tensor) -> KNNResult:

@@ -1,0 +1,66 @@
+"""Helpers of the LSH engine against plain-Python references: Z-order keys, self removal."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+import torch
+
+from torchplan.knn.hashing import cell_zorder, morton_keys
+from torchplan.knn.lsh import _drop_self
+
+
+def zorder_reference(cell, bits):
+    key = 0
+    for b in range(bits - 1, -1, -1):
+        for c in cell:
+            key = (key << 1) | ((c >> b) & 1)
+    return key
+
+
+def test_cell_zorder_matches_reference_and_is_injective():
+    cells = torch.tensor(list(itertools.product(range(5), range(3), range(6))))
+    radix = torch.tensor([5, 3, 6])
+    keys = cell_zorder(cells, radix)
+    assert keys.tolist() == [zorder_reference(c, 3) for c in cells.tolist()]
+    assert torch.unique(keys).numel() == cells.shape[0]
+    # 2-D: the first four cells of the curve are the 2 x 2 block at the origin
+    grid = torch.tensor(list(itertools.product(range(4), range(4))))
+    order = torch.argsort(cell_zorder(grid, torch.tensor([4, 4])))
+    assert {tuple(c) for c in grid[order[:4]].tolist()} == {(0, 0), (0, 1), (1, 0), (1, 1)}
+
+
+def test_cell_zorder_keeps_leading_bits_when_too_wide():
+    cells = torch.randint(0, 1 << 20, (200, 8), generator=torch.Generator().manual_seed(0))
+    keys = cell_zorder(cells, torch.full((8,), 1 << 20))
+    assert keys.tolist() == [zorder_reference([c >> 13 for c in row], 7) for row in cells.tolist()]
+    assert cell_zorder(cells[:, :0], torch.zeros(0, dtype=torch.int64)) is None
+
+
+def test_morton_keys_unchanged():
+    frac = torch.tensor([[0.0, 0.0], [0.99, 0.0], [0.0, 0.99], [0.5, 0.5]])
+    keys = morton_keys(frac, bits=2)
+    assert keys.tolist() == [0, zorder_reference([3, 0], 2), zorder_reference([0, 3], 2), 12]
+
+
+@pytest.mark.parametrize(("width", "k"), list(itertools.product([1, 2, 5, 16], [1, 4, 15])))
+def test_drop_self_matches_reference(width, k):
+    gen = torch.Generator().manual_seed(width * 31 + k)
+    rows = 64
+    idx = torch.stack([torch.randperm(40, generator=gen)[:width] for _ in range(rows)])
+    d = torch.rand(rows, width, generator=gen).sort(1).values
+    own = torch.randint(0, width, (rows,), generator=gen)
+    self_ids = torch.where(
+        torch.rand(rows, generator=gen) < 0.6,
+        idx.gather(1, own[:, None])[:, 0],
+        torch.full((rows,), 99),  # not among the candidates
+    )
+    out_i, out_d = _drop_self(idx, d, self_ids, k)
+    for r in range(rows):
+        ids, ds = idx[r].tolist(), d[r].tolist()
+        s = int(self_ids[r])
+        drop = ids.index(s) if s in ids else len(ids) - 1
+        keep = [j for j in range(len(ids)) if j != drop][:k]
+        assert out_i[r].tolist() == [ids[j] for j in keep]
+        assert out_d[r].tolist() == [ds[j] for j in keep]
