@@ -51,18 +51,26 @@ def test_default_recall_7d():
 
 
 def test_default_grows_tables_for_high_dimensions():
-    """Uniform 14-D data needs more than one table; the default adds them until the build-time
-    recall estimate reaches the target, and the estimate tracks the real recall."""
+    """Uniform 14-D data: the defaults use large tiles and windows there and reach the target
+    in one table; with the low-dimensional tiling one table is not enough, and the default adds
+    tables until the build-time recall estimate reaches the target. Estimates track recall."""
     pts = uniform(8000, 14, seed=4)
+    exact = knn_brute(pts, 15)
     index = LSHIndex(pts)
-    assert len(index.tables) > 1 and index.estimated_recall >= 0.95
-    q = knn_quality(index.all_knn(15), knn_brute(pts, 15))
-    assert q.recall >= 0.95, q.recall
+    assert (index.tile_size, index.bucket_budget) == (384, 256)
+    q = knn_quality(index.all_knn(15), exact)
+    assert q.recall >= 0.95 and index.estimated_recall >= 0.95, q.recall
     assert abs(q.recall - index.estimated_recall) < 0.03
-    one = LSHIndex(pts, LSHConfig(num_tables=1))
+    small = dict(tile_size=96, bucket_budget=128, num_hashes=10)
+    grown = LSHIndex(pts, LSHConfig(**small))
+    assert len(grown.tables) > 1 and grown.estimated_recall >= 0.95
+    q = knn_quality(grown.all_knn(15), exact)
+    assert q.recall >= 0.95, q.recall
+    assert abs(q.recall - grown.estimated_recall) < 0.03
+    one = LSHIndex(pts, LSHConfig(num_tables=1, **small))
     assert len(one.tables) == 1 and one.estimated_recall is None
-    assert knn_quality(one.all_knn(15), knn_brute(pts, 15)).recall < 0.95
-    capped = LSHIndex(pts, LSHConfig(max_tables=1))
+    assert knn_quality(one.all_knn(15), exact).recall < 0.95
+    capped = LSHIndex(pts, LSHConfig(max_tables=1, **small))
     assert len(capped.tables) == 1 and capped.estimated_recall < 0.95
 
 
@@ -293,7 +301,7 @@ def test_auto_config_widens_windows_of_unbounded_cells():
     than double in occupancy are not considered."""
     from torchplan.knn.autotune import window_budget
 
-    base = LSHConfig.bucket_budget
+    base = 128  # the budget of every candidate on the tuning sample
     assert window_budget(8, 7.0, 10.0) == base  # bounded cells: same occupancy at any N
     assert window_budget(7, 7.0, 50.0) == base
     grown = window_budget(6, 7.0, 8.0)  # 8 ** (1 / 7) = 1.35 times the points per cell

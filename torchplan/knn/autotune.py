@@ -27,15 +27,17 @@ from torchplan.knn.quality import knn_quality
 
 __all__ = ["auto_config", "window_budget"]
 
+_SAMPLE_BUDGET = 128  # the window budget of every candidate on the tuning subset
+
 
 def window_budget(num_hashes: int, intrinsic_dim: float, scale_up: float) -> int | None:
     """The bucket budget at full size for a configuration tuned on a sample ``scale_up`` times
-    smaller: the default budget times the growth of a cell's occupancy, or None where that
+    smaller: the sample's budget times the growth of a cell's occupancy, or None where that
     growth exceeds 2 (such cells would be scanned in ever smaller parts as N grows)."""
     grow = scale_up ** max(0.0, (intrinsic_dim - num_hashes) / intrinsic_dim)
     if grow > 2.0:
         return None
-    return math.ceil(LSHConfig.bucket_budget * grow / 16) * 16
+    return math.ceil(_SAMPLE_BUDGET * grow / 16) * 16
 
 
 def auto_config(
@@ -93,7 +95,7 @@ def auto_config(
         max_tables = 4 if probes else 48
         cfg = LSHConfig(
             num_tables=max_tables, num_hashes=m, width_factor=wf, num_probes=probes,
-            tile_size=tile, k_hint=k, seed=seed,
+            tile_size=tile, bucket_budget=_SAMPLE_BUDGET, k_hint=k, seed=seed,
         )  # fmt: skip
         full = replace(cfg, bucket_budget=full_budget)
         t0 = time.perf_counter()

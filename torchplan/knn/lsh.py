@@ -71,8 +71,12 @@ class LSHConfig:
         query_probes: probes for ``query()`` (points that are not indexed, which share fewer
             probes with their tile mates); None is twice ``num_probes``.
         bucket_budget: C, at most this many points scanned in each probed bucket per query.
+            None: 128, or 256 from intrinsic dimension 10 up (see ``tile_size``).
         tile_size: queries that share one scan: a tile of this many queries, consecutive in a
             table's order, scans the union of their probed windows (1: each query alone).
+            None: 96, or 384 from intrinsic dimension 10 up, where neighbours spread over many
+            cells (uniform 14-D points: one table then reaches recall 0.95, where tiles of 96
+            needed three).
         spherical: column ranges ``(lo, hi)`` of the points that hold unit vectors (spherical
             joints); they are hashed by sign random projections (Sec. IV-D), not p-stable ones.
         sign_hashes: sign projections per spherical range.
@@ -92,8 +96,8 @@ class LSHConfig:
     width_factor: float = 2.5
     num_probes: int | None = None
     query_probes: int | None = None
-    bucket_budget: int = 128
-    tile_size: int = 96
+    bucket_budget: int | None = None
+    tile_size: int | None = None
     spherical: tuple[tuple[int, int], ...] = ()
     sign_hashes: int = 4
     k_hint: int = 15
@@ -160,8 +164,9 @@ class LSHConfig:
                 continue
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise InputError(f"LSHConfig({name}): expected an int >= 0, got {value!r}")
-        check_positive_int(self.bucket_budget, "LSHConfig(bucket_budget)")
-        check_positive_int(self.tile_size, "LSHConfig(tile_size)")
+        for name in ("bucket_budget", "tile_size"):
+            if getattr(self, name) is not None:
+                check_positive_int(getattr(self, name), f"LSHConfig({name})")
         check_positive_int(self.sign_hashes, "LSHConfig(sign_hashes)")
         check_positive_int(self.k_hint, "LSHConfig(k_hint)")
         check_positive_int(self.memory_budget, "LSHConfig(memory_budget)")
@@ -179,13 +184,20 @@ class LSHConfig:
 
 
 def default_num_hashes(dim: int) -> int:
-    """M for data of (intrinsic) dimension D: D up to 6, then D - 1, at most 10.
+    """M for data of (intrinsic) dimension D: D up to 6, then D - 1, at most 8.
 
     Measured on uniform data with the default width and probes: fewer hashes than dimensions
     leave cells unbounded along some direction (slabs), more make cells too small to hold the
-    neighbours; D - 1 was best at D = 7 (recall and time).
+    neighbours; D - 1 was best at D = 7 (recall and time) and 8 at D = 14 (with the tiles and
+    windows of ``default_tiling``: 1 table at recall 0.954, where 10 needed 2).
     """
-    return max(1, dim if dim <= 6 else min(dim - 1, 10))
+    return max(1, dim if dim <= 6 else min(dim - 1, 8))
+
+
+def default_tiling(intrinsic_dim: float) -> tuple[int, int]:
+    """(tile size, bucket budget) for data of this intrinsic dimension: (96, 128), or
+    (384, 256) from 10 up, where a query's neighbours lie in many cells."""
+    return (384, 256) if intrinsic_dim >= 10 else (96, 128)
 
 
 @dataclass
@@ -269,6 +281,9 @@ class LSHIndex:
             max(1, min(euclid_dims, round(self.intrinsic_dim)))
         )
         self.bucket_width = config.bucket_width or config.width_factor * knn_distance
+        tile, budget = default_tiling(self.intrinsic_dim)
+        self.tile_size = config.tile_size or tile
+        self.bucket_budget = config.bucket_budget or budget
         # Centre every tile too when float rounding of |x|^2 could rival neighbour distances.
         extent = float(self._x.abs().amax()) if self._x.numel() else 0.0
         eps = torch.finfo(points.dtype).eps
@@ -303,7 +318,7 @@ class LSHIndex:
         """
         cfg, n = self.config, len(self)
         k = min(cfg.k_hint, n - 1)
-        tile = cfg.tile_size
+        tile = self.tile_size
         runs = max(1, min(cfg.recall_sample, n) // tile)
         gen = torch.Generator().manual_seed(cfg.seed + 104729)
         first = torch.randint(0, max(1, n - tile + 1), (runs,), generator=gen)
@@ -399,6 +414,8 @@ class LSHIndex:
         other._centre_tiles = self._centre_tiles
         other.num_hashes = self.num_hashes
         other.num_probes = self.num_probes
+        other.tile_size = self.tile_size
+        other.bucket_budget = self.bucket_budget
         other.intrinsic_dim = self.intrinsic_dim
         other.bucket_width = self.bucket_width
         other.estimated_recall = self.estimated_recall
@@ -470,7 +487,7 @@ class LSHIndex:
         """
         cfg = self.config
         q_count = qx.shape[0]
-        tile = cfg.tile_size
+        tile = self.tile_size
         p1 = 1 + (probes if t.hash.num_pstable else 0)
         order = t.perm if self_ids is not None else _table_order(t, qx)
         xs = self._x[t.perm]
@@ -524,7 +541,7 @@ class LSHIndex:
             start, length: (NT, U) windows (length 0 for repeats and empty cells), and the own
             bucket of every member (NT, T) (-1 if its cell holds no indexed point).
         """
-        budget = self.config.bucket_budget
+        budget = self.bucket_budget
         code, key, ok, frac, moves = _probe_codes(t, q, probes)
         ok &= (rows >= 0)[:, None]
         r, p1, words = code.shape
