@@ -292,6 +292,7 @@ class LSHIndex:
         gen = torch.Generator().manual_seed(config.seed)
         num_tables = config.num_tables
         self.estimated_recall: float | None = None
+        self._recall_sample: tuple[torch.Tensor, torch.Tensor] | None = None
         adaptive = config.num_probes is None and num_tables is None and len(self) > 1
         self.num_probes = _PROBE_STEPS[-1] if config.num_probes is None else config.num_probes
         if num_tables is None:
@@ -318,16 +319,19 @@ class LSHIndex:
         """
         cfg, n = self.config, len(self)
         k = min(cfg.k_hint, n - 1)
-        tile = self.tile_size
-        runs = max(1, min(cfg.recall_sample, n) // tile)
-        gen = torch.Generator().manual_seed(cfg.seed + 104729)
-        first = torch.randint(0, max(1, n - tile + 1), (runs,), generator=gen)
-        pos = (first[:, None] + torch.arange(min(tile, n))[None, :]).reshape(-1)
-        ids = self.tables[0].perm[torch.unique(pos).to(self.device)]
+        if self._recall_sample is None:  # the same sample and exact answer for every estimate
+            tile = self.tile_size
+            runs = max(1, min(cfg.recall_sample, n) // tile)
+            gen = torch.Generator().manual_seed(cfg.seed + 104729)
+            first = torch.randint(0, max(1, n - tile + 1), (runs,), generator=gen)
+            pos = (first[:, None] + torch.arange(min(tile, n))[None, :]).reshape(-1)
+            ids = self.tables[0].perm[torch.unique(pos).to(self.device)]
+            exact = knn_brute(self._x, k + 1, self._x[ids]).dists[:, 1:]  # the query dropped
+            self._recall_sample = (ids, exact)
+        ids, exact = self._recall_sample
         qx = self._x[ids]
         *_, found = self._search_tables(qx, k + 1, None, self.num_probes)
         found = torch.where(found == ids[:, None], -1, found)  # the query itself does not count
-        exact = knn_brute(self._x, k + 1, qx).dists[:, 1:]  # (S, k), the query itself dropped
         d = (self._x[found.clamp(min=0)] - qx[:, None]).square().sum(-1).sqrt()
         bound = exact[:, -1:] * (1 + 1e-5) + 1e-12
         hits = ((found >= 0) & (d <= bound)).sum(1).clamp(max=k)
@@ -419,6 +423,7 @@ class LSHIndex:
         other.intrinsic_dim = self.intrinsic_dim
         other.bucket_width = self.bucket_width
         other.estimated_recall = self.estimated_recall
+        other._recall_sample = None
         other.stats = self.stats
         other.tables = [t.to(device) for t in self.tables]
         return other
