@@ -1,9 +1,9 @@
 """k-nearest neighbours by locality-sensitive hashing, after Pan, Lauterbach & Manocha (ICRA 2010).
 
 Build, per table (Algorithm 1): hash every point to ``g`` (p-stable + sign hashes), reduce ``g`` to
-a key with the universal hash, ``torch.sort`` the points by (exact code of ``g``, Morton key of
-the point's position inside its cell), find the buckets (runs of equal code) by a difference and
-a prefix sum, and store key -> bucket in a :class:`CuckooTable`.
+a key with the universal hash, ``torch.sort`` the points by (Z-order key of the cell, exact code
+of ``g``, Morton key of the point's position inside its cell), find the buckets (runs of equal
+code) by a difference and a prefix sum, and store key -> bucket in a :class:`CuckooTable`.
 
 Query, per table: hash the query, look its key up (at most f probes), walk the (rarely longer
 than one) chain of buckets sharing that key to the one whose exact code matches, and scan a
@@ -65,9 +65,9 @@ class LSHConfig:
             the ``k_hint``-th neighbour, estimated from a sample at build time.
         width_factor: W / (k-th neighbour distance) when ``bucket_width`` is None.
         num_probes: extra buckets probed per table (multi-probe LSH); 0 is the paper's scheme.
-            None: 64 where ``num_tables`` is given; with ``num_tables=None`` the fewer of 32 and
-            64 whose estimated recall reaches ``target_recall`` (on uniform 7-D points 32
-            suffice and halve the probing), before any table is added.
+            None: 64 where ``num_tables`` is given; with ``num_tables=None`` the first of 32, 48
+            and 64 whose estimated recall reaches ``target_recall``, before any table is added
+            (uniform 7-D points need 32 at 100k-200k points and 48 at 1M).
         query_probes: probes for ``query()`` (points that are not indexed, which share fewer
             probes with their tile mates); None is twice ``num_probes``.
         bucket_budget: C, at most this many points scanned in each probed bucket per query.
