@@ -67,7 +67,7 @@ class LSHConfig:
         num_probes: extra buckets probed per table (multi-probe LSH); 0 is the paper's scheme.
             None: 64 where ``num_tables`` is given; with ``num_tables=None`` the first of 32, 48
             and 64 whose estimated recall reaches ``target_recall``, before any table is added
-            (uniform 7-D points need 32 at 100k-200k points and 48 at 1M).
+            (uniform 7-D points from 100k to 1M: 32 or 48, depending on the draw).
         query_probes: probes for ``query()`` (points that are not indexed, which share fewer
             probes with their tile mates); None is twice ``num_probes``.
         bucket_budget: C, at most this many points scanned in each probed bucket per query.
