@@ -330,7 +330,7 @@ class LSHIndex:
             self._recall_sample = (ids, exact)
         ids, exact = self._recall_sample
         qx = self._x[ids]
-        *_, found = self._search_tables(qx, k + 1, None, self.num_probes)
+        *_, found = self._search_tables(qx, k + 1, False, self.num_probes)
         found = torch.where(found == ids[:, None], -1, found)  # the query itself does not count
         d = (self._x[found.clamp(min=0)] - qx[:, None]).square().sum(-1).sqrt()
         bound = exact[:, -1:] * (1 + 1e-5) + 1e-12
@@ -442,7 +442,7 @@ class LSHIndex:
         qx = queries if self.weights is None else queries * self.weights
         cfg = self.config
         probes = 2 * self.num_probes if cfg.query_probes is None else cfg.query_probes
-        return self._search(qx - self._shift, k, self_ids=None, probes=probes)
+        return self._search(qx - self._shift, k, exclude_self=False, probes=probes)
 
     def all_knn(self, k: int) -> KNNResult:
         """Approximate k nearest neighbours of every indexed point, the point itself excluded.
@@ -453,48 +453,46 @@ class LSHIndex:
             KNNResult with (N, k) dists and idx.
         """
         k = check_positive_int(k, "LSHIndex.all_knn(k)", upper=len(self) - 1)
-        ids = torch.arange(len(self), device=self.device)
-        return self._search(self._x, k, self_ids=ids, probes=self.num_probes)
+        return self._search(self._x, k, exclude_self=True, probes=self.num_probes)
 
     def all_knn_by_tables(self, k: int) -> Iterator[KNNResult]:
         """``all_knn(k)`` after 1, 2, ..., L tables: how quality grows with L (the paper's
         Fig. 4) at the cost of one all-kNN pass."""
         k = check_positive_int(k, "LSHIndex.all_knn_by_tables(k)", upper=len(self) - 1)
-        ids = torch.arange(len(self), device=self.device)
-        for best in self._search_tables(self._x, k, ids, self.num_probes):
+        for best in self._search_tables(self._x, k, True, self.num_probes):
             yield finalize(self._x, self._x, best)
 
     # ------------------------------------------------------------------ search
-    def _search(
-        self, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None, probes: int
-    ) -> KNNResult:
+    def _search(self, qx: torch.Tensor, k: int, exclude_self: bool, probes: int) -> KNNResult:
         if qx.shape[0] == 0:
             return empty_result(0, k, self.points)
-        *_, best = self._search_tables(qx, k, self_ids, probes)
+        *_, best = self._search_tables(qx, k, exclude_self, probes)
         return finalize(qx, self._x, best)
 
-    def _search_tables(self, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None, probes: int):
+    def _search_tables(self, qx: torch.Tensor, k: int, exclude_self: bool, probes: int):
         """Yield the (Q, k) ids found after each table in turn (the autotuner reads prefixes)."""
         best_d = best_i = None
         for table in self.tables:
-            d, i = self._search_table(table, qx, k, self_ids, probes)
+            d, i = self._search_table(table, qx, k, exclude_self, probes)
             best_d, best_i = (d, i) if best_d is None else _merge(best_d, best_i, d, i, k)
             yield best_i
 
     def _search_table(
-        self, t: _Table, qx: torch.Tensor, k: int, self_ids: torch.Tensor | None, probes: int
+        self, t: _Table, qx: torch.Tensor, k: int, exclude_self: bool, probes: int
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The k best candidates of every query in one table: (Q, k) squared dists and ids.
 
         Queries are taken in tiles of ``tile_size`` consecutive queries in the table's order
         (same or neighbouring cells). A tile scans the union of its members' probed windows, and
         its distances are one batched matrix product; tiles of similar width are batched.
+        With ``exclude_self`` the queries are the indexed points (``qx`` is ``self._x``), each
+        without itself.
         """
         cfg = self.config
         q_count = qx.shape[0]
         tile = self.tile_size
         p1 = 1 + (probes if t.hash.num_pstable else 0)
-        order = t.perm if self_ids is not None else _table_order(t, qx)
+        order = t.perm if exclude_self else _table_order(t, qx)
         xs = self._x[t.perm]
         xs = torch.cat([xs, xs.square().sum(1, keepdim=True)], 1)
         members = max(tile, (cfg.memory_budget // (p1 * 160)) // tile * tile)
@@ -508,7 +506,7 @@ class LSHIndex:
             if pad:
                 rows = torch.cat([rows, rows.new_full((pad,), -1)])
             nt = rows.numel() // tile
-            if self_ids is not None:  # all-kNN: the queries are the points, in the table's order
+            if exclude_self:  # all-kNN: the queries are the points, in the table's order
                 q = xs[s : s + members, :-1]
                 q = torch.cat([q, q.new_zeros(pad, q.shape[1])]) if pad else q
             else:
@@ -528,7 +526,7 @@ class LSHIndex:
                 sel = by_width[lo:hi]
                 colpos = _expand_windows(start[sel], length[sel], _pad64(widths[hi - 1]))
                 d, i = self._tile_topk(t, xs, q.view(nt, tile, -1)[sel], rows.view(nt, tile)[sel],
-                                       home[sel], colpos, k, self_ids, work)  # fmt: skip
+                                       home[sel], colpos, k, exclude_self, work)  # fmt: skip
                 rw = rows.view(nt, tile)[sel].reshape(-1)
                 rw = torch.where(rw >= 0, rw, q_count)
                 out_d[rw] = d
@@ -616,8 +614,8 @@ class LSHIndex:
         home: torch.Tensor,
         colpos: torch.Tensor,
         k: int,
-        self_ids: torch.Tensor | None,
-        work: torch.Tensor | None = None,
+        exclude_self: bool,
+        work: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Per member of each tile, the k nearest of the tile's columns.
 
@@ -628,6 +626,7 @@ class LSHIndex:
             q: (NT, T, D) the queries; rows: (NT, T) their ids (-1: padding); home: (NT, T)
                 their own bucket.
             colpos: (NT, C) sorted positions scanned by each tile (-1: padding).
+            work: a buffer of at least NT * T * C elements for the distance block.
         Returns:
             (NT * T, k) squared distances and point ids (approximate: matrix-product form).
         """
@@ -646,16 +645,13 @@ class LSHIndex:
         # [-2a, 1] . [b, |b|^2] = |b|^2 - 2 a.b ranks a row's columns like |a - b|^2 in one
         # matrix product; |a|^2 is added to the k kept.
         a_aug = torch.cat([a * -2.0, torch.ones_like(a[..., :1])], -1)
-        if work is None:
-            d2 = torch.bmm(a_aug, b.transpose(1, 2))
-        else:  # into the reused buffer
-            d2 = work[: nt * tile * width].view(nt, tile, width)
-            torch.bmm(a_aug, b.transpose(1, 2), out=d2)
+        d2 = work[: nt * tile * width].view(nt, tile, width)  # the reused buffer
+        torch.bmm(a_aug, b.transpose(1, 2), out=d2)
         if self.num_probes == 0:  # the paper's scheme: only the query's own bucket
             other = t.bpos[colpos.clamp(min=0)][:, None, :] != home[:, :, None]
             d2.masked_fill_(other, float("inf"))
         d2 = d2.view(nt * tile, width)
-        extra = 1 if self_ids is not None else 0  # the point itself is among its candidates
+        extra = 1 if exclude_self else 0  # the point itself is among its candidates
         kk = min(k + extra, width)
         d, j = smallest_k(d2, kk)
         tile_of = torch.arange(nt * tile, device=q.device) // tile
