@@ -7,8 +7,9 @@ import itertools
 import pytest
 import torch
 
+from torchplan.knn import knn_brute
 from torchplan.knn.hashing import cell_zorder, morton_keys
-from torchplan.knn.lsh import _drop_self
+from torchplan.knn.lsh import _drop_self, _exact_knn, _expand_windows, estimate_scale
 
 
 def zorder_reference(cell, bits):
@@ -64,3 +65,51 @@ def test_drop_self_matches_reference(width, k):
         keep = [j for j in range(len(ids)) if j != drop][:k]
         assert out_i[r].tolist() == [ids[j] for j in keep]
         assert out_d[r].tolist() == [ds[j] for j in keep]
+
+
+@pytest.mark.parametrize("n", [5, 97, 1000, 1537])
+def test_exact_knn_matches_knn_brute(device, n):
+    """The estimates' brute force (matrix product, group-minima selection, exact re-rank) gives
+    knn_brute's distances, with and without excluding each query itself."""
+    gen = torch.Generator().manual_seed(n)
+    x = torch.rand(n, 4, generator=gen).to(device)
+    k = min(6, n - 1)
+    ids = torch.randperm(n, generator=gen)[: min(n, 50)].to(device)
+    ref = knn_brute(x, k + 1, x[ids]).dists[:, 1:]  # the query itself comes first
+    got = _exact_knn(x, x[ids], k, ids)
+    assert torch.allclose(got, ref, atol=1e-6)
+    q = torch.rand(30, 4, generator=gen).to(device)
+    kq = min(9, n)
+    assert torch.allclose(_exact_knn(x, q, kq), knn_brute(x, kq, q).dists, atol=1e-6)
+
+
+def expand_reference(start, length, width, pad_pos):
+    rows = []
+    for s_row, l_row in zip(start.tolist(), length.tolist()):
+        row = [p for s, l in zip(s_row, l_row) for p in range(s, s + l)]
+        rows.append(row + [pad_pos] * (width - len(row)))
+    return rows
+
+
+def test_expand_windows_matches_reference():
+    gen = torch.Generator().manual_seed(2)
+    for nt, u, n_pts in [(1, 1, 10), (3, 5, 100), (7, 12, 1000)]:
+        length = torch.randint(0, 9, (nt, u), generator=gen)
+        length[0] = 0  # a row with no windows: all padding
+        start = torch.randint(0, n_pts - 8, (nt, u), generator=gen)
+        width = int(length.sum(1).max()) + 3
+        out = _expand_windows(start, length, width, n_pts)
+        assert out.tolist() == expand_reference(start, length, width, n_pts)
+
+
+def test_estimate_scale_subsampled_matches_the_kth_distance():
+    """Above 65,536 points the k-th neighbour distance is estimated from a subset; at 10**6
+    points the 1st neighbour there stands for the 15th, and without the Gamma-median scaling
+    the estimate came out 5% short here (0.946). Now it matches the measured median."""
+    n, k = 1_000_000, 15
+    x = torch.rand(n, 5, generator=torch.Generator().manual_seed(7))
+    r, dim = estimate_scale(x, k)
+    sub = torch.randperm(n, generator=torch.Generator().manual_seed(8))[:300]
+    true = float(knn_brute(x, k + 1, x[sub]).dists[:, k].median())
+    assert abs(r / true - 1) < 0.03, (r, true)
+    assert 4.0 < dim <= 5.0

@@ -75,7 +75,7 @@ def test_default_grows_tables_for_high_dimensions():
 
 
 def test_default_probes_are_the_fewest_that_reach_the_target():
-    """num_probes=None tries 32, 48 then 64 probes before adding tables: the build-time estimate
+    """num_probes=None tries 32, 40, 48 then 64 probes before adding tables: the build estimate
     of the chosen count reaches the target, that of the next smaller one does not."""
     from torchplan.knn.lsh import _PROBE_STEPS
 

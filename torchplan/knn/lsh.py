@@ -25,7 +25,6 @@ from functools import lru_cache
 
 import torch
 
-from torchplan._segments import segments
 from torchplan.errors import InputError, check_positive_int
 from torchplan.knn.brute import (
     KNNResult,
@@ -33,7 +32,7 @@ from torchplan.knn.brute import (
     check_queries,
     check_weights,
     empty_result,
-    knn_brute,
+    exact_distances,
 )
 from torchplan.knn.cuckoo import CuckooTable
 from torchplan.knn.hashing import CodeLayout, TableHash, cell_zorder, morton_keys, universal_hash
@@ -41,7 +40,7 @@ from torchplan.knn.hashing import CodeLayout, TableHash, cell_zorder, morton_key
 __all__ = ["LSHConfig", "LSHIndex"]
 
 _NO_KEY = torch.iinfo(torch.int64).max  # marks probes of cells outside the indexed range
-_PROBE_STEPS = (32, 48, 64)  # probe counts LSHConfig(num_probes=None) tries, fewest first
+_PROBE_STEPS = (32, 40, 48, 64)  # probe counts LSHConfig(num_probes=None) tries, fewest first
 _BLOCK_BYTES = 24 << 20  # one batch of tiles' distances (measured best between 8 and 64 MB)
 
 
@@ -58,25 +57,26 @@ class LSHConfig:
             about ``recall_sample`` indexed points (runs of neighbours in the first table's
             order, searched as all-kNN tiles are) against brute force, ties counted as found.
         max_tables: most tables ``num_tables=None`` builds (>= 1).
-        recall_sample: points of the recall estimate (>= 1; fewer when N is smaller).
+        recall_sample: points of the recall estimate (>= 1; at least two runs of
+            ``tile_size``, fewer when N is smaller).
         num_hashes: M, p-stable hashes per table; None picks ``default_num_hashes`` of the
             data's intrinsic dimension (estimated at build time).
         bucket_width: W in weighted units; None sets ``width_factor`` times the median distance to
             the ``k_hint``-th neighbour, estimated from a sample at build time.
         width_factor: W / (k-th neighbour distance) when ``bucket_width`` is None.
         num_probes: extra buckets probed per table (multi-probe LSH); 0 is the paper's scheme.
-            None: 64 where ``num_tables`` is given; with ``num_tables=None`` the first of 32, 48
-            and 64 whose estimated recall reaches ``target_recall``, before any table is added
-            (uniform 7-D points from 100k to 1M: 32 or 48, depending on the draw).
+            None: 64 where ``num_tables`` is given; with ``num_tables=None`` the first of 32,
+            40, 48 and 64 whose estimated recall reaches ``target_recall``, before any table is
+            added (uniform 7-D points from 100k to 1M: 32; 50k 14-D points: 40).
         query_probes: probes for ``query()`` (points that are not indexed, which share fewer
             probes with their tile mates); None is twice ``num_probes``.
         bucket_budget: C, at most this many points scanned in each probed bucket per query.
-            None: 128, or 256 from intrinsic dimension 10 up (see ``tile_size``).
+            None: 128, or 256 from intrinsic dimension 7.5 up (see ``tile_size``).
         tile_size: queries that share one scan: a tile of this many queries, consecutive in a
             table's order, scans the union of their probed windows (1: each query alone).
-            None: 96, or 384 from intrinsic dimension 10 up, where neighbours spread over many
-            cells (uniform 14-D points: one table then reaches recall 0.95, where tiles of 96
-            needed three).
+            None: 96, or 384 from intrinsic dimension 7.5 up (uniform 9-D points), where
+            neighbours spread over many cells (uniform 14-D points: one table then reaches
+            recall 0.95, where tiles of 96 needed three).
         spherical: column ranges ``(lo, hi)`` of the points that hold unit vectors (spherical
             joints); they are hashed by sign random projections (Sec. IV-D), not p-stable ones.
         sign_hashes: sign projections per spherical range.
@@ -90,7 +90,7 @@ class LSHConfig:
     num_tables: int | None = None
     target_recall: float = 0.95
     max_tables: int = 8
-    recall_sample: int = 256
+    recall_sample: int = 768
     num_hashes: int | None = None
     bucket_width: float | None = None
     width_factor: float = 2.5
@@ -184,20 +184,22 @@ class LSHConfig:
 
 
 def default_num_hashes(dim: int) -> int:
-    """M for data of (intrinsic) dimension D: D up to 6, then D - 1, at most 8.
+    """M for data of (intrinsic) dimension D: D up to 6, then D - 1, at most 7.
 
     Measured on uniform data with the default width and probes: fewer hashes than dimensions
     leave cells unbounded along some direction (slabs), more make cells too small to hold the
-    neighbours; D - 1 was best at D = 7 (recall and time) and 8 at D = 14 (with the tiles and
-    windows of ``default_tiling``: 1 table at recall 0.954, where 10 needed 2).
+    neighbours; D - 1 was best at D = 7 (recall and time). Above, with the tiles and windows of
+    ``default_tiling``, 7 beat 8 from 9 to 14 dimensions (50k uniform points: one table and
+    recall 0.96-0.97 at 0.9-1.2 s, where 8 needed 48-64 probes, or two tables at 10 and 11).
     """
-    return max(1, dim if dim <= 6 else min(dim - 1, 8))
+    return max(1, dim if dim <= 6 else min(dim - 1, 7))
 
 
 def default_tiling(intrinsic_dim: float) -> tuple[int, int]:
     """(tile size, bucket budget) for data of this intrinsic dimension: (96, 128), or
-    (384, 256) from 10 up, where a query's neighbours lie in many cells."""
-    return (384, 256) if intrinsic_dim >= 10 else (96, 128)
+    (384, 256) from 7.5 up (uniform 9-D points and above), where a query's neighbours lie in
+    many cells and the wider union of a large tile is what finds them."""
+    return (384, 256) if intrinsic_dim >= 7.5 else (96, 128)
 
 
 @dataclass
@@ -315,25 +317,34 @@ class LSHIndex:
         """Recall@k_hint of about ``recall_sample`` indexed points, tie-aware.
 
         The sample is runs of ``tile_size`` points consecutive in the first table's order, so
-        they share scans as the tiles of an all-kNN pass do; runs start at random places.
+        they share scans as the tiles of an all-kNN pass do; runs start at random places. Tiles
+        differ (uniform 7-D points, runs of 96: the standard deviation of the estimate was 0.013
+        with 2 runs, 0.005 with 11; 14-D, runs of 384: 0.009 with 1, 0.006 with 3), so there
+        are at least two.
         """
         cfg, n = self.config, len(self)
         k = min(cfg.k_hint, n - 1)
         if self._recall_sample is None:  # the same sample and exact answer for every estimate
             tile = self.tile_size
-            runs = max(1, min(cfg.recall_sample, n) // tile)
+            runs = max(2, round(min(cfg.recall_sample, n) / tile))
             gen = torch.Generator().manual_seed(cfg.seed + 104729)
-            first = torch.randint(0, max(1, n - tile + 1), (runs,), generator=gen)
+            # evenly spaced from a random offset: the table's order is a space-filling order,
+            # so the runs spread over the data (less variance than random starts)
+            span = max(1, n - tile + 1)
+            offset = float(torch.rand((), generator=gen))
+            first = ((torch.arange(runs) + offset) * (span / runs)).long().clamp(max=span - 1)
             pos = (first[:, None] + torch.arange(min(tile, n))[None, :]).reshape(-1)
             ids = self.tables[0].perm[torch.unique(pos).to(self.device)]
-            exact = knn_brute(self._x, k + 1, self._x[ids]).dists[:, 1:]  # the query dropped
-            self._recall_sample = (ids, exact)
+            self._recall_sample = (ids, None)
         ids, exact = self._recall_sample
         qx = self._x[ids]
         *_, found = self._search_tables(qx, k + 1, False, self.num_probes)
         found = torch.where(found == ids[:, None], -1, found)  # the query itself does not count
-        d = (self._x[found.clamp(min=0)] - qx[:, None]).square().sum(-1).sqrt()
-        bound = exact[:, -1:] * (1 + 1e-5) + 1e-12
+        d = exact_distances(qx, self._x, found)
+        if exact is None:
+            exact = _kth_distances(self._x, ids, k)
+            self._recall_sample = (ids, exact)
+        bound = exact[:, None] * (1 + 1e-5) + 1e-12
         hits = ((found >= 0) & (d <= bound)).sum(1).clamp(max=k)
         return float(hits.sum()) / (k * ids.numel())
 
@@ -493,8 +504,12 @@ class LSHIndex:
         tile = self.tile_size
         p1 = 1 + (probes if t.hash.num_pstable else 0)
         order = t.perm if exclude_self else _table_order(t, qx)
+        n_pts = t.perm.numel()
         xs = self._x[t.perm]
+        # points with their squared norms, and a last row that padding slots read: norm inf
         xs = torch.cat([xs, xs.square().sum(1, keepdim=True)], 1)
+        xs = torch.cat([xs, xs.new_zeros(1, xs.shape[1])])
+        xs[-1, -1] = float("inf")
         members = max(tile, (cfg.memory_budget // (p1 * 160)) // tile * tile)
         work = None  # the distance blocks' buffer, reused: fresh large blocks cost page faults
         # one spare row takes the padding rows' results (no masked writes)
@@ -507,7 +522,7 @@ class LSHIndex:
                 rows = torch.cat([rows, rows.new_full((pad,), -1)])
             nt = rows.numel() // tile
             if exclude_self:  # all-kNN: the queries are the points, in the table's order
-                q = xs[s : s + members, :-1]
+                q = xs[s : s + rows.numel() - pad, :-1]
                 q = torch.cat([q, q.new_zeros(pad, q.shape[1])]) if pad else q
             else:
                 q = qx[rows.clamp(min=0)]
@@ -524,9 +539,11 @@ class LSHIndex:
                 work = qx.new_empty(need)
             for lo, hi in plan:
                 sel = by_width[lo:hi]
-                colpos = _expand_windows(start[sel], length[sel], _pad64(widths[hi - 1]))
-                d, i = self._tile_topk(t, xs, q.view(nt, tile, -1)[sel], rows.view(nt, tile)[sel],
-                                       home[sel], colpos, k, exclude_self, work)  # fmt: skip
+                colpos = _expand_windows(start[sel], length[sel], _pad64(widths[hi - 1]), n_pts)
+                d, i = self._tile_topk(
+                    t, xs, q.view(nt, tile, -1)[sel], rows.view(nt, tile)[sel],
+                    None if home is None else home[sel], colpos, k, exclude_self, work,
+                )  # fmt: skip
                 rw = rows.view(nt, tile)[sel].reshape(-1)
                 rw = torch.where(rw >= 0, rw, q_count)
                 out_d[rw] = d
@@ -535,14 +552,15 @@ class LSHIndex:
 
     def _tile_probes(
         self, t: _Table, q: torch.Tensor, rows: torch.Tensor, tile: int, probes: int
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """The windows each tile scans: its members' probed cells, each cell once.
 
         Args:
             q: (NT * T, D) the queries in tile order; rows: (NT * T,) their ids, -1 for padding.
         Returns:
-            start, length: (NT, U) windows (length 0 for repeats and empty cells), and the own
-            bucket of every member (NT, T) (-1 if its cell holds no indexed point).
+            start, length: (NT, U) windows (length 0 for repeats and empty cells), and, where
+            ``probes`` is 0 (the paper's scheme), the own bucket of every member (NT, T) (-1 if
+            its cell holds no indexed point; None otherwise).
         """
         budget = self.bucket_budget
         code, key, ok, frac, moves = _probe_codes(t, q, probes)
@@ -559,12 +577,15 @@ class LSHIndex:
         entry = all_entries[first]  # (E,) flat ids of the distinct cells
         group, found = t.cuckoo.lookup(key.view(-1)[entry])
         group = torch.where(found, group, -1)
-        # run of every sorted entry -> its distinct cell (the padding slot E for no cell)
-        run = torch.cumsum(first.view(-1), 0) - 1
-        run = torch.where(skey.view(-1) == _NO_KEY, entry.numel(), run)
+        need_home = probes == 0  # the paper's scheme scans only each member's own bucket
+        if words > 1 or need_home:
+            # run of every sorted entry -> its distinct cell (the padding slot E for no cell)
+            run = torch.cumsum(first.view(-1), 0) - 1
+            run = torch.where(skey.view(-1) == _NO_KEY, entry.numel(), run)
         if words == 1:
             bucket = _walk_chain(t, code.view(-1, words)[entry], group)
-            sorted_bucket = torch.cat([bucket, bucket.new_full((1,), -1)])[run]
+            if need_home:
+                sorted_bucket = torch.cat([bucket, bucket.new_full((1,), -1)])[run]
         else:  # entries sharing a key may be different cells: resolve them all, dedupe buckets
             grp = torch.cat([group, group.new_full((1,), -1)])[run]
             sorted_bucket = _walk_chain(t, code.view(-1, words)[all_entries.view(-1)], grp)
@@ -573,10 +594,11 @@ class LSHIndex:
             first[:, 1:] &= srt[:, 1:] != srt[:, :-1]
             entry = all_entries.gather(1, o2)[first]
             bucket = srt[first]
-        # own bucket of each member (its probe 0), for the paper's scheme
-        home = torch.empty_like(o).view(-1)
-        home[all_entries.view(-1)] = sorted_bucket
-        home = home.view(r, p1)[:, 0].view(nt, tile)
+        home = None
+        if need_home:  # own bucket of each member (its probe 0)
+            home = torch.empty_like(o).view(-1)
+            home[all_entries.view(-1)] = sorted_bucket
+            home = home.view(r, p1)[:, 0].view(nt, tile)
         b = bucket.clamp(min=0)
         start = t.start[b]
         count = torch.where(bucket >= 0, t.count[b], 0)
@@ -619,43 +641,45 @@ class LSHIndex:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Per member of each tile, the k nearest of the tile's columns.
 
-        ``xs`` (N, D + 1) holds the (shifted, weighted) points in the table's sorted order, with
-        their squared norms as a last column.
+        ``xs`` (N + 1, D + 1) holds the (shifted, weighted) points in the table's sorted order,
+        with their squared norms as a last column, then a padding row of norm inf.
 
         Args:
             q: (NT, T, D) the queries; rows: (NT, T) their ids (-1: padding); home: (NT, T)
-                their own bucket.
-            colpos: (NT, C) sorted positions scanned by each tile (-1: padding).
+                their own bucket, for the paper's scheme (no probes; None otherwise).
+            colpos: (NT, C) sorted positions scanned by each tile (N: padding, the last row
+                of ``xs``).
             work: a buffer of at least NT * T * C elements for the distance block.
         Returns:
             (NT * T, k) squared distances and point ids (approximate: matrix-product form).
         """
         nt, tile = rows.shape
         width = colpos.shape[1]
-        valid = colpos >= 0
-        flat = colpos.clamp(min=0).view(-1)
-        b = xs.index_select(0, flat).view(nt, width, -1)  # (NT, C, D + 1): points, |x|^2
+        n_pts = t.perm.numel()
+        b = xs.index_select(0, colpos.view(-1)).view(nt, width, -1)  # (NT, C, D + 1)
         a = q  # (NT, T, D)
         if self._centre_tiles:  # distances of nearby points, computed near the origin
             centre = a[:, :1, :]
             a = a - centre
             pts = b[..., :-1] - centre
             b = torch.cat([pts, pts.square().sum(-1, keepdim=True)], -1)
-        b[..., -1].masked_fill_(~valid, float("inf"))
+            b[..., -1].masked_fill_(colpos == n_pts, float("inf"))
         # [-2a, 1] . [b, |b|^2] = |b|^2 - 2 a.b ranks a row's columns like |a - b|^2 in one
         # matrix product; |a|^2 is added to the k kept.
         a_aug = torch.cat([a * -2.0, torch.ones_like(a[..., :1])], -1)
         d2 = work[: nt * tile * width].view(nt, tile, width)  # the reused buffer
         torch.bmm(a_aug, b.transpose(1, 2), out=d2)
-        if self.num_probes == 0:  # the paper's scheme: only the query's own bucket
-            other = t.bpos[colpos.clamp(min=0)][:, None, :] != home[:, :, None]
+        if home is not None:  # the paper's scheme: only the query's own bucket
+            bpos = torch.cat([t.bpos, t.bpos.new_full((1,), -2)])  # padding: no bucket
+            other = bpos[colpos][:, None, :] != home[:, :, None]
             d2.masked_fill_(other, float("inf"))
         d2 = d2.view(nt * tile, width)
         extra = 1 if exclude_self else 0  # the point itself is among its candidates
         kk = min(k + extra, width)
         d, j = smallest_k(d2, kk)
         tile_of = torch.arange(nt * tile, device=q.device) // tile
-        i = torch.where(torch.isinf(d), -1, t.perm[colpos[tile_of[:, None], j].clamp(min=0)])
+        pos = colpos[tile_of[:, None], j].clamp(max=n_pts - 1)
+        i = torch.where(torch.isinf(d), -1, t.perm[pos])
         d = (d + a.square().sum(-1).view(-1, 1)).clamp_(min=0.0)
         if extra:
             i, d = _drop_self(i, d, rows.reshape(-1), k)
@@ -688,7 +712,11 @@ def estimate_scale(
     """Median distance to the k-th nearest neighbour and the intrinsic dimension, from a sample.
 
     For large N the neighbours are searched in a random subset of m points and the j-th
-    neighbour there stands for the k-th of all N (j = k m / N, rounded, at least 1). The
+    neighbour there stands for the k-th of all N (j = k m / N, rounded, at least 1), scaled by
+    the ratio of the two medians: the j-th neighbour's ball holds about j - 1/3 points in
+    volume (the median of a Gamma(j) law), so its radius is scaled by
+    ((k - 1/3) m / ((j - 1/3) N)) ** (1 / dimension) — at N = 10**6, j = 1 and a ratio of
+    1.05, where the unscaled radius left the bucket width 5% short. The
     intrinsic dimension is the maximum-likelihood estimate of Levina & Bickel (2004) over the
     sample's nearest neighbours (averaged as MacKay & Ghahramani suggest): data on a
     6-dimensional manifold embedded in 12 dimensions, like SE(3) configurations, reads as 6.
@@ -703,19 +731,16 @@ def estimate_scale(
         j = min(k, n - 1)
         qs = x[order[: min(sample, n)]]
         jj = min(max(j, 10), n - 1)
-        near = knn_brute(x, jj + 1, qs).dists[:, 1:]  # the query itself is among the points
+        near = _exact_knn(x, qs, jj, order[: qs.shape[0]])
     else:
         j = max(1, round(k * m / n))
         base = x[order[:m]]
         qs = x[order[m : m + sample]]
         jj = min(max(j, 10), m)
-        near = knn_brute(base, jj, qs).dists
+        near = _exact_knn(base, qs, jj)
     d = near[:, j - 1]
     d = d[torch.isfinite(d)]
     r = float(d.median()) if d.numel() else 0.0
-    if r <= 0.0:  # duplicated points: fall back on the spread of the data
-        spread = float((x.amax(0) - x.amin(0)).norm())
-        r = spread / max(1.0, n ** (1.0 / max(1, x.shape[1]))) if spread > 0 else 1.0
     # Levina-Bickel: 1 / d_i = mean over l < K of log(r_K / r_l), K = jj neighbours
     ok = torch.isfinite(near).all(1) & (near[:, 0] > 0)
     if bool(ok.any()) and near.shape[1] > 2:
@@ -723,7 +748,61 @@ def estimate_scale(
         dim = float(1.0 / logs.mean().clamp(min=1e-6))
     else:
         dim = float(x.shape[1])
-    return r, min(dim, float(x.shape[1]))
+    dim = min(dim, float(x.shape[1]))
+    if r <= 0.0:  # duplicated points: fall back on the spread of the data
+        spread = float((x.amax(0) - x.amin(0)).norm())
+        r = spread / max(1.0, n ** (1.0 / max(1, x.shape[1]))) if spread > 0 else 1.0
+    elif m < n:
+        ratio = _gamma_median(k) * m / (_gamma_median(j) * n)
+        r *= ratio ** (1.0 / max(dim, 1.0))
+    return r, dim
+
+
+def _gamma_median(a: float) -> float:
+    """Median of a Gamma(a, 1) law (a >= 1), to within 1%: a - 1/3 + 8 / (405 a)."""
+    return a - 1.0 / 3.0 + 8.0 / (405.0 * a)
+
+
+def _kth_distances(x: torch.Tensor, ids: torch.Tensor, k: int) -> torch.Tensor:
+    """(S,) exact distance from each point ``x[ids]`` to its k-th nearest other point."""
+    return _exact_knn(x, x[ids], k, ids)[:, -1]
+
+
+def _exact_knn(
+    x: torch.Tensor, q: torch.Tensor, k: int, self_ids: torch.Tensor | None = None
+) -> torch.Tensor:
+    """(Q, k) exact distances, ascending, from each query to its k nearest points of ``x``
+    (N >= k), query ``i`` not counting point ``self_ids[i]`` (itself).
+
+    Brute force like :func:`knn_brute`, for the estimates of every build: one matrix product
+    of [-2 q, 1] and [x, |x|^2] (about five times faster than ``addmm`` with a broadcast norm
+    row and a transposed operand), candidates by :func:`smallest_k`, re-ranked exactly.
+    """
+    n = x.shape[0]
+    extra = 0 if self_ids is None else 1
+    take = min(k + 8 + extra, n)  # a margin for the matrix-product form
+    pad = (-n) % 512  # columns of norm inf, so that smallest_k can group the columns
+    xa = torch.cat([x, x.square().sum(1, keepdim=True)], 1)
+    xa = torch.cat([xa, xa.new_zeros(pad, xa.shape[1])])
+    xa[n:, -1] = float("inf")
+    xa_t = xa.T.contiguous()  # (D + 1, N + pad)
+    rows = max(1, _BLOCK_BYTES // ((n + pad) * x.element_size()))
+    block = x.new_empty(min(rows, q.shape[0]), n + pad)
+    out = []
+    for s in range(0, q.shape[0], rows):
+        qs = q[s : s + rows]
+        qa = torch.cat([qs * -2.0, torch.ones_like(qs[:, :1])], 1)
+        d2 = torch.mm(qa, xa_t, out=block[: qs.shape[0]])
+        keep = None
+        if self_ids is not None:
+            own = self_ids[s : s + rows]
+            d2[torch.arange(qs.shape[0], device=x.device), own] = float("inf")
+            keep = own[:, None]
+        cand = smallest_k(d2, take)[1]
+        bad = cand >= n if keep is None else (cand >= n) | (cand == keep)
+        d = exact_distances(qs, x, cand.masked_fill_(bad, -1))
+        out.append(torch.topk(d, k, dim=1, largest=False, sorted=True).values)
+    return torch.cat(out)
 
 
 @lru_cache(maxsize=64)
@@ -902,16 +981,21 @@ def _plan_batches(widths: list[int], budget_cols: int) -> list[tuple[int, int]]:
     return batches
 
 
-def _expand_windows(start: torch.Tensor, length: torch.Tensor, width: int) -> torch.Tensor:
-    """Positions of each row's windows laid end to end: (NT, U) windows -> (NT, width), -1 pad."""
-    nt, u = length.shape
-    # a last window per row pads it to ``width``: the slots then come out in row-major order
+def _expand_windows(
+    start: torch.Tensor, length: torch.Tensor, width: int, pad_pos: int
+) -> torch.Tensor:
+    """Positions of each row's windows laid end to end: (NT, U) windows -> (NT, width), the
+    rest of a row filled with ``pad_pos``."""
+    nt = length.shape[0]
+    # a last window per row pads it to ``width``: the slots then come out in row-major order,
+    # and slot s of a window starting at position p and at slot b is position p - b + s
     pad = width - length.sum(1, keepdim=True)
     lens = torch.cat([length, pad], 1).reshape(-1)
-    starts = torch.cat([start, torch.zeros_like(pad)], 1).reshape(-1)
-    window, offset = segments(lens, nt * width)
-    pos = starts[window] + offset
-    return torch.where(window % (u + 1) == u, -1, pos).view(nt, width)
+    starts = torch.cat([start, start.new_full(pad.shape, pad_pos)], 1).reshape(-1)
+    shift = starts - (torch.cumsum(lens, 0) - lens)
+    pos = torch.repeat_interleave(shift, lens, output_size=nt * width)
+    pos += torch.arange(nt * width, device=pos.device)
+    return pos.clamp_(max=pad_pos).view(nt, width)
 
 
 def smallest_k(d: torch.Tensor, k: int, group: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
