@@ -1,4 +1,5 @@
-"""Helpers of the LSH engine against plain-Python references: Z-order keys, self removal."""
+"""Helpers of the LSH engine against plain-Python references and properties: cell and
+position keys, self removal, window expansion, selection, the estimates' brute force."""
 
 from __future__ import annotations
 
@@ -8,8 +9,38 @@ import pytest
 import torch
 
 from torchplan.knn import knn_brute
-from torchplan.knn.hashing import cell_zorder, morton_keys
-from torchplan.knn.lsh import _drop_self, _exact_knn, _expand_windows, estimate_scale
+from torchplan.knn.hashing import cell_hilbert, morton_keys
+from torchplan.knn.lsh import (
+    _drop_self,
+    _exact_knn,
+    _expand_windows,
+    estimate_scale,
+    smallest_k,
+)
+
+
+@pytest.mark.parametrize(("m", "side"), [(1, 5), (2, 8), (3, 4), (3, 5), (4, 4), (6, 2)])
+def test_cell_hilbert_walks_the_grid_one_step_at_a_time(m, side):
+    """On a full grid the keys are distinct and, sorted, visit every cell moving one step along
+    one axis each time (the Hilbert property); on a grid that is not a power of two, a step
+    may skip over cells outside it but the keys stay distinct."""
+    cells = torch.tensor(list(itertools.product(range(side), repeat=m)))
+    keys = cell_hilbert(cells, torch.full((m,), side))
+    assert torch.unique(keys).numel() == cells.shape[0]
+    walk = cells[torch.argsort(keys)]
+    steps = (walk[1:] - walk[:-1]).abs().sum(1)
+    if side & (side - 1) == 0:
+        assert (steps == 1).all()
+    assert (walk[0] == 0).all()  # the curve starts at the origin
+
+
+def test_cell_hilbert_keeps_leading_bits_when_too_wide():
+    """8 coordinates of 20 bits do not fit in 62 bits: the keys are those of the leading 7."""
+    cells = torch.randint(0, 1 << 20, (200, 8), generator=torch.Generator().manual_seed(0))
+    keys = cell_hilbert(cells, torch.full((8,), 1 << 20))
+    assert torch.equal(keys, cell_hilbert(cells >> 13, torch.full((8,), 1 << 7)))
+    assert int(keys.max()) < 1 << 56
+    assert cell_hilbert(cells[:, :0], torch.zeros(0, dtype=torch.int64)) is None
 
 
 def zorder_reference(cell, bits):
@@ -18,25 +49,6 @@ def zorder_reference(cell, bits):
         for c in cell:
             key = (key << 1) | ((c >> b) & 1)
     return key
-
-
-def test_cell_zorder_matches_reference_and_is_injective():
-    cells = torch.tensor(list(itertools.product(range(5), range(3), range(6))))
-    radix = torch.tensor([5, 3, 6])
-    keys = cell_zorder(cells, radix)
-    assert keys.tolist() == [zorder_reference(c, 3) for c in cells.tolist()]
-    assert torch.unique(keys).numel() == cells.shape[0]
-    # 2-D: the first four cells of the curve are the 2 x 2 block at the origin
-    grid = torch.tensor(list(itertools.product(range(4), range(4))))
-    order = torch.argsort(cell_zorder(grid, torch.tensor([4, 4])))
-    assert {tuple(c) for c in grid[order[:4]].tolist()} == {(0, 0), (0, 1), (1, 0), (1, 1)}
-
-
-def test_cell_zorder_keeps_leading_bits_when_too_wide():
-    cells = torch.randint(0, 1 << 20, (200, 8), generator=torch.Generator().manual_seed(0))
-    keys = cell_zorder(cells, torch.full((8,), 1 << 20))
-    assert keys.tolist() == [zorder_reference([c >> 13 for c in row], 7) for row in cells.tolist()]
-    assert cell_zorder(cells[:, :0], torch.zeros(0, dtype=torch.int64)) is None
 
 
 def test_morton_keys_unchanged():
@@ -113,3 +125,18 @@ def test_estimate_scale_subsampled_matches_the_kth_distance():
     true = float(knn_brute(x, k + 1, x[sub]).dists[:, k].median())
     assert abs(r / true - 1) < 0.03, (r, true)
     assert 4.0 < dim <= 5.0
+
+
+@pytest.mark.parametrize(("width", "k"), [(40, 5), (512, 16), (4096, 16), (8192, 24), (1000, 3)])
+def test_smallest_k_matches_topk(device, width, k):
+    """The group-minima narrowing returns topk's values, with indices that point at them;
+    ``sorted=False`` returns the same set. Rounded values make many ties."""
+    gen = torch.Generator().manual_seed(width + k)
+    d = (torch.rand(37, width, generator=gen) * 50).round().to(device)
+    d[0] = float("inf")  # a row of padding only
+    ref = torch.topk(d, k, dim=1, largest=False, sorted=True).values
+    v, j = smallest_k(d, k)
+    assert torch.equal(v, ref) and torch.equal(d.gather(1, j), v)
+    assert (j[1:].sort(1).values.diff(1) > 0).all()  # distinct columns
+    v, j = smallest_k(d, k, sorted=False)
+    assert torch.equal(v.sort(1).values, ref) and torch.equal(d.gather(1, j), v)

@@ -264,10 +264,16 @@ def _as_result(out, points):
 
 def section_scaling(sizes, dim, threads, device, memory, log, repeat=1) -> list[dict]:
     rows = []
-    for n in progress(sizes, desc="scaling"):
-        points = uniform_points(n, dim, device=device)
-        runs = [run_method("lsh", points, threads) for _ in range(repeat)]
-        out = _median_run(runs)
+    runs: dict[int, list[dict]] = {n: [] for n in sizes}
+    # rounds interleave the sizes, so drifting machine load hits every size alike
+    for round_ in range(repeat):
+        for n in progress(sizes, desc=f"scaling round {round_ + 1}/{repeat}"):
+            points = uniform_points(n, dim, device=device)
+            out = run_method("lsh", points, threads)
+            runs[n].append({key: out[key] for key in ("build_s", "query_s")})
+            del points, out
+    for n in sizes:
+        out = _median_run(runs[n])
         row = {
             "n": n,
             "d": dim,
@@ -276,9 +282,8 @@ def section_scaling(sizes, dim, threads, device, memory, log, repeat=1) -> list[
             "query_s": out["query_s"],
             "total_s": _total(out),
             "runs": repeat,
-            "all_total_s": [_total(r) for r in runs],
+            "all_total_s": [_total(r) for r in runs[n]],
         }
-        del out, points
         if memory:
             iso = run_isolated(
                 "torchplan.bench.knn:isolated_method",

@@ -1,7 +1,7 @@
 """k-nearest neighbours by locality-sensitive hashing, after Pan, Lauterbach & Manocha (ICRA 2010).
 
 Build, per table (Algorithm 1): hash every point to ``g`` (p-stable + sign hashes), reduce ``g`` to
-a key with the universal hash, ``torch.sort`` the points by (Z-order key of the cell, exact code
+a key with the universal hash, ``torch.sort`` the points by (Hilbert key of the cell, exact code
 of ``g``, Morton key of the point's position inside its cell), find the buckets (runs of equal
 code) by a difference and a prefix sum, and store key -> bucket in a :class:`CuckooTable`.
 
@@ -35,7 +35,7 @@ from torchplan.knn.brute import (
     exact_distances,
 )
 from torchplan.knn.cuckoo import CuckooTable
-from torchplan.knn.hashing import CodeLayout, TableHash, cell_zorder, morton_keys, universal_hash
+from torchplan.knn.hashing import CodeLayout, TableHash, cell_hilbert, morton_keys, universal_hash
 
 __all__ = ["LSHConfig", "LSHIndex"]
 
@@ -371,8 +371,8 @@ class LSHIndex:
         perm = torch.sort(sec, stable=True).indices
         for w in range(code.shape[1] - 1, -1, -1):
             perm = perm[torch.sort(code[perm, w], stable=True).indices]
-        m = th.num_pstable  # buckets in Z-order of their p-stable cells (see cell_zorder)
-        zk = cell_zorder(g[:, :m] - layout.low[:m], layout.radix[:m])
+        m = th.num_pstable  # buckets in Hilbert order of their p-stable cells (cell_hilbert)
+        zk = cell_hilbert(g[:, :m] - layout.low[:m], layout.radix[:m])
         if zk is not None:
             perm = perm[torch.sort(zk[perm], stable=True).indices]
         code_sorted = code[perm]
@@ -798,7 +798,7 @@ def _exact_knn(
             own = self_ids[s : s + rows]
             d2[torch.arange(qs.shape[0], device=x.device), own] = float("inf")
             keep = own[:, None]
-        cand = smallest_k(d2, take)[1]
+        cand = smallest_k(d2, take, sorted=False)[1]
         bad = cand >= n if keep is None else (cand >= n) | (cand == keep)
         d = exact_distances(qs, x, cand.masked_fill_(bad, -1))
         out.append(torch.topk(d, k, dim=1, largest=False, sorted=True).values)
@@ -998,23 +998,27 @@ def _expand_windows(
     return pos.clamp_(max=pad_pos).view(nt, width)
 
 
-def smallest_k(d: torch.Tensor, k: int, group: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
-    """The k smallest entries of each row of ``d`` (R, W), ascending: values and column indices.
+def smallest_k(
+    d: torch.Tensor, k: int, group: int = 8, *, sorted: bool = True
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The k smallest entries of each row of ``d`` (R, W): values and column indices,
+    ascending (in no particular order with ``sorted=False``).
 
-    Same result as ``torch.topk(d, k, largest=False, sorted=True)``, faster on wide rows: the
-    k smallest entries lie in the k column groups with the smallest minima, so one cheap pass
-    of group minima narrows the search to k * group entries. Group j holds the columns
-    j, j + w/group, j + 2 w/group, ...: the minima are then elementwise (vectorised) minima
-    of ``group`` contiguous slices.
+    Same result as ``torch.topk(d, k, largest=False)``, faster on wide rows: the k smallest
+    entries lie in the k column groups with the smallest minima, so one cheap pass of group
+    minima narrows the search to k * group entries. Group j holds the columns j, j + w/group,
+    j + 2 w/group, ...: the minima are then elementwise (vectorised) minima of ``group``
+    contiguous slices.
     """
     r, w = d.shape
     if w % group or w < 4 * k * group:
-        return torch.topk(d, k, dim=1, largest=False, sorted=True)
+        return torch.topk(d, k, dim=1, largest=False, sorted=sorted)
     ng = w // group
     mins = d.view(r, group, ng).amin(1)
-    gi = smallest_k(mins, k, group)[1]  # the same narrowing on the minima, while they are wide
+    # the same narrowing on the minima, while they are wide; only the set of groups matters
+    gi = smallest_k(mins, k, group, sorted=False)[1]
     cols = (gi[:, :, None] + torch.arange(group, device=d.device) * ng).view(r, k * group)
-    v, j = torch.topk(d.gather(1, cols), k, dim=1, largest=False, sorted=True)
+    v, j = torch.topk(d.gather(1, cols), k, dim=1, largest=False, sorted=sorted)
     return v, cols.gather(1, j)
 
 
