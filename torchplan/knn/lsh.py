@@ -69,12 +69,13 @@ class LSHConfig:
             40, 48 and 64 whose estimated recall reaches ``target_recall``, before any table is
             added (uniform 7-D points from 100k to 1M: 32; 50k 14-D points: 40).
         query_probes: probes for ``query()`` (points that are not indexed, which share fewer
-            probes with their tile mates); None is twice ``num_probes``.
+            probes with their tile mates); None is twice ``num_probes``. A search without
+            probes scans each query's own bucket only, as in the paper.
         bucket_budget: C, at most this many points scanned in each probed bucket per query.
-            None: 128, or 256 from intrinsic dimension 7.5 up (see ``tile_size``).
+            None: 128, or 256 from intrinsic dimension 7 up (see ``tile_size``).
         tile_size: queries that share one scan: a tile of this many queries, consecutive in a
             table's order, scans the union of their probed windows (1: each query alone).
-            None: 96, or 384 from intrinsic dimension 7.5 up (uniform 9-D points), where
+            None: 96, or 384 from intrinsic dimension 7 up (uniform 8-D points), where
             neighbours spread over many cells (uniform 14-D points: one table then reaches
             recall 0.95, where tiles of 96 needed three).
         spherical: column ranges ``(lo, hi)`` of the points that hold unit vectors (spherical
@@ -197,9 +198,9 @@ def default_num_hashes(dim: int) -> int:
 
 def default_tiling(intrinsic_dim: float) -> tuple[int, int]:
     """(tile size, bucket budget) for data of this intrinsic dimension: (96, 128), or
-    (384, 256) from 7.5 up (uniform 9-D points and above), where a query's neighbours lie in
+    (384, 256) from 7 up (uniform 8-D points and above), where a query's neighbours lie in
     many cells and the wider union of a large tile is what finds them."""
-    return (384, 256) if intrinsic_dim >= 7.5 else (96, 128)
+    return (384, 256) if intrinsic_dim >= 7.0 else (96, 128)
 
 
 @dataclass
