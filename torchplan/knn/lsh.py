@@ -373,9 +373,9 @@ class LSHIndex:
         for w in range(code.shape[1] - 1, -1, -1):
             perm = perm[torch.sort(code[perm, w], stable=True).indices]
         m = th.num_pstable  # buckets in Hilbert order of their p-stable cells (cell_hilbert)
-        zk = cell_hilbert(g[:, :m] - layout.low[:m], layout.radix[:m])
-        if zk is not None:
-            perm = perm[torch.sort(zk[perm], stable=True).indices]
+        hk = cell_hilbert(g[:, :m] - layout.low[:m], layout.radix[:m])
+        if hk is not None:
+            perm = perm[torch.sort(hk[perm], stable=True).indices]
         code_sorted = code[perm]
         new = torch.ones(n, dtype=torch.bool, device=x.device)
         if n > 1:
