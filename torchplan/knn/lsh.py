@@ -320,8 +320,8 @@ class LSHIndex:
         The sample is runs of ``tile_size`` points consecutive in the first table's order, so
         they share scans as the tiles of an all-kNN pass do; runs start at random places. Tiles
         differ (uniform 7-D points, runs of 96: the standard deviation of the estimate was 0.013
-        with 2 runs, 0.005 with 11; 14-D, runs of 384: 0.009 with 1, 0.006 with 3), so there
-        are at least two.
+        with 2 random runs, 0.004 with 8 evenly spaced ones; 14-D, runs of 384: 0.009 with 1,
+        0.006 with 2 evenly spaced), so there are at least two.
         """
         cfg, n = self.config, len(self)
         k = min(cfg.k_hint, n - 1)
