@@ -295,6 +295,23 @@ def test_auto_config_reaches_its_target():
     assert knn_quality(res, knn_brute(big, 10)).recall >= 0.9 - 0.01
 
 
+def test_auto_config_checks_its_choice_at_full_size():
+    """A configuration short of the target on all the points gets more probes, then tables,
+    until the build-time estimate reaches it (as a subsample-tuned one may need)."""
+    from torchplan.knn.autotune import _meet_at_full_size
+
+    pts = uniform(8000, 14, seed=4)
+    short = LSHConfig(num_tables=1, num_probes=8, tile_size=96, bucket_budget=128, num_hashes=10)
+    assert LSHIndex(pts, short)._estimate_recall() < 0.95
+    met = _meet_at_full_size(pts, short, 0.95, None)
+    assert (met.num_probes, met.num_tables) > (8, 1) and met.num_probes <= 16
+    index = LSHIndex(pts, met)
+    assert index._estimate_recall() >= 0.95 or met.num_tables == met.max_tables
+    assert knn_quality(index.all_knn(15), knn_brute(pts, 15)).recall >= 0.94
+    # a configuration that already reaches the target is returned as it is
+    assert _meet_at_full_size(pts, met, 0.95, None) == met
+
+
 def test_auto_config_widens_windows_of_unbounded_cells():
     """With fewer hashes than dimensions a cell holds more points at full size than on the
     tuning sample: the window budget grows with it, and configurations whose cells would more

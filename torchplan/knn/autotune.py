@@ -8,7 +8,10 @@ intrinsic dimension D: a cell is then unbounded along D - M directions and holds
 that factor (and candidates whose cells would more than double are skipped). For each
 candidate (hashes, width, probes, tile size) one index with a few tables is built on the subset,
 ``all_knn`` is scored against the exact answer after every table, and the fastest configuration
-whose recall clears the target (with a small margin) wins.
+whose recall clears the target (with a small margin) wins. Recall does not always carry over
+(uniform 14-D points, tuned on 20k of 50k: 0.948 at full size for 0.95 wanted), so the winner is
+then built once on all the points and its recall estimated as ``LSHIndex`` does at build time;
+short of the target, it takes more probes, then more tables, until the estimate reaches it.
 """
 
 from __future__ import annotations
@@ -112,7 +115,33 @@ def auto_config(
             if recall >= target_recall + margin:
                 best = (elapsed, -recall, replace(full, num_tables=tables))
                 break
-    if best is not None:
-        return best[2]
-    assert fallback is not None
-    return fallback[1]
+    chosen = best[2] if best is not None else fallback[1]
+    return _meet_at_full_size(points, chosen, target_recall, w) if best is not None else chosen
+
+
+_MORE_PROBES = (1.25, 1.5, 2.0)  # probe counts tried at full size, relative to the tuned one
+
+
+def _meet_at_full_size(
+    points: torch.Tensor, cfg: LSHConfig, target_recall: float, weights: torch.Tensor | None
+) -> LSHConfig:
+    """``cfg`` with more probes or tables where, built on all ``points``, its estimated recall
+    falls short of the target (one build; a few host syncs, at tuning time)."""
+    index = LSHIndex(points, cfg, weights=weights)
+    if len(index) < 2:
+        return cfg
+    estimate = index._estimate_recall()
+    probes = [cfg.num_probes]
+    if cfg.num_probes:  # the paper's scheme (no probes) only adds tables
+        probes += [math.ceil(cfg.num_probes * f) for f in _MORE_PROBES]
+    for count in probes[1:]:
+        if estimate >= target_recall:
+            break
+        index.num_probes = count
+        estimate = index._estimate_recall()
+    cfg = replace(cfg, num_probes=index.num_probes)
+    while estimate < target_recall and cfg.num_tables < max(cfg.max_tables, cfg.num_tables):
+        # rebuilt, so the tables are those an LSHIndex of the returned config draws
+        cfg = replace(cfg, num_tables=cfg.num_tables + 1)
+        estimate = LSHIndex(points, cfg, weights=weights)._estimate_recall()
+    return cfg
