@@ -115,8 +115,10 @@ def auto_config(
             if recall >= target_recall + margin:
                 best = (elapsed, -recall, replace(full, num_tables=tables))
                 break
-    chosen = best[2] if best is not None else fallback[1]
-    return _meet_at_full_size(points, chosen, target_recall, w) if best is not None else chosen
+    if best is None:  # nothing reached the target on the subset: the highest recall found
+        assert fallback is not None
+        return fallback[1]
+    return _meet_at_full_size(points, best[2], target_recall, w)
 
 
 _MORE_PROBES = (1.25, 1.5, 2.0)  # probe counts tried at full size, relative to the tuned one
@@ -131,17 +133,18 @@ def _meet_at_full_size(
     if len(index) < 2:
         return cfg
     estimate = index._estimate_recall()
-    probes = [cfg.num_probes]
-    if cfg.num_probes:  # the paper's scheme (no probes) only adds tables
-        probes += [math.ceil(cfg.num_probes * f) for f in _MORE_PROBES]
-    for count in probes[1:]:
+    more = [math.ceil(cfg.num_probes * f) for f in _MORE_PROBES] if cfg.num_probes else []
+    for count in more:  # the paper's scheme (no probes) only adds tables
         if estimate >= target_recall:
             break
         index.num_probes = count
         estimate = index._estimate_recall()
     cfg = replace(cfg, num_probes=index.num_probes)
-    while estimate < target_recall and cfg.num_tables < max(cfg.max_tables, cfg.num_tables):
-        # rebuilt, so the tables are those an LSHIndex of the returned config draws
+    while estimate < target_recall and cfg.num_tables < cfg.max_tables:
+        # rebuilt, so the tables are those an LSHIndex of the returned config draws; its first
+        # table is the same, and so are the estimate's sample and exact answer
         cfg = replace(cfg, num_tables=cfg.num_tables + 1)
-        estimate = LSHIndex(points, cfg, weights=weights)._estimate_recall()
+        grown = LSHIndex(points, cfg, weights=weights)
+        grown._recall_sample = index._recall_sample
+        estimate = grown._estimate_recall()
     return cfg

@@ -50,7 +50,8 @@ class LSHConfig:
 
     Attributes:
         num_tables: L, the number of hash tables (>= 1). None starts from 1 (2 where the cells
-            have fewer than 64 neighbours, 3**M - 1: low dimensions) and adds tables,
+            have fewer neighbours, 3**M - 1, than the probe count: low dimensions) and adds
+            tables,
             up to ``max_tables``, until the recall@``k_hint`` estimated at build time reaches
             ``target_recall``: high-dimensional data needs more tables than low.
         target_recall: the recall@``k_hint`` that ``num_tables=None`` builds for, estimated on
@@ -343,7 +344,7 @@ class LSHIndex:
         found = torch.where(found == ids[:, None], -1, found)  # the query itself does not count
         d = exact_distances(qx, self._x, found)
         if exact is None:
-            exact = _kth_distances(self._x, ids, k)
+            exact = _exact_knn(self._x, self._x[ids], k, ids)[:, -1]  # (S,) k-th distances
             self._recall_sample = (ids, exact)
         bound = exact[:, None] * (1 + 1e-5) + 1e-12
         hits = ((found >= 0) & (d <= bound)).sum(1).clamp(max=k)
@@ -762,11 +763,6 @@ def estimate_scale(
 def _gamma_median(a: float) -> float:
     """Median of a Gamma(a, 1) law (a >= 1), to within 1%: a - 1/3 + 8 / (405 a)."""
     return a - 1.0 / 3.0 + 8.0 / (405.0 * a)
-
-
-def _kth_distances(x: torch.Tensor, ids: torch.Tensor, k: int) -> torch.Tensor:
-    """(S,) exact distance from each point ``x[ids]`` to its k-th nearest other point."""
-    return _exact_knn(x, x[ids], k, ids)[:, -1]
 
 
 def _exact_knn(
