@@ -51,9 +51,8 @@ class LSHConfig:
     Attributes:
         num_tables: L, the number of hash tables (>= 1). None starts from 1 (2 where the cells
             have fewer neighbours, 3**M - 1, than the probe count: low dimensions) and adds
-            tables,
-            up to ``max_tables``, until the recall@``k_hint`` estimated at build time reaches
-            ``target_recall``: high-dimensional data needs more tables than low.
+            tables, up to ``max_tables``, until the recall@``k_hint`` estimated at build time
+            reaches ``target_recall``: high-dimensional data needs more tables than low.
         target_recall: the recall@``k_hint`` that ``num_tables=None`` builds for, estimated on
             about ``recall_sample`` indexed points (runs of neighbours in the first table's
             order, searched as all-kNN tiles are) against brute force, ties counted as found.
