@@ -1,5 +1,6 @@
 """Helpers of the LSH engine against plain-Python references and properties: cell and
-position keys, self removal, window expansion, selection, the estimates' brute force."""
+position keys, self removal, window expansion, prism windows, selection, the estimates' brute
+force."""
 
 from __future__ import annotations
 
@@ -8,12 +9,13 @@ import itertools
 import pytest
 import torch
 
-from torchplan.knn import knn_brute
-from torchplan.knn.hashing import cell_hilbert, morton_keys
+from torchplan.knn import LSHConfig, LSHIndex, knn_brute
+from torchplan.knn.hashing import TableHash, cell_hilbert, morton_keys
 from torchplan.knn.lsh import (
     _drop_self,
     _exact_knn,
     _expand_windows,
+    _prism_axis,
     estimate_scale,
     smallest_k,
 )
@@ -140,3 +142,62 @@ def test_smallest_k_matches_topk(device, width, k):
     assert (j[1:].sort(1).values.diff(1) > 0).all()  # distinct columns
     v, j = smallest_k(d, k, sorted=False)
     assert torch.equal(v.sort(1).values, ref) and torch.equal(d.gather(1, j), v)
+
+
+def test_prism_axis_is_orthogonal_to_the_hashes():
+    gen = torch.Generator().manual_seed(3)
+    th = TableHash.draw(7, 6, 0.5, None, (), 4, gen, torch.float64)
+    axis = _prism_axis(th, ())
+    assert abs(float(axis.norm()) - 1) < 1e-12
+    assert float((th.proj @ axis).abs().max()) < 1e-12
+    assert _prism_axis(TableHash.draw(7, 7, 0.5, None, (), 4, gen, torch.float64), ()) is None
+    assert _prism_axis(TableHash.draw(7, 5, 0.5, None, (), 4, gen, torch.float64), ()) is None
+    # unit-vector columns are sign-hashed: the axis lies in the Euclidean ones
+    th = TableHash.draw(6, 2, 0.5, None, ((3, 6),), 4, gen, torch.float64)
+    axis = _prism_axis(th, ((3, 6),))
+    assert (axis[3:] == 0).all() and float((th.proj @ axis).abs().max()) < 1e-12
+
+
+def test_prism_windows_hold_every_point_within_reach():
+    """In 7-D with 6 hashes the cells are prisms: each tile scans the part of a probed cell
+    within the reach of its members along the axis. Every point of the cell in that range is
+    in the window (budget permitting), the window lies in the cell, and the step counts are
+    the bucket's points below each step."""
+    x = torch.rand(20000, 7, generator=torch.Generator().manual_seed(4))
+    index = LSHIndex(x, LSHConfig(num_tables=1, num_probes=32))
+    t = index.tables[0]
+    assert t.axis is not None and t.tile_order is not None
+    along = index._x[t.perm] @ t.axis  # (N,) in the table's order
+    steps = t.below.shape[1] - 1
+    at = torch.floor((along - t.axis_low) / t.step).clamp(0, steps - 1).long()
+    for b in torch.randint(0, t.start.numel(), (50,)).tolist():
+        s, c = int(t.start[b]), int(t.count[b])
+        assert (along[s : s + c].diff() >= 0).all()  # sorted along the axis in the bucket
+        ref = [int((at[s : s + c] < j).sum()) for j in range(steps + 1)]
+        assert t.below[b].tolist() == ref
+    tile = index.tile_size
+    rows = t.tile_order[: 8 * tile]
+    start, length, _ = index._tile_probes(t, index._x[rows], rows, tile, 32)
+    reach = index._reach
+    checked = scanned = cells = 0
+    for i in range(8):
+        mem = index._x[rows[i * tile : (i + 1) * tile]] @ t.axis
+        lo, hi = float(mem.min()) - reach, float(mem.max()) + reach
+        for s, n in zip(start[i].tolist(), length[i].tolist()):
+            if n == 0:
+                continue
+            b = int(t.bpos[s])
+            bs, bc = int(t.start[b]), int(t.count[b])
+            assert bs <= s and s + n <= bs + bc  # inside its bucket
+            scanned, cells = scanned + n, cells + bc
+            inside = ((along[bs : bs + bc] >= lo) & (along[bs : bs + bc] <= hi)).nonzero()
+            if n < index.bucket_budget and inside.numel():
+                assert s <= bs + int(inside.min()) and bs + int(inside.max()) < s + n
+                checked += 1
+    assert checked > 100
+    assert scanned < 0.9 * cells  # the windows cut the cells
+    # queries that are not indexed points are tiled and windowed the same way
+    q = torch.rand(2000, 7, generator=torch.Generator().manual_seed(5))
+    found = index.query(q, 15).idx
+    exact = knn_brute(x, 15, q).idx
+    assert (found[:, :, None] == exact[:, None, :]).any(1).float().mean() >= 0.95

@@ -230,6 +230,8 @@ def test_padding_when_buckets_are_small():
         (torch.rand(10, 2), {"config": LSHConfig(max_tables=0)}, "max_tables"),
         (torch.rand(10, 2), {"config": LSHConfig(bucket_width=-1.0)}, "bucket_width"),
         (torch.rand(10, 2), {"config": LSHConfig(spherical=((1, 5),))}, "spherical"),
+        (torch.rand(10, 2), {"config": LSHConfig(slab_margin=-0.5)}, "slab_margin"),
+        (torch.rand(10, 2), {"config": LSHConfig(slab_margin=float("nan"))}, "slab_margin"),
         (torch.rand(10, 2), {"config": "fast"}, "LSHConfig"),
     ],
 )

@@ -9,6 +9,8 @@ Query, per table: hash the query, look its key up (at most f probes), walk the (
 than one) chain of buckets sharing that key to the one whose exact code matches, and scan a
 window of at most ``bucket_budget`` points of it centred on the query's Morton position — so an
 overfull bucket costs a bounded amount and its scanned part is the part nearest the query.
+With one hash fewer than dimensions (7-D) the cells are prisms, unbounded along one axis: their
+points are sorted along it instead, and a tile scans only the part within reach of its members.
 Multi-probe LSH (Lv et al., VLDB 2007) adds the ``num_probes`` neighbouring buckets most likely
 to hold near points, ranked per query by the distance of its projections to the cell boundaries.
 Candidates of one table are distinct points; the per-table top k are merged across tables with
@@ -78,6 +80,13 @@ class LSHConfig:
             None: 96, or 384 from intrinsic dimension 7 up (uniform 8-D points), where
             neighbours spread over many cells (uniform 14-D points: one table then reaches
             recall 0.95, where tiles of 96 needed three).
+        slab_margin: with one p-stable hash fewer than Euclidean columns (the default in 7-D and
+            8-D) a cell is a prism, unbounded along one axis; a tile then scans only the
+            part of each probed cell within this many k-th-neighbour distances (the build's
+            estimate, see ``bucket_width``) of its members along that axis. Uniform 7-D
+            points, 32 probes: 28% fewer candidates per tile at 1M points (recall 0.966
+            against 0.961) and 15% at 100k (0.964 against 0.968); 0.5 lost more recall
+            (0.958 at 100k). None scans whole cells.
         spherical: column ranges ``(lo, hi)`` of the points that hold unit vectors (spherical
             joints); they are hashed by sign random projections (Sec. IV-D), not p-stable ones.
         sign_hashes: sign projections per spherical range.
@@ -99,6 +108,7 @@ class LSHConfig:
     query_probes: int | None = None
     bucket_budget: int | None = None
     tile_size: int | None = None
+    slab_margin: float | None = 0.7
     spherical: tuple[tuple[int, int], ...] = ()
     sign_hashes: int = 4
     k_hint: int = 15
@@ -171,6 +181,14 @@ class LSHConfig:
         check_positive_int(self.sign_hashes, "LSHConfig(sign_hashes)")
         check_positive_int(self.k_hint, "LSHConfig(k_hint)")
         check_positive_int(self.memory_budget, "LSHConfig(memory_budget)")
+        if self.slab_margin is not None and not (
+            isinstance(self.slab_margin, (int, float))
+            and math.isfinite(self.slab_margin)
+            and self.slab_margin >= 0
+        ):
+            raise InputError(
+                f"LSHConfig(slab_margin): expected None or a number >= 0, got {self.slab_margin!r}"
+            )
         covered = set()
         for rng in self.spherical:
             if len(rng) != 2 or not (0 <= rng[0] < rng[1] <= dim):
@@ -210,7 +228,8 @@ class _Table:
     hash: TableHash
     layout: CodeLayout
     perm: torch.Tensor  # (N,) point id at each sorted position
-    sec: torch.Tensor  # (N,) Morton key at each sorted position (non-decreasing in a bucket)
+    sec: torch.Tensor  # (N,) Morton key (prisms: position along the axis) at each sorted
+    # position, non-decreasing in a bucket
     bpos: torch.Tensor  # (N,) bucket id of each sorted position
     start: torch.Tensor  # (B,) first sorted position of each bucket
     count: torch.Tensor  # (B,) points in each bucket
@@ -221,6 +240,19 @@ class _Table:
     cuckoo: CuckooTable  # unique key -> group index
     max_group: int
     max_count: int
+    # Prism cells (one fewer p-stable hash than Euclidean columns) are unbounded along one
+    # unit direction, ``axis`` (D,). Each bucket's points are then sorted along it, and
+    # ``below`` (B, S + 1) counts those of each bucket below each of S steps of length
+    # ``step`` along it (from ``axis_low``), so that a bucket's part within reach of a tile is
+    # two lookups; tiles are runs of ``tile_order`` (N,), the points in Hilbert order of
+    # (cell, segment of ``segment`` along the axis).
+    axis: torch.Tensor | None = None
+    below: torch.Tensor | None = None
+    tile_order: torch.Tensor | None = None
+    axis_low: float = 0.0
+    step: float = 1.0
+    segment: float = 1.0
+    num_segments: int = 1
 
     def to(self, device: torch.device | str) -> _Table:
         moved = {
@@ -230,7 +262,15 @@ class _Table:
                 "group_start", "group_size", "cuckoo",
             )
         }  # fmt: skip
-        return _Table(**moved, max_group=self.max_group, max_count=self.max_count)
+        prism = {
+            name: None if getattr(self, name) is None else getattr(self, name).to(device)
+            for name in ("axis", "below", "tile_order")
+        }
+        return _Table(
+            **moved, **prism, max_group=self.max_group, max_count=self.max_count,
+            axis_low=self.axis_low, step=self.step, segment=self.segment,
+            num_segments=self.num_segments,
+        )  # fmt: skip
 
 
 @dataclass
@@ -291,6 +331,7 @@ class LSHIndex:
         extent = float(self._x.abs().amax()) if self._x.numel() else 0.0
         eps = torch.finfo(points.dtype).eps
         self._centre_tiles = eps * (2 * extent) ** 2 > 1e-4 * max(knn_distance, 1e-30) ** 2
+        self._reach = None if config.slab_margin is None else config.slab_margin * knn_distance
         self.stats = _Stats()
         gen = torch.Generator().manual_seed(config.seed)
         num_tables = config.num_tables
@@ -317,7 +358,7 @@ class LSHIndex:
     def _estimate_recall(self) -> float:
         """Recall@k_hint of about ``recall_sample`` indexed points, tie-aware.
 
-        The sample is runs of ``tile_size`` points consecutive in the first table's order, so
+        The sample is runs of ``tile_size`` points consecutive in the first table's tile order, so
         they share scans as the tiles of an all-kNN pass do; runs start at random places. Tiles
         differ (uniform 7-D points, runs of 96: the standard deviation of the estimate was 0.013
         with 2 random runs, 0.004 with 8 evenly spaced ones; 14-D, runs of 384: 0.009 with 1,
@@ -335,7 +376,9 @@ class LSHIndex:
             offset = float(torch.rand((), generator=gen))
             first = ((torch.arange(runs) + offset) * (span / runs)).long().clamp(max=span - 1)
             pos = (first[:, None] + torch.arange(min(tile, n))[None, :]).reshape(-1)
-            ids = self.tables[0].perm[torch.unique(pos).to(self.device)]
+            t0 = self.tables[0]
+            order = t0.perm if t0.tile_order is None else t0.tile_order
+            ids = order[torch.unique(pos).to(self.device)]
             self._recall_sample = (ids, None)
         ids, exact = self._recall_sample
         qx = self._x[ids]
@@ -367,8 +410,14 @@ class LSHIndex:
         layout = CodeLayout.fit(g)
         code = layout.encode(g)
         key = universal_hash(g, th.coeffs)
-        sec = morton_keys(frac)
-        # Sort by (code words, Morton key): stable sorts from the least significant key up.
+        axis = None if self._reach is None else _prism_axis(th, cfg.spherical)
+        along = None if axis is None else x @ axis.to(x.device, x.dtype)  # (N,)
+        if along is not None:
+            low, high = (float(v) for v in torch.aminmax(along))  # one host sync
+            if high - low <= 2 * self.bucket_width:  # cells no longer along the axis than across
+                along = None
+        sec = morton_keys(frac) if along is None else along
+        # Sort by (code words, position key): stable sorts from the least significant key up.
         perm = torch.sort(sec, stable=True).indices
         for w in range(code.shape[1] - 1, -1, -1):
             perm = perm[torch.sort(code[perm, w], stable=True).indices]
@@ -401,14 +450,34 @@ class LSHIndex:
         )
         max_group = int(group_size.max())
         max_count = int(count.max())
+        sec = sec[perm]
+        prism = {}
+        if along is not None:
+            nb = start.numel()
+            # steps of a tenth of W along the axis, fewer where the table would outgrow 4 N
+            steps = max(1, min(math.ceil((high - low) / (0.1 * self.bucket_width)), 4 * n // nb))
+            step = (high - low) / steps
+            at = torch.floor((sec - low) / step).clamp_(0, steps - 1).to(torch.int64)
+            below = torch.zeros(nb * (steps + 1), dtype=torch.int64, device=x.device)
+            below.index_add_(0, bpos * (steps + 1) + at + 1, torch.ones_like(at))
+            below = below.view(nb, steps + 1).cumsum_(1)
+            segment = _SEGMENT * self.bucket_width
+            segs = max(1, min(1 << 16, math.ceil((high - low) / segment)))
+            prism = dict(
+                axis=axis.to(x.device, x.dtype), below=below, axis_low=low, step=step,
+                segment=segment, num_segments=segs,
+            )  # fmt: skip
+            tk = _prism_tile_key(g, along, layout, m, low, segment, segs)
+            if tk is not None:
+                prism["tile_order"] = torch.sort(tk, stable=True).indices
         st = self.stats
         st.buckets.append(int(start.numel()))
         st.max_bucket.append(max_count)
         st.key_collisions.append(int(start.numel() - group_start.numel()))
         st.cuckoo_rounds.append(cuckoo.rounds)
         return _Table(
-            th, layout, perm, sec[perm], bpos, start, count, bucket_code, chain, group_start,
-            group_size, cuckoo, max_group, max_count,
+            th, layout, perm, sec, bpos, start, count, bucket_code, chain, group_start,
+            group_size, cuckoo, max_group, max_count, **prism,
         )  # fmt: skip
 
     # ------------------------------------------------------------------ public
@@ -428,6 +497,7 @@ class LSHIndex:
         other._shift = self._shift.to(device)
         other._x = self._x.to(device)
         other._centre_tiles = self._centre_tiles
+        other._reach = self._reach
         other.num_hashes = self.num_hashes
         other.num_probes = self.num_probes
         other.tile_size = self.tile_size
@@ -504,7 +574,11 @@ class LSHIndex:
         q_count = qx.shape[0]
         tile = self.tile_size
         p1 = 1 + (probes if t.hash.num_pstable else 0)
-        order = t.perm if exclude_self else _table_order(t, qx)
+        contiguous = exclude_self and t.tile_order is None  # queries read from xs in order
+        if exclude_self:
+            order = t.perm if t.tile_order is None else t.tile_order
+        else:
+            order = _table_order(t, qx)
         n_pts = t.perm.numel()
         xs = self._x[t.perm]
         # points with their squared norms, and a last row that padding slots read: norm inf
@@ -522,7 +596,7 @@ class LSHIndex:
             if pad:
                 rows = torch.cat([rows, rows.new_full((pad,), -1)])
             nt = rows.numel() // tile
-            if exclude_self:  # all-kNN: the queries are the points, in the table's order
+            if contiguous:  # all-kNN: the queries are the points, in the table's order
                 q = xs[s : s + rows.numel() - pad, :-1]
                 q = torch.cat([q, q.new_zeros(pad, q.shape[1])]) if pad else q
             else:
@@ -603,6 +677,26 @@ class LSHIndex:
         b = bucket.clamp(min=0)
         start = t.start[b]
         count = torch.where(bucket >= 0, t.count[b], 0)
+        rel = None
+        if t.axis is not None:
+            rel = ((q @ t.axis - t.axis_low) / t.step).view(nt, tile)  # in steps along the axis
+        if rel is not None and not need_home:
+            # A prism cell is unbounded along its axis, but a member's neighbour nearer than
+            # the reach lies within the reach of the member along it: scan each cell only
+            # there, from the lowest member minus the reach to the highest plus it (rounded
+            # out to whole steps).
+            reach = self._reach / t.step
+            steps = t.below.shape[1] - 1
+            valid = (rows >= 0).view(nt, tile)
+            low = torch.where(valid, rel, float("inf")).amin(1) - reach
+            high = torch.where(valid, rel, float("-inf")).amax(1) + reach
+            low = torch.floor(low).clamp_(0, steps).to(torch.int64)
+            high = (torch.floor(high) + 1).clamp_(0, steps).to(torch.int64)
+            et = torch.div(entry, u, rounding_mode="floor")  # tile of each distinct cell
+            row0 = b * (steps + 1)
+            flat = t.below.view(-1)
+            start = t.start[b] + flat[row0 + low[et]]
+            count = torch.where(bucket >= 0, flat[row0 + high[et]] - flat[row0 + low[et]], 0)
         if t.max_count > budget and t.hash.num_pstable > 0:
             # Only overfull buckets need the query's Morton position (one host sync).
             big = torch.nonzero(count > budget).squeeze(1)
@@ -610,14 +704,23 @@ class LSHIndex:
                 row = torch.div(entry[big], p1, rounding_mode="floor")
                 col = entry[big] % p1
                 pfrac = frac[row]
-                if moves is not None:
+                if rel is not None:  # centred on the member's position along the axis
+                    steps = t.below.shape[1] - 1
+                    at = torch.floor(rel.view(-1)[row]).clamp_(0, steps).to(torch.int64)
+                    centre = t.start[b[big]] + t.below[b[big], at] - budget // 2
+                    lowest = start[big]
+                    highest = lowest + count[big] - budget
+                    start[big] = torch.minimum(torch.maximum(centre, lowest), highest)
+                elif moves is not None:
                     tmpl, order = moves
                     chosen = tmpl[(col - 1).clamp(min=0)].to(torch.bool) & (col > 0)[:, None]
                     m = pfrac.shape[1]
                     hit = torch.zeros_like(chosen).scatter_(1, order[row], chosen)  # by side
                     # a moved coordinate sits on the boundary it crossed
                     pfrac = torch.where(hit[:, :m], 1 - 1e-6, torch.where(hit[:, m:], 0.0, pfrac))
-                start[big] = _window_start(t, start[big], count[big], morton_keys(pfrac), budget)
+                if rel is None:
+                    target = morton_keys(pfrac)
+                    start[big] = _window_start(t, start[big], count[big], target, budget)
         # left-aligned: a tile's distinct cells first, so later passes skip the repeats
         rank = torch.cumsum(first, 1) - 1
         width = max(1, int(rank[:, -1].max()) + 1) if nt else 1  # one host sync
@@ -949,11 +1052,58 @@ def _merge(
 
 
 def _table_order(t: _Table, qx: torch.Tensor) -> torch.Tensor:
-    """Queries sorted like the table's points: by own bucket (absent cells first), then Morton."""
+    """Queries sorted like the table's points (tile order): by own bucket (absent cells
+    first), then Morton; for prism cells in Hilbert order of (cell, segment along the axis)."""
+    if t.tile_order is not None:
+        g, _ = t.hash.lsh(qx)
+        along = qx @ t.axis
+        m = t.hash.num_pstable
+        key = _prism_tile_key(g, along, t.layout, m, t.axis_low, t.segment, t.num_segments)
+        return torch.sort(key, stable=True).indices
     code, key, ok, frac, _ = _probe_codes(t, qx, 0)
     bucket = _resolve(t, code, key, ok)[:, 0]
     order = torch.sort(morton_keys(frac), stable=True).indices
     return order[torch.sort(bucket[order], stable=True).indices]
+
+
+# Tiles of prism cells cut the axis into segments of this many bucket widths: tiles of 96 in
+# 7-D then span less of it (1M uniform points, reach 0.7: 7,922 candidates per tile at 0.3,
+# 8,593 at 0.5 and 7,667 at 0.2, recall 0.966, 0.966 and 0.963).
+_SEGMENT = 0.3
+
+
+def _prism_axis(th: TableHash, spherical: tuple[tuple[int, int], ...]) -> torch.Tensor | None:
+    """Unit direction (D,) float64 orthogonal to every p-stable direction, in the Euclidean
+    columns, where they leave exactly one such direction (cells are prisms); else None."""
+    a = th.proj.double().cpu()
+    d = a.shape[1]
+    euclid = torch.ones(d, dtype=torch.bool)
+    for lo, hi in spherical:
+        euclid[lo:hi] = False
+    m = th.num_pstable
+    if m == 0 or int(euclid.sum()) != m + 1:
+        return None
+    q = torch.linalg.qr(a[:, euclid].T, mode="complete")[0]  # (M + 1, M + 1)
+    axis = torch.zeros(d, dtype=torch.float64)
+    axis[euclid] = q[:, m]
+    return axis
+
+
+def _prism_tile_key(
+    g: torch.Tensor,
+    along: torch.Tensor,
+    layout: CodeLayout,
+    m: int,
+    low: float,
+    segment: float,
+    num_segments: int,
+) -> torch.Tensor | None:
+    """Hilbert keys (N,) of (p-stable cell, segment along the prism axis), clamped into the
+    indexed range: the tile order."""
+    cells = torch.minimum((g[:, :m] - layout.low[:m]).clamp(min=0), layout.radix[:m] - 1)
+    seg = torch.floor((along - low) / segment).clamp_(0, num_segments - 1).to(torch.int64)
+    radix = torch.cat([layout.radix[:m], layout.radix.new_tensor([num_segments])])
+    return cell_hilbert(torch.cat([cells, seg[:, None]], 1), radix)
 
 
 def _pad64(width: int) -> int:
