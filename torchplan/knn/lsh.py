@@ -680,45 +680,46 @@ class LSHIndex:
         rel = None
         if t.axis is not None:
             rel = ((q @ t.axis - t.axis_low) / t.step).view(nt, tile)  # in steps along the axis
+            steps = t.below.shape[1] - 1
+            flat = t.below.view(-1)
+            row0 = b * (steps + 1)  # each distinct cell's row of step counts
         if rel is not None and not need_home:
             # A prism cell is unbounded along its axis, but a member's neighbour nearer than
             # the reach lies within the reach of the member along it: scan each cell only
             # there, from the lowest member minus the reach to the highest plus it (rounded
             # out to whole steps).
             reach = self._reach / t.step
-            steps = t.below.shape[1] - 1
             valid = (rows >= 0).view(nt, tile)
             low = torch.where(valid, rel, float("inf")).amin(1) - reach
             high = torch.where(valid, rel, float("-inf")).amax(1) + reach
             low = torch.floor(low).clamp_(0, steps).to(torch.int64)
             high = (torch.floor(high) + 1).clamp_(0, steps).to(torch.int64)
             et = torch.div(entry, u, rounding_mode="floor")  # tile of each distinct cell
-            row0 = b * (steps + 1)
-            flat = t.below.view(-1)
             start = t.start[b] + flat[row0 + low[et]]
             count = torch.where(bucket >= 0, flat[row0 + high[et]] - flat[row0 + low[et]], 0)
         if t.max_count > budget and t.hash.num_pstable > 0:
-            # Only overfull buckets need the query's Morton position (one host sync).
+            # Only overfull buckets need the member's position (one host sync).
             big = torch.nonzero(count > budget).squeeze(1)
             if big.numel():
                 row = torch.div(entry[big], p1, rounding_mode="floor")
-                col = entry[big] % p1
-                pfrac = frac[row]
                 if rel is not None:  # centred on the member's position along the axis
-                    steps = t.below.shape[1] - 1
                     at = torch.floor(rel.view(-1)[row]).clamp_(0, steps).to(torch.int64)
-                    centre = t.start[b[big]] + t.below[b[big], at] - budget // 2
+                    centre = t.start[b[big]] + flat[row0[big] + at] - budget // 2
                     lowest = start[big]
                     highest = lowest + count[big] - budget
                     start[big] = torch.minimum(torch.maximum(centre, lowest), highest)
-                elif moves is not None:
-                    tmpl, order = moves
-                    chosen = tmpl[(col - 1).clamp(min=0)].to(torch.bool) & (col > 0)[:, None]
-                    m = pfrac.shape[1]
-                    hit = torch.zeros_like(chosen).scatter_(1, order[row], chosen)  # by side
-                    # a moved coordinate sits on the boundary it crossed
-                    pfrac = torch.where(hit[:, :m], 1 - 1e-6, torch.where(hit[:, m:], 0.0, pfrac))
-                if rel is None:
+                else:  # centred on its Morton position in the cell
+                    pfrac = frac[row]
+                    if moves is not None:
+                        col = entry[big] % p1
+                        tmpl, order = moves
+                        chosen = tmpl[(col - 1).clamp(min=0)].to(torch.bool) & (col > 0)[:, None]
+                        m = pfrac.shape[1]
+                        hit = torch.zeros_like(chosen).scatter_(1, order[row], chosen)  # by side
+                        # a moved coordinate sits on the boundary it crossed
+                        pfrac = torch.where(
+                            hit[:, :m], 1 - 1e-6, torch.where(hit[:, m:], 0.0, pfrac)
+                        )
                     target = morton_keys(pfrac)
                     start[big] = _window_start(t, start[big], count[big], target, budget)
         # left-aligned: a tile's distinct cells first, so later passes skip the repeats
