@@ -382,9 +382,9 @@ class LSHIndex:
             self._recall_sample = (ids, None)
         ids, exact = self._recall_sample
         qx = self._x[ids]
-        *_, found = self._search_tables(qx, k + 1, False, self.num_probes)
+        *_, (d, found) = self._search_tables(qx, k + 1, False, self.num_probes)
         found = torch.where(found == ids[:, None], -1, found)  # the query itself does not count
-        d = exact_distances(qx, self._x, found)
+        d = torch.where(found >= 0, d, float("inf")).sqrt_()
         if exact is None:
             exact = _exact_knn(self._x, self._x[ids], k, ids)[:, -1]  # (S,) k-th distances
             self._recall_sample = (ids, exact)
@@ -541,23 +541,24 @@ class LSHIndex:
         """``all_knn(k)`` after 1, 2, ..., L tables: how quality grows with L (the paper's
         Fig. 4) at the cost of one all-kNN pass."""
         k = check_positive_int(k, "LSHIndex.all_knn_by_tables(k)", upper=len(self) - 1)
-        for best in self._search_tables(self._x, k, True, self.num_probes):
-            yield finalize(self._x, self._x, best)
+        for d2, idx in self._search_tables(self._x, k, True, self.num_probes):
+            yield finalize(d2, idx)
 
     # ------------------------------------------------------------------ search
     def _search(self, qx: torch.Tensor, k: int, exclude_self: bool, probes: int) -> KNNResult:
         if qx.shape[0] == 0:
             return empty_result(0, k, self.points)
-        *_, best = self._search_tables(qx, k, exclude_self, probes)
-        return finalize(qx, self._x, best)
+        *_, (d2, idx) = self._search_tables(qx, k, exclude_self, probes)
+        return finalize(d2, idx)
 
     def _search_tables(self, qx: torch.Tensor, k: int, exclude_self: bool, probes: int):
-        """Yield the (Q, k) ids found after each table in turn (the autotuner reads prefixes)."""
+        """Yield the (Q, k) exact squared distances and ids found after each table in turn
+        (the autotuner reads prefixes)."""
         best_d = best_i = None
         for table in self.tables:
             d, i = self._search_table(table, qx, k, exclude_self, probes)
             best_d, best_i = (d, i) if best_d is None else _merge(best_d, best_i, d, i, k)
-            yield best_i
+            yield best_d, best_i
 
     def _search_table(
         self, t: _Table, qx: torch.Tensor, k: int, exclude_self: bool, probes: int
@@ -756,7 +757,8 @@ class LSHIndex:
                 of ``xs``).
             work: a buffer of at least NT * T * C elements for the distance block.
         Returns:
-            (NT * T, k) squared distances and point ids (approximate: matrix-product form).
+            (NT * T, k) exact squared distances and point ids, the k nearest by the
+            matrix-product form (in no particular order).
         """
         nt, tile = rows.shape
         width = colpos.shape[1]
@@ -782,10 +784,14 @@ class LSHIndex:
         extra = 1 if exclude_self else 0  # the point itself is among its candidates
         kk = min(k + extra, width)
         d, j = smallest_k(d2, kk)
-        tile_of = torch.arange(nt * tile, device=q.device) // tile
-        pos = colpos[tile_of[:, None], j].clamp(max=n_pts - 1)
-        i = torch.where(torch.isinf(d), -1, t.perm[pos])
-        d = (d + a.square().sum(-1).view(-1, 1)).clamp_(min=0.0)
+        tile_of = (torch.arange(nt * tile, device=q.device) // tile)[:, None]
+        pos = colpos[tile_of, j].clamp(max=n_pts - 1)
+        found = ~torch.isinf(d)
+        i = torch.where(found, t.perm[pos], -1)
+        # exact squared distances of the kept, from the tile's rows (in cache; a gather of
+        # the points in their original order misses it at a million points)
+        diff = b[tile_of, j, :-1] - a.reshape(nt * tile, 1, -1)
+        d = torch.where(found, diff.square_().sum(-1), float("inf"))
         if extra:
             i, d = _drop_self(i, d, rows.reshape(-1), k)
         if i.shape[1] < k:
@@ -1182,10 +1188,8 @@ def _drop_self(
     return idx.gather(1, src), d.gather(1, src)
 
 
-def finalize(qx: torch.Tensor, x: torch.Tensor, idx: torch.Tensor) -> KNNResult:
-    """Exact distances of the chosen neighbours, nearest first (ties by index order)."""
-    valid = idx >= 0
-    d = (x[idx.clamp(min=0)] - qx[:, None, :]).square_().sum(-1).sqrt_()
-    d = d.masked_fill_(~valid, float("inf"))
-    d, order = torch.sort(d, dim=1, stable=True)
+def finalize(d2: torch.Tensor, idx: torch.Tensor) -> KNNResult:
+    """(Q, k) exact squared distances and ids -> KNNResult, nearest first (ties in the
+    given order)."""
+    d, order = torch.sort(d2.sqrt(), dim=1, stable=True)
     return KNNResult(d, idx.gather(1, order))
