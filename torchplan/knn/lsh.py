@@ -421,17 +421,24 @@ class LSHIndex:
         perm = torch.sort(sec, stable=True).indices
         for w in range(code.shape[1] - 1, -1, -1):
             perm = perm[torch.sort(code[perm, w], stable=True).indices]
-        m = th.num_pstable  # buckets in Hilbert order of their p-stable cells (cell_hilbert)
-        hk = cell_hilbert(g[:, :m] - layout.low[:m], layout.radix[:m])
-        if hk is not None:
-            perm = perm[torch.sort(hk[perm], stable=True).indices]
         code_sorted = code[perm]
         new = torch.ones(n, dtype=torch.bool, device=x.device)
         if n > 1:
             new[1:] = (code_sorted[1:] != code_sorted[:-1]).any(1)
-        bpos = torch.cumsum(new, 0) - 1
         start = torch.nonzero(new).squeeze(1)  # one host sync: the number of buckets
         count = torch.diff(start, append=start.new_tensor([n]))
+        m = th.num_pstable  # buckets in Hilbert order of their p-stable cells (cell_hilbert),
+        # keyed once per bucket (a bucket's points share their cell), ties in code order
+        hk = cell_hilbert(g[perm[start], :m] - layout.low[:m], layout.radix[:m])
+        if hk is not None:
+            by = torch.sort(hk, stable=True).indices
+            start, count = start[by], count[by]
+            perm = perm[_expand_windows(start[None], count[None], n, n).view(-1)]
+            start = torch.cumsum(count, 0) - count
+            code_sorted = code[perm]
+            new = torch.zeros(n, dtype=torch.bool, device=x.device)
+            new[start] = True
+        bpos = torch.cumsum(new, 0) - 1
         bucket_code = code_sorted[start]
         bucket_key = key[perm[start]]
         # Buckets grouped by key: a chain per unique key (length > 1 only on hash collisions).
@@ -467,9 +474,17 @@ class LSHIndex:
                 axis=axis.to(x.device, x.dtype), below=below, axis_low=low, step=step,
                 segment=segment, num_segments=segs,
             )  # fmt: skip
-            tk = _prism_tile_key(g, along, layout, m, low, segment, segs)
+            # (cell, segment) pairs are runs of the sorted points: key each run once
+            seg = torch.floor((sec - low) / segment).clamp_(0, segs - 1).to(torch.int64)
+            pnew = new.clone()
+            pnew[1:] |= seg[1:] != seg[:-1]
+            pstart = torch.nonzero(pnew).squeeze(1)
+            pcount = torch.diff(pstart, append=pstart.new_tensor([n]))
+            tk = _prism_tile_key(g[perm[pstart]], seg[pstart], layout, m, segs)
             if tk is not None:
-                prism["tile_order"] = torch.sort(tk, stable=True).indices
+                by = torch.sort(tk, stable=True).indices
+                at = _expand_windows(pstart[by][None], pcount[by][None], n, n).view(-1)
+                prism["tile_order"] = perm[at]
         st = self.stats
         st.buckets.append(int(start.numel()))
         st.max_bucket.append(max_count)
@@ -1060,13 +1075,16 @@ def _merge(
 
 def _table_order(t: _Table, qx: torch.Tensor) -> torch.Tensor:
     """Queries sorted like the table's points (tile order): by own bucket (absent cells
-    first), then Morton; for prism cells in Hilbert order of (cell, segment along the axis)."""
+    first), then Morton; for prism cells in Hilbert order of (cell, segment along the axis),
+    then along it."""
     if t.tile_order is not None:
         g, _ = t.hash.lsh(qx)
         along = qx @ t.axis
-        m = t.hash.num_pstable
-        key = _prism_tile_key(g, along, t.layout, m, t.axis_low, t.segment, t.num_segments)
-        return torch.sort(key, stable=True).indices
+        seg = torch.floor((along - t.axis_low) / t.segment)
+        seg = seg.clamp_(0, t.num_segments - 1).to(torch.int64)
+        key = _prism_tile_key(g, seg, t.layout, t.hash.num_pstable, t.num_segments)
+        order = torch.sort(along).indices  # within a (cell, segment) pair along the axis
+        return order[torch.sort(key[order], stable=True).indices]
     code, key, ok, frac, _ = _probe_codes(t, qx, 0)
     bucket = _resolve(t, code, key, ok)[:, 0]
     order = torch.sort(morton_keys(frac), stable=True).indices
@@ -1097,18 +1115,11 @@ def _prism_axis(th: TableHash, spherical: tuple[tuple[int, int], ...]) -> torch.
 
 
 def _prism_tile_key(
-    g: torch.Tensor,
-    along: torch.Tensor,
-    layout: CodeLayout,
-    m: int,
-    low: float,
-    segment: float,
-    num_segments: int,
+    g: torch.Tensor, seg: torch.Tensor, layout: CodeLayout, m: int, num_segments: int
 ) -> torch.Tensor | None:
-    """Hilbert keys (N,) of (p-stable cell, segment along the prism axis), clamped into the
-    indexed range: the tile order."""
+    """Hilbert keys (P,) of (p-stable cell, segment along the prism axis) pairs, the cells
+    clamped into the indexed range: the tile order."""
     cells = torch.minimum((g[:, :m] - layout.low[:m]).clamp(min=0), layout.radix[:m] - 1)
-    seg = torch.floor((along - low) / segment).clamp_(0, num_segments - 1).to(torch.int64)
     radix = torch.cat([layout.radix[:m], layout.radix.new_tensor([num_segments])])
     return cell_hilbert(torch.cat([cells, seg[:, None]], 1), radix)
 
