@@ -340,3 +340,50 @@ def test_auto_config_widens_windows_of_unbounded_cells():
 def test_auto_config_bad_input(args, match):
     with pytest.raises(InputError, match=match):
         LSHConfig.auto(*args)
+
+
+def spy_mm(monkeypatch) -> list:
+    """Count torch.mm calls (the row slices' products) for the rest of a test."""
+    calls, mm = [], torch.mm
+    monkeypatch.setattr(torch, "mm", lambda *a, **kw: calls.append(1) or mm(*a, **kw))
+    return calls
+
+
+@pytest.mark.parametrize("dim", [3, 14])
+def test_wide_tiles_in_row_slices_match_one_block(device, dim, monkeypatch):
+    """A tile whose distance block overflows the slice budget is reduced in row slices and
+    its best groups measured exactly: the same neighbours as one block."""
+    import torchplan.knn.lsh as lsh
+
+    pts = uniform(6000, dim, seed=11).to(device)
+    whole = LSHIndex(pts).all_knn(10)
+    monkeypatch.setattr(lsh, "_SLICE_BYTES", 1 << 14)  # a few rows per slice
+    calls = spy_mm(monkeypatch)
+    sliced = LSHIndex(pts).all_knn(10)
+    assert calls  # the sliced path ran
+    check_consistent(sliced, pts, pts, 10, exclude_self=True)
+    same = (torch.sort(sliced.idx, 1).values == torch.sort(whole.idx, 1).values).float().mean()
+    assert same > 0.995, same
+    exact = knn_brute(pts, 10)
+    assert knn_quality(sliced, exact).recall >= knn_quality(whole, exact).recall - 0.002
+
+
+def test_paper_mode_in_row_slices_scans_only_the_own_bucket(monkeypatch):
+    import torchplan.knn.lsh as lsh
+
+    pts = uniform(3000, 4, seed=5)
+    index = LSHIndex(pts, LSHConfig.paper(1, 2, k_hint=5))  # few hashes: wide buckets
+    whole = index.all_knn(5)
+    monkeypatch.setattr(lsh, "_SLICE_BYTES", 1 << 12)
+    calls = spy_mm(monkeypatch)
+    res = index.all_knn(5)
+    assert calls  # the sliced path ran
+    check_consistent(res, pts, pts, 5, exclude_self=True)
+    t = index.tables[0]
+    bucket_of = torch.empty(3000, dtype=torch.int64)
+    bucket_of[t.perm] = t.bpos
+    valid = res.idx >= 0
+    same = bucket_of[res.idx.clamp(min=0)] == bucket_of[:, None]
+    assert same[valid].all()
+    assert torch.equal(valid, whole.idx >= 0)
+    assert (torch.sort(res.idx, 1).values == torch.sort(whole.idx, 1).values).float().mean() > 0.995

@@ -44,6 +44,8 @@ __all__ = ["LSHConfig", "LSHIndex"]
 _NO_KEY = torch.iinfo(torch.int64).max  # marks probes of cells outside the indexed range
 _PROBE_STEPS = (32, 40, 48, 64)  # probe counts LSHConfig(num_probes=None) tries, fewest first
 _BLOCK_BYTES = 24 << 20  # one batch of tiles' distances (measured best between 8 and 64 MB)
+_SLICE_BYTES = 4 << 20  # a wide tile's distances are reduced in slices of rows this size
+_GROUP = 8  # smallest_k's column groups
 
 
 @dataclass(frozen=True)
@@ -789,17 +791,46 @@ class LSHIndex:
         # [-2a, 1] . [b, |b|^2] = |b|^2 - 2 a.b ranks a row's columns like |a - b|^2 in one
         # matrix product; |a|^2 is added to the k kept.
         a_aug = torch.cat([a * -2.0, torch.ones_like(a[..., :1])], -1)
-        d2 = work[: nt * tile * width].view(nt, tile, width)  # the reused buffer
-        torch.bmm(a_aug, b.transpose(1, 2), out=d2)
+        bt = b.transpose(1, 2)
         if home is not None:  # the paper's scheme: only the query's own bucket
             bpos = torch.cat([t.bpos, t.bpos.new_full((1,), -2)])  # padding: no bucket
-            other = bpos[colpos][:, None, :] != home[:, :, None]
-            d2.masked_fill_(other, float("inf"))
-        d2 = d2.view(nt * tile, width)
+            col_bucket = bpos[colpos][:, None, :]
+        inf = float("inf")
         extra = 1 if exclude_self else 0  # the point itself is among its candidates
         kk = min(k + extra, width)
-        d, j = smallest_k(d2, kk)
         tile_of = (torch.arange(nt * tile, device=q.device) // tile)[:, None]
+        size = tile * width * work.element_size()
+        if size > _SLICE_BYTES and width % _GROUP == 0 and width >= 4 * kk * _GROUP:
+            # A tile whose block alone overflows the cache: slices of its rows, each in the
+            # same cache-sized buffer, reduced to their group minima (smallest_k's first
+            # pass); the k best groups' columns are then measured exactly.
+            ng = width // _GROUP
+            mins = a.new_empty(nt, tile, ng)
+            step = max(1, _SLICE_BYTES // (width * work.element_size()))
+            for ti in range(nt):
+                for r0 in range(0, tile, step):
+                    m = mins[ti, r0 : r0 + step]
+                    part = work[: m.shape[0] * width].view(m.shape[0], width)
+                    torch.mm(a_aug[ti, r0 : r0 + step], bt[ti], out=part)
+                    if home is not None:
+                        part.masked_fill_(col_bucket[ti] != home[ti, r0 : r0 + step, None], inf)
+                    torch.amin(part.view(m.shape[0], _GROUP, ng), 1, out=m)
+            gi = smallest_k(mins.view(nt * tile, ng), kk, sorted=False)[1]
+            cols = (gi[:, :, None] + torch.arange(_GROUP, device=a.device) * ng).flatten(1)
+            diff = b[tile_of, cols, :-1] - a.reshape(nt * tile, 1, -1)
+            dc = diff.square_().sum(-1)
+            skip = colpos[tile_of, cols] == n_pts  # padding
+            if home is not None:
+                skip |= col_bucket.squeeze(1)[tile_of, cols] != home.reshape(-1, 1)
+            dc.masked_fill_(skip, inf)
+            d, jc = torch.topk(dc, kk, dim=1, largest=False, sorted=False)
+            j = cols.gather(1, jc)
+        else:
+            d2 = work[: nt * tile * width].view(nt, tile, width)  # the reused buffer
+            torch.bmm(a_aug, bt, out=d2)
+            if home is not None:
+                d2.masked_fill_(col_bucket != home[:, :, None], inf)
+            d, j = smallest_k(d2.view(nt * tile, width), kk)
         pos = colpos[tile_of, j].clamp(max=n_pts - 1)
         found = ~torch.isinf(d)
         i = torch.where(found, t.perm[pos], -1)
@@ -1163,7 +1194,11 @@ def _expand_windows(
 
 
 def smallest_k(
-    d: torch.Tensor, k: int, group: int = 8, *, sorted: bool = True
+    d: torch.Tensor,
+    k: int,
+    group: int = _GROUP,
+    *,
+    sorted: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The k smallest entries of each row of ``d`` (R, W): values and column indices,
     ascending (in no particular order with ``sorted=False``).
