@@ -108,6 +108,18 @@ def run_isolated(target: str, kwargs: dict[str, Any], *, timeout: float | None =
     )
 
 
+def _cpu_model() -> str:
+    """The CPU's model name where the OS tells it (Linux), else the platform's word."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def machine_info(device: str = "cpu") -> dict[str, Any]:
     """What the numbers were measured on."""
     info: dict[str, Any] = {
@@ -118,6 +130,9 @@ def machine_info(device: str = "cpu") -> dict[str, Any]:
         "cpu_count": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
         "device": str(device),
+        "cpu_model": _cpu_model(),
+        # the vector units the CPU kernels pick (timings move with them: AVX-512 or not)
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
     }
     if torch.device(device).type == "cuda":
         info["gpu"] = torch.cuda.get_device_name(device)
