@@ -121,9 +121,13 @@ def test_paper_mode_improves_with_tables():
 def test_paper_mode_scans_only_the_own_bucket():
     pts = uniform(3000, 4, seed=5)
     index = LSHIndex(pts, LSHConfig.paper(1, 6))
-    res = index.all_knn(5)
+    assert_own_bucket(index, index.all_knn(5))
+
+
+def assert_own_bucket(index: LSHIndex, res: KNNResult):
+    """Every neighbour found lies in its query's bucket of the first table."""
     t = index.tables[0]
-    bucket_of = torch.empty(3000, dtype=torch.int64)
+    bucket_of = torch.empty(len(index), dtype=torch.int64)
     bucket_of[t.perm] = t.bpos
     valid = res.idx >= 0
     same = bucket_of[res.idx.clamp(min=0)] == bucket_of[:, None]
@@ -379,11 +383,6 @@ def test_paper_mode_in_row_slices_scans_only_the_own_bucket(monkeypatch):
     res = index.all_knn(5)
     assert calls  # the sliced path ran
     check_consistent(res, pts, pts, 5, exclude_self=True)
-    t = index.tables[0]
-    bucket_of = torch.empty(3000, dtype=torch.int64)
-    bucket_of[t.perm] = t.bpos
-    valid = res.idx >= 0
-    same = bucket_of[res.idx.clamp(min=0)] == bucket_of[:, None]
-    assert same[valid].all()
-    assert torch.equal(valid, whole.idx >= 0)
+    assert_own_bucket(index, res)
+    assert torch.equal(res.idx >= 0, whole.idx >= 0)
     assert (torch.sort(res.idx, 1).values == torch.sort(whole.idx, 1).values).float().mean() > 0.995
