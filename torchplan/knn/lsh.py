@@ -774,8 +774,9 @@ class LSHIndex:
                 of ``xs``).
             work: a buffer of at least NT * T * C elements for the distance block.
         Returns:
-            (NT * T, k) exact squared distances and point ids, the k nearest by the
-            matrix-product form (in no particular order).
+            (NT * T, k) exact squared distances and point ids, in no particular order: the
+            k nearest by the matrix-product form (wide tiles: its best groups, re-ranked
+            exactly).
         """
         nt, tile = rows.shape
         width = colpos.shape[1]
@@ -789,7 +790,7 @@ class LSHIndex:
             b = torch.cat([pts, pts.square().sum(-1, keepdim=True)], -1)
             b[..., -1].masked_fill_(colpos == n_pts, float("inf"))
         # [-2a, 1] . [b, |b|^2] = |b|^2 - 2 a.b ranks a row's columns like |a - b|^2 in one
-        # matrix product; |a|^2 is added to the k kept.
+        # matrix product; the k kept are then measured exactly.
         a_aug = torch.cat([a * -2.0, torch.ones_like(a[..., :1])], -1)
         bt = b.transpose(1, 2)
         if home is not None:  # the paper's scheme: only the query's own bucket
