@@ -832,13 +832,12 @@ class LSHIndex:
             if home is not None:
                 d2.masked_fill_(col_bucket != home[:, :, None], inf)
             d, j = smallest_k(d2.view(nt * tile, width), kk)
+            # exact squared distances of the kept, from the tile's rows (in cache; a gather
+            # of the points in their original order misses it at a million points)
+            diff = b[tile_of, j, :-1] - a.reshape(nt * tile, 1, -1)
+            d = torch.where(torch.isinf(d), inf, diff.square_().sum(-1))
         pos = colpos[tile_of, j].clamp(max=n_pts - 1)
-        found = ~torch.isinf(d)
-        i = torch.where(found, t.perm[pos], -1)
-        # exact squared distances of the kept, from the tile's rows (in cache; a gather of
-        # the points in their original order misses it at a million points)
-        diff = b[tile_of, j, :-1] - a.reshape(nt * tile, 1, -1)
-        d = torch.where(found, diff.square_().sum(-1), float("inf"))
+        i = torch.where(torch.isinf(d), -1, t.perm[pos])
         if extra:
             i, d = _drop_self(i, d, rows.reshape(-1), k)
         if i.shape[1] < k:
