@@ -360,7 +360,9 @@ def test_wide_tiles_in_row_slices_match_one_block(device, dim, monkeypatch):
     import torchplan.knn.lsh as lsh
 
     pts = uniform(6000, dim, seed=11).to(device)
+    monkeypatch.setattr(lsh, "_SLICE_ABOVE", 1 << 60)  # never sliced
     whole = LSHIndex(pts).all_knn(10)
+    monkeypatch.setattr(lsh, "_SLICE_ABOVE", 1 << 14)
     monkeypatch.setattr(lsh, "_SLICE_BYTES", 1 << 14)  # a few rows per slice
     calls = spy_mm(monkeypatch)
     sliced = LSHIndex(pts).all_knn(10)
@@ -377,7 +379,9 @@ def test_paper_mode_in_row_slices_scans_only_the_own_bucket(monkeypatch):
 
     pts = uniform(3000, 4, seed=5)
     index = LSHIndex(pts, LSHConfig.paper(1, 2, k_hint=5))  # few hashes: wide buckets
+    monkeypatch.setattr(lsh, "_SLICE_ABOVE", 1 << 60)  # never sliced
     whole = index.all_knn(5)
+    monkeypatch.setattr(lsh, "_SLICE_ABOVE", 1 << 12)
     monkeypatch.setattr(lsh, "_SLICE_BYTES", 1 << 12)
     calls = spy_mm(monkeypatch)
     res = index.all_knn(5)

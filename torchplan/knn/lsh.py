@@ -44,7 +44,10 @@ __all__ = ["LSHConfig", "LSHIndex"]
 _NO_KEY = torch.iinfo(torch.int64).max  # marks probes of cells outside the indexed range
 _PROBE_STEPS = (32, 40, 48, 64)  # probe counts LSHConfig(num_probes=None) tries, fewest first
 _BLOCK_BYTES = 24 << 20  # one batch of tiles' distances (measured best between 8 and 64 MB)
-_SLICE_BYTES = 4 << 20  # a wide tile's distances are reduced in slices of rows this size
+# A tile whose distance block exceeds _SLICE_ABOVE (14-D: 384 x 22,000 columns; 7-D tiles stay
+# under it) is computed in row slices of _SLICE_BYTES, each reduced while in cache.
+_SLICE_ABOVE = 8 << 20
+_SLICE_BYTES = 4 << 20
 _GROUP = 8  # smallest_k's column groups
 
 
@@ -801,10 +804,11 @@ class LSHIndex:
         kk = min(k + extra, width)
         tile_of = (torch.arange(nt * tile, device=q.device) // tile)[:, None]
         size = tile * width * work.element_size()
-        if size > _SLICE_BYTES and width % _GROUP == 0 and width >= 4 * kk * _GROUP:
+        if size > _SLICE_ABOVE and width % _GROUP == 0 and width >= 4 * kk * _GROUP:
             # A tile whose block alone overflows the cache: slices of its rows, each in the
             # same cache-sized buffer, reduced to their group minima (smallest_k's first
-            # pass); the k best groups' columns are then measured exactly.
+            # pass); the k best groups' columns are then measured exactly. (Measured on
+            # 14-D tiles of 35 MB: faster; on 7-D tiles of 4-8 MB: no faster.)
             ng = width // _GROUP
             mins = a.new_empty(nt, tile, ng)
             step = max(1, _SLICE_BYTES // (width * work.element_size()))
