@@ -10,12 +10,14 @@ import pytest
 import torch
 
 from torchplan.knn import LSHConfig, LSHIndex, knn_brute
-from torchplan.knn.hashing import TableHash, cell_hilbert, morton_keys
+from torchplan.knn.hashing import TableHash, cell_hilbert, morton_keys, universal_hash
 from torchplan.knn.lsh import (
     _drop_self,
     _exact_knn,
     _expand_windows,
     _prism_axis,
+    _probe_codes,
+    _template,
     estimate_scale,
     smallest_k,
 )
@@ -142,6 +144,37 @@ def test_smallest_k_matches_topk(device, width, k):
     assert (j[1:].sort(1).values.diff(1) > 0).all()  # distinct columns
     v, j = smallest_k(d, k, sorted=False)
     assert torch.equal(v.sort(1).values, ref) and torch.equal(d.gather(1, j), v)
+
+
+@pytest.mark.parametrize(("dim", "hashes", "probes"), [(14, 7, 32), (7, 6, 40), (20, 20, 16)])
+def test_probe_codes_are_the_moved_cells(dim, hashes, probes):
+    """Each probe's code, key and in-range flag are those of ``g`` with the template set's
+    sides moved (checked one query and one set at a time); 20 hashes need several code words.
+    Queries reach past the points' range, so some probes leave it."""
+    x = torch.rand(3000, dim, generator=torch.Generator().manual_seed(6))
+    width = 0.5 if hashes < 20 else 0.05
+    index = LSHIndex(x, LSHConfig(num_tables=1, num_hashes=hashes, bucket_width=width))
+    t = index.tables[0]
+    assert (t.layout.num_words > 1) == (hashes == 20)
+    q = torch.rand(40, dim, generator=torch.Generator().manual_seed(7)) * 1.2 - 0.1
+    code, key, ok, _, _ = _probe_codes(t, q, probes)
+    g, frac = t.hash.lsh(q)
+    m = t.hash.num_pstable
+    sets = _template(m, probes)
+    assert code.shape == (40, 1 + sets.shape[0], t.layout.num_words)
+    for r in range(40):
+        order = torch.cat([frac[r], 1 - frac[r]]).argsort().tolist()
+        for p in range(sets.shape[0] + 1):
+            moved = g[r].clone()
+            if p:
+                for j in torch.nonzero(sets[p - 1]).squeeze(1).tolist():
+                    moved[order[j] % m] += -1 if order[j] < m else 1
+            # a probe is found only from a home cell in the indexed range
+            inside = bool(t.layout.in_range(moved) & t.layout.in_range(g[r]))
+            assert bool(ok[r, p]) == inside
+            assert int(key[r, p]) == int(universal_hash(moved, t.hash.coeffs))
+            if inside:
+                assert code[r, p].tolist() == t.layout.encode(moved).tolist()
 
 
 def test_prism_axis_is_orthogonal_to_the_hashes():

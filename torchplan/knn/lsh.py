@@ -988,6 +988,32 @@ def _template(m: int, count: int) -> torch.Tensor:
     return table
 
 
+@lru_cache(maxsize=64)
+def _levels(m: int, count: int) -> tuple[tuple[torch.Tensor, torch.Tensor, torch.Tensor], ...]:
+    """``_template(m, count)``'s sets by size: per size, (ids, parent, last) — set ``ids[i]`` is
+    set ``parent[i]`` (-1 for single sides) plus the sorted side ``last[i]``. Every subset of a
+    template set scores lower, so it is in the template too."""
+    sets = [tuple(torch.nonzero(row).squeeze(1).tolist()) for row in _template(m, count)]
+    where = {s: i for i, s in enumerate(sets)}
+    out = []
+    for size in range(1, max(map(len, sets)) + 1):
+        ids = [i for i, s in enumerate(sets) if len(s) == size]
+        parent = [where[sets[i][:-1]] if size > 1 else -1 for i in ids]
+        last = [sets[i][-1] for i in ids]
+        out.append(tuple(torch.tensor(v, dtype=torch.int64) for v in (ids, parent, last)))
+    return tuple(out)
+
+
+def _set_sums(side: torch.Tensor, levels, count: int, combine) -> torch.Tensor:
+    """(Q, 2M) values per sorted side -> (Q, count): each template set's ``combine`` (sum, or)
+    of its sides' values."""
+    out = side.new_empty(side.shape[0], count)
+    for size, (ids, parent, last) in enumerate(levels):
+        v = side[:, last]
+        out[:, ids] = combine(out[:, parent], v) if size else v
+    return out
+
+
 def _probe_codes(
     t: _Table, q: torch.Tensor, num_probes: int
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
@@ -999,7 +1025,7 @@ def _probe_codes(
     best. The probes follow a fixed template over the query's *sorted* boundary distances,
     ranked by their expected score (re-ranking by the exact score gained no recall in our
     measurements). Code and key are linear in ``g``, so a probe's are the home cell's plus the
-    changes of the moved coordinates, all probes at once as one matrix product.
+    changes of the moved coordinates.
 
     Returns code (Q, P1, words), key (Q, P1), ok (Q, P1), frac (Q, M), and what identifies the
     probes' moves (template (P, 2M) over sorted sides, side order (Q, 2M)) or None.
@@ -1013,7 +1039,7 @@ def _probe_codes(
     if num_probes == 0 or m == 0:
         return code[:, None, :], key[:, None], ok[:, None], frac, None
     nq = q.shape[0]
-    tmpl = _template(m, num_probes).to(device=q.device, dtype=torch.float64)  # (P, 2M)
+    tmpl = _template(m, num_probes).to(q.device)  # (P, 2M)
     p = tmpl.shape[0]
     dist = torch.cat([frac, 1 - frac], 1)  # to the lower (δ = -1) and upper (δ = +1) boundary
     order = torch.argsort(dist, 1)  # order[q, j]: side of the j-th smallest distance
@@ -1021,27 +1047,21 @@ def _probe_codes(
     step = torch.where(order < m, -1, 1)  # its move
     moved = g.gather(1, coord) + step - lay.low[coord]
     side_bad = (moved < 0) | (moved >= lay.radix[coord])  # (Q, 2M): leaves the indexed range
-    exact = lay.num_words == 1 and lay.span < 2**52
-    # Changes of key and code and the count of out-of-range moves of every probe: one matrix
-    # product over the sorted sides (exact in float64 while the code span is < 2**52).
-    cols = [step * t.hash.coeffs[coord], side_bad.to(torch.int64)]
-    if exact:
-        cols.append(step * lay.stride[coord])
-    per_side = torch.stack(cols, 1).to(torch.float64)  # (Q, c, 2M)
-    c = per_side.shape[1]
-    per_probe = (per_side.view(nq * c, 2 * m) @ tmpl.T).view(nq, c, p).round_().to(torch.int64)
-    dkey = per_probe[:, 0]
-    pok = ok[:, None] & (per_probe[:, 1] == 0)
-    if exact:
-        pcode = code[:, None, :] + per_probe[:, 2, :, None]
+    # Key and code are linear in g: a probe's changes are sums over its moved sides, built
+    # level by level (a set of size s is a set of size s - 1 plus one side), in exact int64.
+    levels = [
+        (i.to(q.device), p.to(q.device), j.to(q.device)) for i, p, j in _levels(m, num_probes)
+    ]
+    dkey = _set_sums(step * t.hash.coeffs[coord], levels, p, torch.add)
+    pok = ok[:, None] & ~_set_sums(side_bad, levels, p, torch.logical_or)
+    if lay.num_words == 1:
+        pcode = (
+            code[:, None, :] + _set_sums(step * lay.stride[coord], levels, p, torch.add)[..., None]
+        )
     else:
-        chosen = tmpl.to(torch.bool)  # (P, 2M)
-        dcode = chosen * (step * lay.stride[coord])[:, None, :]  # (Q, P, 2M)
-        if lay.num_words == 1:
-            pcode = code[:, None, :] + dcode.sum(-1, keepdim=True)
-        else:
-            pcode = code[:, None, :].repeat(1, p, 1)
-            pcode.scatter_add_(2, lay.word[coord][:, None, :].expand(nq, p, 2 * m), dcode)
+        dcode = tmpl.to(torch.bool) * (step * lay.stride[coord])[:, None, :]  # (Q, P, 2M)
+        pcode = code[:, None, :].repeat(1, p, 1)
+        pcode.scatter_add_(2, lay.word[coord][:, None, :].expand(nq, p, 2 * m), dcode)
     return (
         torch.cat([code[:, None, :], pcode], 1),
         torch.cat([key[:, None], key[:, None] + dkey], 1),
