@@ -989,19 +989,23 @@ def _template(m: int, count: int) -> torch.Tensor:
 
 
 @lru_cache(maxsize=64)
-def _levels(m: int, count: int) -> tuple[tuple[torch.Tensor, torch.Tensor, torch.Tensor], ...]:
-    """``_template(m, count)``'s sets by size: per size, (ids, parent, last) — set ``ids[i]`` is
-    set ``parent[i]`` (-1 for single sides) plus the sorted side ``last[i]``. Every subset of a
-    template set scores lower, so it is in the template too."""
-    sets = [tuple(torch.nonzero(row).squeeze(1).tolist()) for row in _template(m, count)]
+def _levels(m: int, count: int, device: torch.device) -> tuple[torch.Tensor, tuple]:
+    """``_template(m, count)`` on ``device``, and its sets by size: per size, (ids, parent,
+    last) — set ``ids[i]`` is set ``parent[i]`` (-1 for single sides) plus the sorted side
+    ``last[i]``. Every subset of a template set scores lower, so it is in the template too.
+    Cached per device: no host-to-device copy per search."""
+    tmpl = _template(m, count)
+    sets = [tuple(torch.nonzero(row).squeeze(1).tolist()) for row in tmpl]
     where = {s: i for i, s in enumerate(sets)}
     out = []
     for size in range(1, max(map(len, sets)) + 1):
         ids = [i for i, s in enumerate(sets) if len(s) == size]
         parent = [where[sets[i][:-1]] if size > 1 else -1 for i in ids]
         last = [sets[i][-1] for i in ids]
-        out.append(tuple(torch.tensor(v, dtype=torch.int64) for v in (ids, parent, last)))
-    return tuple(out)
+        out.append(
+            tuple(torch.tensor(v, dtype=torch.int64, device=device) for v in (ids, parent, last))
+        )
+    return tmpl.to(device), tuple(out)
 
 
 def _set_sums(side: torch.Tensor, levels, count: int, combine) -> torch.Tensor:
@@ -1039,7 +1043,7 @@ def _probe_codes(
     if num_probes == 0 or m == 0:
         return code[:, None, :], key[:, None], ok[:, None], frac, None
     nq = q.shape[0]
-    tmpl = _template(m, num_probes).to(q.device)  # (P, 2M)
+    tmpl, levels = _levels(m, num_probes, q.device)  # (P, 2M) 0/1
     p = tmpl.shape[0]
     dist = torch.cat([frac, 1 - frac], 1)  # to the lower (δ = -1) and upper (δ = +1) boundary
     order = torch.argsort(dist, 1)  # order[q, j]: side of the j-th smallest distance
@@ -1049,9 +1053,6 @@ def _probe_codes(
     side_bad = (moved < 0) | (moved >= lay.radix[coord])  # (Q, 2M): leaves the indexed range
     # Key and code are linear in g: a probe's changes are sums over its moved sides, built
     # level by level (a set of size s is a set of size s - 1 plus one side), in exact int64.
-    levels = [
-        (i.to(q.device), p.to(q.device), j.to(q.device)) for i, p, j in _levels(m, num_probes)
-    ]
     dkey = _set_sums(step * t.hash.coeffs[coord], levels, p, torch.add)
     pok = ok[:, None] & ~_set_sums(side_bad, levels, p, torch.logical_or)
     if lay.num_words == 1:
