@@ -161,7 +161,7 @@ def test_probe_codes_are_the_moved_cells(dim, hashes, probes):
     g, frac = t.hash.lsh(q)
     m = t.hash.num_pstable
     sets = _template(m, probes)
-    assert code.shape == (40, 1 + sets.shape[0], t.layout.num_words)
+    assert code.shape == (1 + sets.shape[0], 40, t.layout.num_words)
     for r in range(40):
         order = torch.cat([frac[r], 1 - frac[r]]).argsort().tolist()
         for p in range(sets.shape[0] + 1):
@@ -171,10 +171,10 @@ def test_probe_codes_are_the_moved_cells(dim, hashes, probes):
                     moved[order[j] % m] += -1 if order[j] < m else 1
             # a probe is found only from a home cell in the indexed range
             inside = bool(t.layout.in_range(moved) & t.layout.in_range(g[r]))
-            assert bool(ok[r, p]) == inside
-            assert int(key[r, p]) == int(universal_hash(moved, t.hash.coeffs))
+            assert bool(ok[p, r]) == inside
+            assert int(key[p, r]) == int(universal_hash(moved, t.hash.coeffs))
             if inside:
-                assert code[r, p].tolist() == t.layout.encode(moved).tolist()
+                assert code[p, r].tolist() == t.layout.encode(moved).tolist()
 
 
 def test_prism_axis_is_orthogonal_to_the_hashes():

@@ -659,17 +659,20 @@ class LSHIndex:
             its cell holds no indexed point; None otherwise).
         """
         budget = self.bucket_budget
-        code, key, ok, frac, moves = _probe_codes(t, q, probes)
-        ok &= (rows >= 0)[:, None]
-        r, p1, words = code.shape
+        code, key, ok, frac, moves = _probe_codes(t, q, probes)  # (P1, R, words), (P1, R)
+        ok &= (rows >= 0)[None, :]
+        p1, r, words = code.shape
         nt, u = r // tile, tile * p1
         # Cells are the same exactly when their codes are: sort each tile's probes by code and
         # look up every distinct cell once (members share most of their probes).
         by = code[..., 0] if words == 1 else key  # multi-word codes: group by key, then bucket
-        skey, o = torch.sort(torch.where(ok, by, _NO_KEY).view(nt, u), dim=1)
+        by = torch.where(ok, by, _NO_KEY).view(p1, nt, tile).transpose(0, 1)  # (NT, P1, T)
+        skey, o = torch.sort(by.reshape(nt, u).contiguous(), dim=1)
         first = skey != _NO_KEY
         first[:, 1:] &= skey[:, 1:] != skey[:, :-1]
-        all_entries = torch.arange(nt, device=q.device)[:, None] * u + o  # sorted layout
+        # flat (P1, R) id of each sorted slot: probe o // T of member o % T of its tile
+        rank_in_tile = torch.arange(nt, device=q.device)[:, None] * tile + o % tile
+        all_entries = torch.div(o, tile, rounding_mode="floor") * r + rank_in_tile
         entry = all_entries[first]  # (E,) flat ids of the distinct cells
         group, found = t.cuckoo.lookup(key.view(-1)[entry])
         group = torch.where(found, group, -1)
@@ -694,7 +697,7 @@ class LSHIndex:
         if need_home:  # own bucket of each member (its probe 0)
             home = torch.empty_like(o).view(-1)
             home[all_entries.view(-1)] = sorted_bucket
-            home = home.view(r, p1)[:, 0].view(nt, tile)
+            home = home.view(p1, r)[0].view(nt, tile)
         b = bucket.clamp(min=0)
         start = t.start[b]
         count = torch.where(bucket >= 0, t.count[b], 0)
@@ -715,14 +718,14 @@ class LSHIndex:
             high = torch.where(valid, rel, float("-inf")).amax(1) + reach
             low = torch.floor(low).clamp_(0, steps).to(torch.int64)
             high = (torch.floor(high) + 1).clamp_(0, steps).to(torch.int64)
-            et = torch.div(entry, u, rounding_mode="floor")  # tile of each distinct cell
+            et = torch.div(entry % r, tile, rounding_mode="floor")  # tile of each distinct cell
             start = t.start[b] + flat[row0 + low[et]]
             count = torch.where(bucket >= 0, flat[row0 + high[et]] - flat[row0 + low[et]], 0)
         if t.max_count > budget and t.hash.num_pstable > 0:
             # Only overfull buckets need the member's position (one host sync).
             big = torch.nonzero(count > budget).squeeze(1)
             if big.numel():
-                row = torch.div(entry[big], p1, rounding_mode="floor")
+                row = entry[big] % r
                 if rel is not None:  # centred on the member's position along the axis
                     at = torch.floor(rel.view(-1)[row]).clamp_(0, steps).to(torch.int64)
                     centre = t.start[b[big]] + flat[row0[big] + at] - budget // 2
@@ -732,7 +735,7 @@ class LSHIndex:
                 else:  # centred on its Morton position in the cell
                     pfrac = frac[row]
                     if moves is not None:
-                        col = entry[big] % p1
+                        col = torch.div(entry[big], r, rounding_mode="floor")
                         tmpl, order = moves
                         chosen = tmpl[(col - 1).clamp(min=0)].to(torch.bool) & (col > 0)[:, None]
                         m = pfrac.shape[1]
@@ -991,30 +994,35 @@ def _template(m: int, count: int) -> torch.Tensor:
 @lru_cache(maxsize=64)
 def _levels(m: int, count: int, device: torch.device) -> tuple[torch.Tensor, tuple]:
     """``_template(m, count)`` on ``device``, and its sets by size: per size, (ids, parent,
-    last) — set ``ids[i]`` is set ``parent[i]`` (-1 for single sides) plus the sorted side
-    ``last[i]``. Every subset of a template set scores lower, so it is in the template too.
-    Cached per device: no host-to-device copy per search."""
+    last) — set ``ids[i]`` is set ``parent[i]`` plus the sorted side ``last[i]``, sets counted
+    from 1 (0: the home cell, the parent of single sides). Every subset of a template set
+    scores lower, so it is in the template too. Cached per device: no host-to-device copy per
+    search."""
     tmpl = _template(m, count)
     sets = [tuple(torch.nonzero(row).squeeze(1).tolist()) for row in tmpl]
     where = {s: i for i, s in enumerate(sets)}
     out = []
     for size in range(1, max(map(len, sets)) + 1):
         ids = [i for i, s in enumerate(sets) if len(s) == size]
-        parent = [where[sets[i][:-1]] if size > 1 else -1 for i in ids]
+        parent = [1 + where[sets[i][:-1]] if size > 1 else 0 for i in ids]
         last = [sets[i][-1] for i in ids]
+        ids = [1 + i for i in ids]
         out.append(
             tuple(torch.tensor(v, dtype=torch.int64, device=device) for v in (ids, parent, last))
         )
     return tmpl.to(device), tuple(out)
 
 
-def _set_sums(side: torch.Tensor, levels, count: int, combine) -> torch.Tensor:
-    """(Q, 2M) values per sorted side -> (Q, count): each template set's ``combine`` (sum, or)
-    of its sides' values."""
-    out = side.new_empty(side.shape[0], count)
+def _set_sums(side: torch.Tensor, levels, home: torch.Tensor, combine) -> torch.Tensor:
+    """``home`` and, for each template set, ``combine`` of ``home`` and of the set's sides'
+    values: (2M, Q) sides, (Q,) home -> (1 + P, Q); combine: add, or logical and. Rows are
+    probes, so every step copies whole rows."""
+    out = side.new_empty(1 + sum(lv[0].numel() for lv in levels), side.shape[1])
     for size, (ids, parent, last) in enumerate(levels):
-        v = side[:, last]
-        out[:, ids] = combine(out[:, parent], v) if size else v
+        v = side[last]
+        out[ids] = combine(out[parent], v) if size else v
+    out[1:] = combine(out[1:], home)
+    out[0] = home
     return out
 
 
@@ -1031,8 +1039,9 @@ def _probe_codes(
     measurements). Code and key are linear in ``g``, so a probe's are the home cell's plus the
     changes of the moved coordinates.
 
-    Returns code (Q, P1, words), key (Q, P1), ok (Q, P1), frac (Q, M), and what identifies the
-    probes' moves (template (P, 2M) over sorted sides, side order (Q, 2M)) or None.
+    Returns code (P1, Q, words), key (P1, Q), ok (P1, Q) — probe 0 the home cell —, frac
+    (Q, M), and what identifies the probes' moves (template (P, 2M) over sorted sides, side
+    order (Q, 2M)) or None.
     """
     g, frac = t.hash.lsh(q)
     lay = t.layout
@@ -1041,32 +1050,36 @@ def _probe_codes(
     ok = lay.in_range(g)
     m = t.hash.num_pstable
     if num_probes == 0 or m == 0:
-        return code[:, None, :], key[:, None], ok[:, None], frac, None
+        return code[None], key[None], ok[None], frac, None
     nq = q.shape[0]
     tmpl, levels = _levels(m, num_probes, q.device)  # (P, 2M) 0/1
-    p = tmpl.shape[0]
     dist = torch.cat([frac, 1 - frac], 1)  # to the lower (δ = -1) and upper (δ = +1) boundary
     order = torch.argsort(dist, 1)  # order[q, j]: side of the j-th smallest distance
-    coord = order % m  # (Q, 2M) coordinate of each sorted position
-    step = torch.where(order < m, -1, 1)  # its move
-    moved = g.gather(1, coord) + step - lay.low[coord]
-    side_bad = (moved < 0) | (moved >= lay.radix[coord])  # (Q, 2M): leaves the indexed range
-    # Key and code are linear in g: a probe's changes are sums over its moved sides, built
-    # level by level (a set of size s is a set of size s - 1 plus one side), in exact int64.
-    dkey = _set_sums(step * t.hash.coeffs[coord], levels, p, torch.add)
-    pok = ok[:, None] & ~_set_sums(side_bad, levels, p, torch.logical_or)
+    side_order = order.T  # (2M, Q): sorted positions as rows
+    # Side s < M moves coordinate s by -1, side M + s moves it by +1. Where the home cell is in
+    # range (else no probe is), a move leaves it exactly from the first or last cell.
+    g0 = g[:, :m] - lay.low[:m]
+    stays = torch.cat([g0 != 0, g0 != lay.radix[:m] - 1], 1)  # (Q, 2M)
+    coeffs, stride = t.hash.coeffs[:m], lay.stride[:m]
+    # Key and code are linear in g: a probe's are the home cell's plus the changes of its
+    # moved sides, summed level by level in exact int64.
+    key = _set_sums(torch.cat([-coeffs, coeffs])[side_order], levels, key, torch.add)
+    ok = _set_sums(stays.gather(1, order).T, levels, ok, torch.logical_and)
     if lay.num_words == 1:
-        pcode = (
-            code[:, None, :] + _set_sums(step * lay.stride[coord], levels, p, torch.add)[..., None]
-        )
+        side_code = torch.cat([-stride, stride])[side_order]
+        code = _set_sums(side_code, levels, code[:, 0], torch.add)[..., None]
     else:
+        p = tmpl.shape[0]
+        coord = order % m
+        step = torch.where(order < m, -1, 1)
         dcode = tmpl.to(torch.bool) * (step * lay.stride[coord])[:, None, :]  # (Q, P, 2M)
         pcode = code[:, None, :].repeat(1, p, 1)
         pcode.scatter_add_(2, lay.word[coord][:, None, :].expand(nq, p, 2 * m), dcode)
+        code = torch.cat([code[None], pcode.transpose(0, 1)])
     return (
-        torch.cat([code[:, None, :], pcode], 1),
-        torch.cat([key[:, None], key[:, None] + dkey], 1),
-        torch.cat([ok[:, None], pok], 1),
+        code,
+        key,
+        ok,
         frac,
         (tmpl, order),
     )
@@ -1142,7 +1155,7 @@ def _table_order(t: _Table, qx: torch.Tensor) -> torch.Tensor:
         order = torch.sort(along).indices  # within a (cell, segment) pair along the axis
         return order[torch.sort(key[order], stable=True).indices]
     code, key, ok, frac, _ = _probe_codes(t, qx, 0)
-    bucket = _resolve(t, code, key, ok)[:, 0]
+    bucket = _resolve(t, code, key, ok)[0]
     order = torch.sort(morton_keys(frac), stable=True).indices
     return order[torch.sort(bucket[order], stable=True).indices]
 
