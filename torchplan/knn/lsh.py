@@ -666,13 +666,16 @@ class LSHIndex:
         # Cells are the same exactly when their codes are: sort each tile's probes by code and
         # look up every distinct cell once (members share most of their probes).
         by = code[..., 0] if words == 1 else key  # multi-word codes: group by key, then bucket
-        by = torch.where(ok, by, _NO_KEY).view(p1, nt, tile).transpose(0, 1)  # (NT, P1, T)
+        # member-major rows (NT, T * P1): of the entries of a cell, the first member's is kept
+        by = torch.where(ok, by, _NO_KEY).view(p1, nt, tile).permute(1, 2, 0)
         skey, o = torch.sort(by.reshape(nt, u).contiguous(), dim=1)
         first = skey != _NO_KEY
         first[:, 1:] &= skey[:, 1:] != skey[:, :-1]
-        # flat (P1, R) id of each sorted slot: probe o // T of member o % T of its tile
-        rank_in_tile = torch.arange(nt, device=q.device)[:, None] * tile + o % tile
-        all_entries = torch.div(o, tile, rounding_mode="floor") * r + rank_in_tile
+        # flat (P1, R) id of each sorted slot: probe o % P1 of member o // P1 of its tile
+        member = torch.arange(nt, device=q.device)[:, None] * tile + torch.div(
+            o, p1, rounding_mode="floor"
+        )
+        all_entries = (o % p1) * r + member
         entry = all_entries[first]  # (E,) flat ids of the distinct cells
         group, found = t.cuckoo.lookup(key.view(-1)[entry])
         group = torch.where(found, group, -1)
