@@ -10,7 +10,13 @@ import pytest
 import torch
 
 from torchplan.knn import LSHConfig, LSHIndex, knn_brute
-from torchplan.knn.hashing import TableHash, cell_hilbert, morton_keys, universal_hash
+from torchplan.knn.hashing import (
+    TableHash,
+    cell_hilbert,
+    morton_keys,
+    orthogonal_directions,
+    universal_hash,
+)
 from torchplan.knn.lsh import (
     _drop_self,
     _exact_knn,
@@ -175,6 +181,34 @@ def test_probe_codes_are_the_moved_cells(dim, hashes, probes):
             assert int(key[p, r]) == int(universal_hash(moved, t.hash.coeffs))
             if inside:
                 assert code[p, r].tolist() == t.layout.encode(moved).tolist()
+
+
+@pytest.mark.parametrize(("count", "dim"), [(1, 3), (6, 7), (7, 7), (16, 5)])
+def test_orthogonal_directions_are_orthogonal_rotation_rows(count, dim):
+    """Rows of length √dim, orthogonal within each block of ``dim``, the same for the same
+    generator seed and different for another."""
+    a = orthogonal_directions(count, dim, torch.Generator().manual_seed(8))
+    assert a.shape == (count, dim) and a.dtype == torch.float64
+    assert torch.allclose(a.norm(dim=1), torch.full((count,), dim**0.5, dtype=torch.float64))
+    for lo in range(0, count, dim):
+        blk = a[lo : lo + dim]
+        gram = blk @ blk.T
+        assert torch.allclose(gram, dim * torch.eye(blk.shape[0], dtype=torch.float64), atol=1e-9)
+    assert torch.equal(a, orthogonal_directions(count, dim, torch.Generator().manual_seed(8)))
+    assert not torch.equal(a, orthogonal_directions(count, dim, torch.Generator().manual_seed(9)))
+    # the directions spread over the sphere: no sign or axis preferred
+    many = orthogonal_directions(4000 * dim, dim, torch.Generator().manual_seed(10)) / dim**0.5
+    assert float(many.mean(0).abs().max()) < 0.03
+    assert torch.allclose(
+        many.square().mean(0), torch.full((dim,), 1 / dim, dtype=torch.float64), atol=0.02
+    )
+
+
+def test_draw_keeps_sign_hashed_columns_out_of_the_directions():
+    gen = torch.Generator().manual_seed(11)
+    th = TableHash.draw(7, 3, 0.5, None, ((3, 7),), 4, gen, torch.float64)
+    assert (th.proj[:, 3:] == 0).all()
+    assert torch.allclose(th.proj @ th.proj.T, 3 * torch.eye(3, dtype=torch.float64), atol=1e-9)
 
 
 def test_prism_axis_is_orthogonal_to_the_hashes():

@@ -3,7 +3,9 @@
 One LSH table hashes a point ``x`` (D,) to an integer vector ``g(x)`` of G = M + Ms entries:
 
 - M p-stable entries for the weighted l2 metric (Eq. 4-5): ``h_i = floor((a_i . x^ + b_i) / W)``
-  with ``x^ = λ ⊙ x`` restricted to the Euclidean columns, ``a_i ~ N(0, I)``, ``b_i ~ U[0, W)``;
+  with ``x^ = λ ⊙ x`` restricted to the Euclidean columns and ``b_i ~ U[0, W)``; the paper draws
+  ``a_i ~ N(0, I)``, here a table's directions are orthogonal, of the Gaussian's mean squared
+  length (:func:`orthogonal_directions`), which removes its bad draws;
 - Ms sign entries per group of columns holding a unit vector (Eq. 7-8):
   ``h = [r . x >= 0]`` with ``r ~ N(0, I)`` on that group; P[h(x) = h(y)] = 1 - θ(x, y) / π.
 
@@ -16,6 +18,7 @@ key collisions are filtered exactly.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -61,8 +64,11 @@ class TableHash:
         for lo, hi in spherical:
             euclid[lo:hi] = 0.0
         w = torch.ones(dim, dtype=torch.float64) if weights is None else weights.double().cpu()
-        a = torch.randn(num_hashes, dim, generator=generator, dtype=torch.float64)
-        proj = a * euclid * w
+        a = torch.zeros(num_hashes, dim, dtype=torch.float64)
+        cols = euclid.nonzero().squeeze(1)
+        if cols.numel():
+            a[:, cols] = orthogonal_directions(num_hashes, cols.numel(), generator)
+        proj = a * w
         offset = torch.rand(num_hashes, generator=generator, dtype=torch.float64) * width
         rows = []
         for lo, hi in spherical:
@@ -103,6 +109,25 @@ class TableHash:
             s = (x @ self.sign_proj.T >= 0).to(torch.int64)
             g = torch.cat([g, s], dim=1)
         return g, frac
+
+
+def orthogonal_directions(count: int, dim: int, generator: torch.Generator) -> torch.Tensor:
+    """(count, dim) float64 directions of length √dim, mutually orthogonal in blocks of ``dim``
+    rows, each block a uniformly random rotation's rows.
+
+    A Gaussian row has the same direction distribution and mean squared length, so the family
+    stays rotation invariant (collisions depend on distance only), but Gaussian rows of one
+    table can be short or nearly parallel, and such a table misses neighbours whatever its
+    probes: 50k uniform 14-D points, 7 hashes, 32 probes, six seeds gave recall 0.82-0.95
+    with Gaussian rows and 0.97-0.98 with these.
+    """
+    out = torch.empty(count, dim, dtype=torch.float64)
+    for lo in range(0, count, dim):
+        rows = min(dim, count - lo)
+        q, r = torch.linalg.qr(torch.randn(dim, rows, generator=generator, dtype=torch.float64))
+        q = q * torch.sign(torch.diagonal(r))  # Haar-uniform: fix the signs QR leaves open
+        out[lo : lo + rows] = q.T * math.sqrt(dim)
+    return out
 
 
 def universal_hash(g: torch.Tensor, coeffs: torch.Tensor) -> torch.Tensor:
