@@ -236,6 +236,7 @@ def test_padding_when_buckets_are_small():
         (torch.rand(10, 2), {"config": LSHConfig(spherical=((1, 5),))}, "spherical"),
         (torch.rand(10, 2), {"config": LSHConfig(slab_margin=-0.5)}, "slab_margin"),
         (torch.rand(10, 2), {"config": LSHConfig(slab_margin=float("nan"))}, "slab_margin"),
+        (torch.rand(10, 2), {"config": LSHConfig(orthogonal=1)}, "orthogonal"),
         (torch.rand(10, 2), {"config": "fast"}, "LSHConfig"),
     ],
 )
@@ -390,3 +391,17 @@ def test_paper_mode_in_row_slices_scans_only_the_own_bucket(monkeypatch):
     assert_own_bucket(index, res)
     assert torch.equal(res.idx >= 0, whole.idx >= 0)
     assert (torch.sort(res.idx, 1).values == torch.sort(whole.idx, 1).values).float().mean() > 0.995
+
+
+def test_paper_mode_draws_gaussian_directions_the_defaults_orthogonal():
+    """The paper's scheme keeps its Gaussian directions; the defaults' are orthogonal, of
+    length √D."""
+    pts = uniform(4000, 6, seed=21)
+    assert LSHConfig.paper(4, 6).orthogonal is False
+    assert LSHConfig.paper(4, 6, orthogonal=True).orthogonal is True
+    gauss = LSHIndex(pts, LSHConfig.paper(4, 6)).tables
+    orth = LSHIndex(pts, LSHConfig(num_tables=4, num_hashes=6, num_probes=0)).tables
+    for t in orth:
+        assert torch.allclose(t.hash.proj @ t.hash.proj.T, 6 * torch.eye(6), atol=1e-4)
+    gram = gauss[0].hash.proj @ gauss[0].hash.proj.T
+    assert float((gram - torch.diag(torch.diagonal(gram))).abs().max()) > 0.1

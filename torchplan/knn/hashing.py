@@ -58,8 +58,10 @@ class TableHash:
         sign_hashes: int,
         generator: torch.Generator,
         dtype: torch.dtype,
+        orthogonal: bool = True,
     ) -> TableHash:
-        """Draw one table's hash functions on the CPU from ``generator``."""
+        """Draw one table's hash functions on the CPU from ``generator``: p-stable directions
+        orthogonal (:func:`orthogonal_directions`) or, with ``orthogonal=False``, Gaussian."""
         euclid = torch.ones(dim, dtype=torch.float64)
         for lo, hi in spherical:
             euclid[lo:hi] = 0.0
@@ -67,7 +69,11 @@ class TableHash:
         a = torch.zeros(num_hashes, dim, dtype=torch.float64)
         cols = euclid.nonzero().squeeze(1)
         if cols.numel():
-            a[:, cols] = orthogonal_directions(num_hashes, cols.numel(), generator)
+            a[:, cols] = (
+                orthogonal_directions(num_hashes, cols.numel(), generator)
+                if orthogonal
+                else torch.randn(num_hashes, cols.numel(), generator=generator, dtype=torch.float64)
+            )
         proj = a * w
         offset = torch.rand(num_hashes, generator=generator, dtype=torch.float64) * width
         rows = []

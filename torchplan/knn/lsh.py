@@ -74,7 +74,7 @@ class LSHConfig:
         num_probes: extra buckets probed per table (multi-probe LSH); 0 is the paper's scheme.
             None: 64 where ``num_tables`` is given; with ``num_tables=None`` the first of 32,
             40, 48 and 64 whose estimated recall reaches ``target_recall``, before any table is
-            added (uniform 7-D points from 100k to 1M: 32; 50k 14-D points: 40).
+            added (uniform points, 7-D from 100k to 1M and 50k in 14-D: 32).
         query_probes: probes for ``query()`` (points that are not indexed, which share fewer
             probes with their tile mates); None is twice ``num_probes``. A search without
             probes scans each query's own bucket only, as in the paper.
@@ -95,6 +95,11 @@ class LSHConfig:
         spherical: column ranges ``(lo, hi)`` of the points that hold unit vectors (spherical
             joints); they are hashed by sign random projections (Sec. IV-D), not p-stable ones.
         sign_hashes: sign projections per spherical range.
+        orthogonal: a table's p-stable directions mutually orthogonal, each of the Gaussian's
+            mean squared length (fewer bad tables: see ``hashing.orthogonal_directions``); False
+            draws them Gaussian, as the paper does and ``paper()`` does. Orthogonal cells are
+            smaller at equal W, so with a fixed L and no probes they find less: 50k 6-D points,
+            160 tables, 97.6% of points with >= 14 of 15 neighbours against 99% at 80 Gaussian.
         k_hint: the k that sizes the default bucket width.
         seed: seed of every random choice (same seed, same device: same index and results).
         memory_budget: bytes for one chunk of per-query candidate work.
@@ -116,6 +121,7 @@ class LSHConfig:
     slab_margin: float | None = 0.7
     spherical: tuple[tuple[int, int], ...] = ()
     sign_hashes: int = 4
+    orthogonal: bool = True
     k_hint: int = 15
     seed: int = 0
     memory_budget: int = 1 << 28
@@ -126,7 +132,8 @@ class LSHConfig:
     def paper(
         cls, num_tables: int, num_hashes: int, bucket_width: float | None = None, **kw
     ) -> LSHConfig:
-        """The paper's scheme: L tables, M hashes, one bucket per table (no probes)."""
+        """The paper's scheme: L tables, M Gaussian hashes, one bucket per table (no probes)."""
+        kw.setdefault("orthogonal", False)
         return cls(
             num_tables=num_tables,
             num_hashes=num_hashes,
@@ -184,6 +191,8 @@ class LSHConfig:
             if getattr(self, name) is not None:
                 check_positive_int(getattr(self, name), f"LSHConfig({name})")
         check_positive_int(self.sign_hashes, "LSHConfig(sign_hashes)")
+        if not isinstance(self.orthogonal, bool):
+            raise InputError(f"LSHConfig(orthogonal): expected a bool, got {self.orthogonal!r}")
         check_positive_int(self.k_hint, "LSHConfig(k_hint)")
         check_positive_int(self.memory_budget, "LSHConfig(memory_budget)")
         if self.slab_margin is not None and not (
@@ -410,6 +419,7 @@ class LSHIndex:
             cfg.sign_hashes,
             gen,
             x.dtype,
+            orthogonal=cfg.orthogonal,
         ).to(x.device)
         g, frac = th.lsh(x)
         layout = CodeLayout.fit(g)
