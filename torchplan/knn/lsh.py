@@ -820,7 +820,7 @@ class LSHIndex:
         kk = min(k + extra, width)
         tile_of = (torch.arange(nt * tile, device=q.device) // tile)[:, None]
         size = tile * width * work.element_size()
-        if size > _SLICE_ABOVE and width % _GROUP == 0 and width >= 4 * kk * _GROUP:
+        if size > _SLICE_ABOVE and _narrows(width, kk, _GROUP):
             # A tile whose block alone overflows the cache: slices of its rows, each in the
             # same cache-sized buffer, reduced to their group minima (smallest_k's first
             # pass); the k best groups' columns are then measured exactly. (Measured on
@@ -837,7 +837,7 @@ class LSHIndex:
                         part.masked_fill_(col_bucket[ti] != home[ti, r0 : r0 + step, None], inf)
                     torch.amin(part.view(m.shape[0], _GROUP, ng), 1, out=m)
             gi = smallest_k(mins.view(nt * tile, ng), kk, sorted=False)[1]
-            cols = (gi[:, :, None] + torch.arange(_GROUP, device=a.device) * ng).flatten(1)
+            cols = _group_columns(gi, ng, _GROUP)
             diff = b[tile_of, cols, :-1] - a.reshape(nt * tile, 1, -1)
             dc = diff.square_().sum(-1)
             skip = colpos[tile_of, cols] == n_pts  # padding
@@ -1261,15 +1261,25 @@ def smallest_k(
     contiguous slices.
     """
     r, w = d.shape
-    if w % group or w < 4 * k * group:
+    if not _narrows(w, k, group):
         return torch.topk(d, k, dim=1, largest=False, sorted=sorted)
     ng = w // group
     mins = d.view(r, group, ng).amin(1)
     # the same narrowing on the minima, while they are wide; only the set of groups matters
     gi = smallest_k(mins, k, group, sorted=False)[1]
-    cols = (gi[:, :, None] + torch.arange(group, device=d.device) * ng).view(r, k * group)
+    cols = _group_columns(gi, ng, group)
     v, j = torch.topk(d.gather(1, cols), k, dim=1, largest=False, sorted=sorted)
     return v, cols.gather(1, j)
+
+
+def _narrows(width: int, k: int, group: int) -> bool:
+    """Whether rows of ``width`` are worth narrowing to their k best column groups first."""
+    return width % group == 0 and width >= 4 * k * group
+
+
+def _group_columns(gi: torch.Tensor, ng: int, group: int) -> torch.Tensor:
+    """(R, k) group ids -> (R, k * group) their columns (group j: j, j + ng, j + 2 ng, ...)."""
+    return (gi[:, :, None] + torch.arange(group, device=gi.device) * ng).flatten(1)
 
 
 def _drop_self(
