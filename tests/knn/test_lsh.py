@@ -237,6 +237,9 @@ def test_padding_when_buckets_are_small():
         (torch.rand(10, 2), {"config": LSHConfig(slab_margin=-0.5)}, "slab_margin"),
         (torch.rand(10, 2), {"config": LSHConfig(slab_margin=float("nan"))}, "slab_margin"),
         (torch.rand(10, 2), {"config": LSHConfig(orthogonal=1)}, "orthogonal"),
+        (torch.rand(10, 2), {"config": LSHConfig(bf16_scan=1)}, "bf16_scan"),
+        (torch.rand(10, 2), {"config": LSHConfig(reverse_neighbours="yes")}, "reverse_neighbours"),
+        (torch.rand(10, 2), {"config": LSHConfig(width_factor=0.0)}, "width_factor"),
         (torch.rand(10, 2), {"config": "fast"}, "LSHConfig"),
     ],
 )
@@ -308,7 +311,10 @@ def test_auto_config_checks_its_choice_at_full_size():
     from torchplan.knn.autotune import _meet_at_full_size
 
     pts = uniform(8000, 14, seed=4)
-    short = LSHConfig(num_tables=1, num_probes=8, tile_size=96, bucket_budget=128, num_hashes=10)
+    short = LSHConfig(
+        num_tables=1, num_probes=8, tile_size=96, bucket_budget=128, num_hashes=10,
+        width_factor=2.5,
+    )  # fmt: skip
     assert LSHIndex(pts, short)._estimate_recall() < 0.95
     met = _meet_at_full_size(pts, short, 0.95, None)
     assert (met.num_probes, met.num_tables) > (8, 1) and met.num_probes <= 16
@@ -361,12 +367,13 @@ def test_wide_tiles_in_row_slices_match_one_block(device, dim, monkeypatch):
     import torchplan.knn.lsh as lsh
 
     pts = uniform(6000, dim, seed=11).to(device)
+    cfg = LSHConfig(bf16_scan=False)  # the float path (bfloat16: test_bf16_scan_...)
     monkeypatch.setattr(lsh, "_SLICE_ABOVE", 1 << 60)  # never sliced
-    whole = LSHIndex(pts).all_knn(10)
+    whole = LSHIndex(pts, cfg).all_knn(10)
     monkeypatch.setattr(lsh, "_SLICE_ABOVE", 1 << 14)
     monkeypatch.setattr(lsh, "_SLICE_BYTES", 1 << 14)  # a few rows per slice
     calls = spy_mm(monkeypatch)
-    sliced = LSHIndex(pts).all_knn(10)
+    sliced = LSHIndex(pts, cfg).all_knn(10)
     assert calls  # the sliced path ran
     check_consistent(sliced, pts, pts, 10, exclude_self=True)
     same = (torch.sort(sliced.idx, 1).values == torch.sort(whole.idx, 1).values).float().mean()
@@ -405,3 +412,95 @@ def test_paper_mode_draws_gaussian_directions_the_defaults_orthogonal():
         assert torch.allclose(t.hash.proj @ t.hash.proj.T, 6 * torch.eye(6), atol=1e-4)
     gram = gauss[0].hash.proj @ gauss[0].hash.proj.T
     assert float((gram - torch.diag(torch.diagonal(gram))).abs().max()) > 0.1
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_bf16_scan_matches_float32(device, dtype, monkeypatch):
+    """Wide tiles ranked in bfloat16 (forced here, whatever the processor), their best columns
+    measured exactly: exact distances, and the neighbours of the float ranking."""
+    import torchplan.knn.lsh as lsh
+
+    pts = uniform(6000, 14, seed=12, dtype=dtype).to(device)
+    monkeypatch.setattr(lsh, "_SLICE_ABOVE", 1 << 14)  # every tile is wide
+    exact = knn_brute(pts, 15)
+    ranked, real = [], lsh._bf16_queries
+    for bf16 in (False, True):
+        calls = []
+        monkeypatch.setattr(lsh, "_bf16_queries", lambda q, calls=calls: calls.append(1) or real(q))
+        cfg = LSHConfig(bf16_scan=bf16, reverse_neighbours=False)
+        index = LSHIndex(pts, cfg)
+        res = index.all_knn(15)
+        assert bool(calls) == bf16 and index._bf16 == bf16
+        check_consistent(res, pts, pts, 15, exclude_self=True)
+        ranked.append(res)
+    same = torch.sort(ranked[0].idx, 1).values == torch.sort(ranked[1].idx, 1).values
+    assert same.float().mean() > 0.99, same.float().mean()
+    recall = [knn_quality(r, exact).recall for r in ranked]
+    assert recall[1] >= recall[0] - 0.003, recall
+    # the queries of query() (points that are not indexed) go the same way
+    q = uniform(500, 14, seed=13, dtype=dtype).to(device)
+    res = LSHIndex(pts, LSHConfig(bf16_scan=True)).query(q, 15)
+    check_consistent(res, pts, q, 15)
+    assert knn_quality(res, knn_brute(pts, 15, queries=q)).recall >= 0.9
+
+
+def test_bf16_scan_default_follows_processor_and_precision():
+    """None ranks in bfloat16 only on a CPU with bfloat16 dot products, and only where its
+    rounding is small beside the neighbour distances (not for dense low-dimensional data)."""
+    from torchplan.knn.lsh import bf16_native
+
+    assert not bf16_native(torch.device("meta"))
+    caps = torch.cpu.get_capabilities()
+    native = bool(caps.get("avx512_bf16") or caps.get("amx_bf16"))
+    assert bf16_native(torch.device("cpu")) == native
+    high = LSHIndex(uniform(6000, 14, seed=1))
+    dense = LSHIndex(uniform(20000, 2, seed=1))
+    assert high._bf16_precise and not dense._bf16_precise
+    assert high._bf16 == native and not dense._bf16
+    assert not LSHIndex(uniform(6000, 14, seed=1), LSHConfig(bf16_scan=False))._bf16
+
+
+def test_add_reverse_against_a_dict(device):
+    """Each row's k best of its own list and of the rows that list it (a dict oracle), with
+    padded rows and rows listed by many."""
+    from torchplan.knn.lsh import add_reverse
+
+    gen = torch.Generator().manual_seed(5)
+    n, k = 300, 6
+    dist = torch.rand(n, n, generator=gen, dtype=torch.float64)
+    dist = dist + dist.T  # symmetric, as distances are
+    hub_bias = torch.zeros(n, dtype=torch.float64)
+    hub_bias[:5] = -2.0  # rows 0-4 are listed by almost every row
+    score = torch.rand(n, n, generator=gen, dtype=torch.float64) + hub_bias
+    score.fill_diagonal_(float("inf"))
+    idx = torch.topk(score, k, dim=1, largest=False).indices
+    idx[::7, k - 2 :] = -1  # short rows
+    d2 = torch.where(idx >= 0, dist.gather(1, idx.clamp(min=0)), float("inf"))
+    best, got = add_reverse(d2.to(device), idx.to(device))
+    cands: dict[int, dict[int, float]] = {i: {} for i in range(n)}
+    for i in range(n):
+        for j in idx[i].tolist():
+            if j >= 0:
+                cands[i][j] = float(dist[i, j])
+                cands[j][i] = float(dist[i, j])
+    order = torch.sort(best.cpu(), 1)
+    got = got.cpu().gather(1, order.indices)
+    for i in range(n):
+        want = sorted(cands[i].items(), key=lambda kv: kv[1])[:k]
+        want_ids = [j for j, _ in want] + [-1] * (k - len(want))
+        assert got[i].tolist() == want_ids, i
+        want_d = [d for _, d in want] + [float("inf")] * (k - len(want))
+        assert order.values[i].tolist() == want_d, i
+
+
+def test_reverse_neighbours_only_add():
+    """The reverse lists raise recall; the paper's scheme leaves them out."""
+    pts = uniform(6000, 14, seed=13)
+    exact = knn_brute(pts, 15)
+    on = LSHIndex(pts).all_knn(15)
+    off = LSHIndex(pts, LSHConfig(reverse_neighbours=False)).all_knn(15)
+    check_consistent(on, pts, pts, 15, exclude_self=True)
+    assert knn_quality(on, exact).recall > knn_quality(off, exact).recall
+    # each row's k-th distance can only shrink
+    assert (on.dists[:, -1] <= off.dists[:, -1]).all()
+    assert LSHConfig.paper(4, 6).reverse_neighbours is False

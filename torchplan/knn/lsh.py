@@ -49,6 +49,12 @@ _BLOCK_BYTES = 24 << 20  # one batch of tiles' distances (measured best between 
 _SLICE_ABOVE = 8 << 20
 _SLICE_BYTES = 4 << 20
 _GROUP = 8  # smallest_k's column groups
+# Wide tiles ranked in bfloat16 (LSHConfig.bf16_scan) keep _BF16_MARGIN column groups and then
+# _BF16_KEEP columns beyond k for the exact measure: rounding reorders near ties. 50k uniform
+# 14-D points, two seeds, without reverse neighbours: recall 0.9616 and 0.9575 as in float32
+# with (4, 4) or (8, 8); 0.9558 and 0.9520 with (0, 8), 0.9554 and 0.9516 with (8, 0).
+_BF16_MARGIN = 4
+_BF16_KEEP = 4
 
 
 @dataclass(frozen=True)
@@ -70,7 +76,8 @@ class LSHConfig:
             data's intrinsic dimension (estimated at build time).
         bucket_width: W in weighted units; None sets ``width_factor`` times the median distance to
             the ``k_hint``-th neighbour, estimated from a sample at build time.
-        width_factor: W / (k-th neighbour distance) when ``bucket_width`` is None.
+        width_factor: W / (k-th neighbour distance) when ``bucket_width`` is None; None:
+            ``default_width_factor`` of the intrinsic dimension.
         num_probes: extra buckets probed per table (multi-probe LSH); 0 is the paper's scheme.
             None: 64 where ``num_tables`` is given; with ``num_tables=None`` the first of 32,
             40, 48 and 64 whose estimated recall reaches ``target_recall``, before any table is
@@ -100,6 +107,16 @@ class LSHConfig:
             draws them Gaussian, as the paper does and ``paper()`` does. Orthogonal cells are
             smaller at equal W, so with a fixed L and no probes they find less: 50k 6-D points,
             160 tables, 97.6% of points with >= 14 of 15 neighbours against 99% at 80 Gaussian.
+        bf16_scan: rank the columns of wide tiles (the union scans of high-dimensional data)
+            by distances computed in bfloat16, then measure the best ``_BF16_MARGIN`` groups
+            more than needed exactly; None: where the points are on a CPU with bfloat16 dot
+            products (AVX512-BF16 or AMX), whose bfloat16 matrix products run several times
+            faster than float32 ones (see ``bf16_native``).
+        reverse_neighbours: ``all_knn`` also offers every point to the points it found, as a
+            candidate at the distance already measured (the relation is nearly symmetric:
+            where j is among i's nearest, i is likely among j's). Uniform 14-D points, 50k, one
+            table: recall 0.973 -> 0.988 with 32 probes, 0.936 -> 0.967 with 16. Not in
+            ``paper()``; the build's recall estimate leaves it out, so it only adds.
         k_hint: the k that sizes the default bucket width.
         seed: seed of every random choice (same seed, same device: same index and results).
         memory_budget: bytes for one chunk of per-query candidate work.
@@ -113,7 +130,7 @@ class LSHConfig:
     recall_sample: int = 768
     num_hashes: int | None = None
     bucket_width: float | None = None
-    width_factor: float = 2.5
+    width_factor: float | None = None
     num_probes: int | None = None
     query_probes: int | None = None
     bucket_budget: int | None = None
@@ -122,6 +139,8 @@ class LSHConfig:
     spherical: tuple[tuple[int, int], ...] = ()
     sign_hashes: int = 4
     orthogonal: bool = True
+    bf16_scan: bool | None = None
+    reverse_neighbours: bool = True
     k_hint: int = 15
     seed: int = 0
     memory_budget: int = 1 << 28
@@ -134,6 +153,7 @@ class LSHConfig:
     ) -> LSHConfig:
         """The paper's scheme: L tables, M Gaussian hashes, one bucket per table (no probes)."""
         kw.setdefault("orthogonal", False)
+        kw.setdefault("reverse_neighbours", False)
         return cls(
             num_tables=num_tables,
             num_hashes=num_hashes,
@@ -179,7 +199,9 @@ class LSHConfig:
             math.isfinite(self.bucket_width) and self.bucket_width > 0
         ):
             raise InputError(f"LSHConfig(bucket_width): expected > 0, got {self.bucket_width}")
-        if not (math.isfinite(self.width_factor) and self.width_factor > 0):
+        if self.width_factor is not None and not (
+            math.isfinite(self.width_factor) and self.width_factor > 0
+        ):
             raise InputError(f"LSHConfig(width_factor): expected > 0, got {self.width_factor}")
         for name in ("num_probes", "query_probes"):
             value = getattr(self, name)
@@ -191,6 +213,14 @@ class LSHConfig:
             if getattr(self, name) is not None:
                 check_positive_int(getattr(self, name), f"LSHConfig({name})")
         check_positive_int(self.sign_hashes, "LSHConfig(sign_hashes)")
+        if self.bf16_scan is not None and not isinstance(self.bf16_scan, bool):
+            raise InputError(
+                f"LSHConfig(bf16_scan): expected None or a bool, got {self.bf16_scan!r}"
+            )
+        if not isinstance(self.reverse_neighbours, bool):
+            raise InputError(
+                f"LSHConfig(reverse_neighbours): expected a bool, got {self.reverse_neighbours!r}"
+            )
         if not isinstance(self.orthogonal, bool):
             raise InputError(f"LSHConfig(orthogonal): expected a bool, got {self.orthogonal!r}")
         check_positive_int(self.k_hint, "LSHConfig(k_hint)")
@@ -226,6 +256,15 @@ def default_num_hashes(dim: int) -> int:
     recall 0.96-0.97 at 0.9-1.2 s, where 8 needed 48-64 probes, or two tables at 10 and 11).
     """
     return max(1, dim if dim <= 6 else min(dim - 1, 7))
+
+
+def default_width_factor(intrinsic_dim: float) -> float:
+    """W / (k-th neighbour distance): 2.5, or 2.2 from intrinsic dimension 7 up (with the wide
+    tiles of ``default_tiling``). Uniform points, 50k, 32 probes, ``reverse_neighbours``:
+    recall 0.992-0.997 at 8-D, 0.978-0.991 at 12-D and 0.980-0.987 at 14-D for 2.2-2.5, with
+    21% fewer columns scanned at 14-D for 2.2; in 7-D (intrinsic 6.5) 2.2 lost recall (100k
+    points: 0.937 against 0.968 without reverse neighbours)."""
+    return 2.2 if intrinsic_dim >= 7.0 else 2.5
 
 
 def default_tiling(intrinsic_dim: float) -> tuple[int, int]:
@@ -337,7 +376,8 @@ class LSHIndex:
         self.num_hashes = config.num_hashes or default_num_hashes(
             max(1, min(euclid_dims, round(self.intrinsic_dim)))
         )
-        self.bucket_width = config.bucket_width or config.width_factor * knn_distance
+        factor = config.width_factor or default_width_factor(self.intrinsic_dim)
+        self.bucket_width = config.bucket_width or factor * knn_distance
         tile, budget = default_tiling(self.intrinsic_dim)
         self.tile_size = config.tile_size or tile
         self.bucket_budget = config.bucket_budget or budget
@@ -346,6 +386,11 @@ class LSHIndex:
         eps = torch.finfo(points.dtype).eps
         self._centre_tiles = eps * (2 * extent) ** 2 > 1e-4 * max(knn_distance, 1e-30) ** 2
         self._reach = None if config.slab_margin is None else config.slab_margin * knn_distance
+        # bfloat16 keeps about 3 significant digits of |x|^2: rank in it where the squared
+        # norms it loses (a 2^-8 part of their mean) are small beside neighbour distances
+        mean_sq = float(self._x.square().sum(1).mean()) if len(self) else 0.0
+        self._bf16_precise = 2.0**-8 * mean_sq <= 0.02 * knn_distance**2
+        self._bf16 = self._bf16_wanted(points.device)
         self.stats = _Stats()
         gen = torch.Generator().manual_seed(config.seed)
         num_tables = config.num_tables
@@ -368,6 +413,12 @@ class LSHIndex:
             ):  # one host sync per added table (a build-time decision)
                 self.tables.append(self._build_table(gen))
                 self.estimated_recall = self._estimate_recall()
+
+    def _bf16_wanted(self, device: torch.device) -> bool:
+        """Whether wide tiles are ranked in bfloat16 on ``device`` (``LSHConfig.bf16_scan``)."""
+        if self.config.bf16_scan is not None:
+            return self.config.bf16_scan and not self._centre_tiles
+        return bf16_native(device) and self._bf16_precise and not self._centre_tiles
 
     def _estimate_recall(self) -> float:
         """Recall@k_hint of about ``recall_sample`` indexed points, tie-aware.
@@ -519,7 +570,8 @@ class LSHIndex:
         return self.points.shape[0]
 
     def to(self, device: torch.device | str) -> LSHIndex:
-        """A copy of the index on ``device`` (same tables, so the same results)."""
+        """A copy of the index on ``device`` (same tables, so the same results where both
+        devices scan in the same precision: see ``LSHConfig.bf16_scan``)."""
         other = object.__new__(LSHIndex)
         other.config = self.config
         other.weights = None if self.weights is None else self.weights.to(device)
@@ -528,6 +580,8 @@ class LSHIndex:
         other._x = self._x.to(device)
         other._centre_tiles = self._centre_tiles
         other._reach = self._reach
+        other._bf16_precise = self._bf16_precise
+        other._bf16 = self._bf16_wanted(torch.device(device))
         other.num_hashes = self.num_hashes
         other.num_probes = self.num_probes
         other.tile_size = self.tile_size
@@ -565,13 +619,18 @@ class LSHIndex:
             KNNResult with (N, k) dists and idx.
         """
         k = check_positive_int(k, "LSHIndex.all_knn(k)", upper=len(self) - 1)
-        return self._search(self._x, k, exclude_self=True, probes=self.num_probes)
+        *_, (d2, idx) = self._search_tables(self._x, k, True, self.num_probes)
+        if self.config.reverse_neighbours:
+            d2, idx = add_reverse(d2, idx)
+        return finalize(d2, idx)
 
     def all_knn_by_tables(self, k: int) -> Iterator[KNNResult]:
         """``all_knn(k)`` after 1, 2, ..., L tables: how quality grows with L (the paper's
         Fig. 4) at the cost of one all-kNN pass."""
         k = check_positive_int(k, "LSHIndex.all_knn_by_tables(k)", upper=len(self) - 1)
         for d2, idx in self._search_tables(self._x, k, True, self.num_probes):
+            if self.config.reverse_neighbours:
+                d2, idx = add_reverse(d2, idx)
             yield finalize(d2, idx)
 
     # ------------------------------------------------------------------ search
@@ -616,6 +675,7 @@ class LSHIndex:
         xs = torch.cat([xs, xs.square().sum(1, keepdim=True)], 1)
         xs = torch.cat([xs, xs.new_zeros(1, xs.shape[1])])
         xs[-1, -1] = float("inf")
+        xs16 = _bf16_points(xs) if self._bf16 else None
         members = max(tile, (cfg.memory_budget // (p1 * 160)) // tile * tile)
         work = None  # the distance blocks' buffer, reused: fresh large blocks cost page faults
         # one spare row takes the padding rows' results (no masked writes)
@@ -647,7 +707,7 @@ class LSHIndex:
                 sel = by_width[lo:hi]
                 colpos = _expand_windows(start[sel], length[sel], _pad64(widths[hi - 1]), n_pts)
                 d, i = self._tile_topk(
-                    t, xs, q.view(nt, tile, -1)[sel], rows.view(nt, tile)[sel],
+                    t, xs, xs16, q.view(nt, tile, -1)[sel], rows.view(nt, tile)[sel],
                     None if home is None else home[sel], colpos, k, exclude_self, work,
                 )  # fmt: skip
                 rw = rows.view(nt, tile)[sel].reshape(-1)
@@ -773,6 +833,7 @@ class LSHIndex:
         self,
         t: _Table,
         xs: torch.Tensor,
+        xs16: torch.Tensor | None,
         q: torch.Tensor,
         rows: torch.Tensor,
         home: torch.Tensor,
@@ -797,9 +858,48 @@ class LSHIndex:
             k nearest by the matrix-product form (wide tiles: its best groups, re-ranked
             exactly).
         """
-        nt, tile = rows.shape
+        tile = rows.shape[1]
         width = colpos.shape[1]
         n_pts = t.perm.numel()
+        extra = 1 if exclude_self else 0  # the point itself is among its candidates
+        kk = min(k + extra, width)
+        # A tile whose block alone overflows the cache is computed in slices of its rows, each
+        # in the same cache-sized buffer and reduced to its group minima (smallest_k's first
+        # pass) while in cache; the best groups' columns are then measured exactly. (Measured
+        # on 14-D tiles of 35 MB: faster; on 7-D tiles of 4-8 MB: no faster.)
+        wide = tile * width * work.element_size() > _SLICE_ABOVE and _narrows(width, kk, _GROUP)
+        if wide and xs16 is not None and home is None:
+            pos, d = self._wide_bf16(xs, xs16, q, colpos, kk, work)
+        else:
+            pos, d = self._tile_float(t, xs, q, home, colpos, kk, work, wide)
+        pos = pos.clamp(max=n_pts - 1)
+        i = torch.where(torch.isinf(d), -1, t.perm[pos])
+        if extra:
+            i, d = _drop_self(i, d, rows.reshape(-1), k)
+        if i.shape[1] < k:
+            fill = k - i.shape[1]
+            d = torch.cat([d, d.new_full((d.shape[0], fill), float("inf"))], 1)
+            i = torch.cat([i, i.new_full((i.shape[0], fill), -1)], 1)
+        return d, i
+
+    def _tile_float(
+        self,
+        t: _Table,
+        xs: torch.Tensor,
+        q: torch.Tensor,
+        home: torch.Tensor | None,
+        colpos: torch.Tensor,
+        kk: int,
+        work: torch.Tensor,
+        wide: bool,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``_tile_topk``'s candidates in the points' dtype: (NT * T, kk) sorted positions and
+        exact squared distances (inf: none)."""
+        nt, tile = q.shape[:2]
+        width = colpos.shape[1]
+        n_pts = t.perm.numel()
+        inf = float("inf")
+        tile_of = (torch.arange(nt * tile, device=q.device) // tile)[:, None]
         b = xs.index_select(0, colpos.view(-1)).view(nt, width, -1)  # (NT, C, D + 1)
         a = q  # (NT, T, D)
         if self._centre_tiles:  # distances of nearby points, computed near the origin
@@ -807,7 +907,7 @@ class LSHIndex:
             a = a - centre
             pts = b[..., :-1] - centre
             b = torch.cat([pts, pts.square().sum(-1, keepdim=True)], -1)
-            b[..., -1].masked_fill_(colpos == n_pts, float("inf"))
+            b[..., -1].masked_fill_(colpos == n_pts, inf)
         # [-2a, 1] . [b, |b|^2] = |b|^2 - 2 a.b ranks a row's columns like |a - b|^2 in one
         # matrix product; the k kept are then measured exactly.
         a_aug = torch.cat([a * -2.0, torch.ones_like(a[..., :1])], -1)
@@ -815,16 +915,11 @@ class LSHIndex:
         if home is not None:  # the paper's scheme: only the query's own bucket
             bpos = torch.cat([t.bpos, t.bpos.new_full((1,), -2)])  # padding: no bucket
             col_bucket = bpos[colpos][:, None, :]
-        inf = float("inf")
-        extra = 1 if exclude_self else 0  # the point itself is among its candidates
-        kk = min(k + extra, width)
-        tile_of = (torch.arange(nt * tile, device=q.device) // tile)[:, None]
-        size = tile * width * work.element_size()
-        if size > _SLICE_ABOVE and _narrows(width, kk, _GROUP):
-            # A tile whose block alone overflows the cache: slices of its rows, each in the
-            # same cache-sized buffer, reduced to their group minima (smallest_k's first
-            # pass); the k best groups' columns are then measured exactly. (Measured on
-            # 14-D tiles of 35 MB: faster; on 7-D tiles of 4-8 MB: no faster.)
+        # Exact distances of kept columns from the tile's rows (in cache; a gather of the
+        # points in their original order misses it at a million points): one index_select of
+        # rows of the flattened block, ~3x faster than indexing b by (tile, column) pairs.
+        rows_of = b.view(-1, b.shape[-1])
+        if wide:
             ng = width // _GROUP
             mins = a.new_empty(nt, tile, ng)
             step = max(1, _SLICE_BYTES // (width * work.element_size()))
@@ -837,34 +932,75 @@ class LSHIndex:
                         part.masked_fill_(col_bucket[ti] != home[ti, r0 : r0 + step, None], inf)
                     torch.amin(part.view(m.shape[0], _GROUP, ng), 1, out=m)
             gi = smallest_k(mins.view(nt * tile, ng), kk, sorted=False)[1]
-            cols = _group_columns(gi, ng, _GROUP)
-            diff = b[tile_of, cols, :-1] - a.reshape(nt * tile, 1, -1)
-            dc = diff.square_().sum(-1)
-            skip = colpos[tile_of, cols] == n_pts  # padding
+            flat = tile_of * width + _group_columns(gi, ng, _GROUP)  # (R, C') in (NT * C)
+            diff = rows_of.index_select(0, flat.view(-1)).view(*flat.shape, -1)
+            dc = (diff[..., :-1] - a.reshape(nt * tile, 1, -1)).square_().sum(-1)
+            skip = colpos.view(-1)[flat] == n_pts  # padding
             if home is not None:
-                skip |= col_bucket.squeeze(1)[tile_of, cols] != home.reshape(-1, 1)
+                skip |= col_bucket.view(-1)[flat] != home.reshape(-1, 1)
             dc.masked_fill_(skip, inf)
             d, jc = torch.topk(dc, kk, dim=1, largest=False, sorted=False)
-            j = cols.gather(1, jc)
+            flat = flat.gather(1, jc)
         else:
             d2 = work[: nt * tile * width].view(nt, tile, width)  # the reused buffer
             torch.bmm(a_aug, bt, out=d2)
             if home is not None:
                 d2.masked_fill_(col_bucket != home[:, :, None], inf)
             d, j = smallest_k(d2.view(nt * tile, width), kk)
-            # exact squared distances of the kept, from the tile's rows (in cache; a gather
-            # of the points in their original order misses it at a million points)
-            diff = b[tile_of, j, :-1] - a.reshape(nt * tile, 1, -1)
-            d = torch.where(torch.isinf(d), inf, diff.square_().sum(-1))
-        pos = colpos[tile_of, j].clamp(max=n_pts - 1)
-        i = torch.where(torch.isinf(d), -1, t.perm[pos])
-        if extra:
-            i, d = _drop_self(i, d, rows.reshape(-1), k)
-        if i.shape[1] < k:
-            fill = k - i.shape[1]
-            d = torch.cat([d, d.new_full((d.shape[0], fill), float("inf"))], 1)
-            i = torch.cat([i, i.new_full((i.shape[0], fill), -1)], 1)
-        return d, i
+            flat = tile_of * width + j
+            diff = rows_of.index_select(0, flat.view(-1)).view(*flat.shape, -1)
+            dc = (diff[..., :-1] - a.reshape(nt * tile, 1, -1)).square_().sum(-1)
+            d = torch.where(torch.isinf(d), inf, dc)
+        return colpos.view(-1)[flat], d
+
+    def _wide_bf16(
+        self,
+        xs: torch.Tensor,
+        xs16: torch.Tensor,
+        q: torch.Tensor,
+        colpos: torch.Tensor,
+        kk: int,
+        work: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``_tile_topk``'s candidates of wide tiles ranked in bfloat16 (``bf16_scan``):
+        (NT * T, kk) sorted positions and exact squared distances (inf: none).
+
+        The bfloat16 product of ``_bf16_queries`` and ``_bf16_points`` rows is the squared
+        distance, >= 0 up to rounding: its bit patterns then sort like int16 (the few rounded
+        below 0 sort below every positive one), and group minima are int16 minima. Rounding
+        can reorder near ties, so ``_BF16_MARGIN`` groups more than needed are measured
+        exactly.
+        """
+        nt, tile = q.shape[:2]
+        rows = nt * tile
+        width = colpos.shape[1]
+        n_pts = xs.shape[0] - 1
+        ng = width // _GROUP
+        groups = min(kk + _BF16_MARGIN, ng // _GROUP)
+        keep = min(kk + _BF16_KEEP, groups * _GROUP)
+        lhs = _bf16_queries(q)  # (NT, T, D + 4)
+        rhs = xs16.index_select(0, colpos.view(-1)).view(nt, width, -1).transpose(1, 2)
+        # one product per batch (wide tiles come one or two to a batch: 14-D tiles of 384 x
+        # 18k columns, 14 MB): faster than slices of rows, with fewer, larger selections
+        vals = work.view(torch.bfloat16)[: rows * width].view(nt, tile, width)
+        torch.bmm(lhs, rhs, out=vals)
+        vals = vals.view(torch.int16).view(rows, width)
+        # the keep smallest of each row, narrowed twice by group minima (as in smallest_k)
+        m1 = vals.view(rows, _GROUP, ng).amin(1)  # (R, ng)
+        m2 = m1.view(rows, _GROUP, ng // _GROUP).amin(1)
+        g2 = torch.topk(m2, groups, dim=1, largest=False, sorted=False).indices
+        g1 = _group_columns(g2, ng // _GROUP, _GROUP)
+        best = torch.topk(m1.gather(1, g1), groups, dim=1, largest=False, sorted=False).indices
+        c = _group_columns(g1.gather(1, best), ng, _GROUP)  # (R, groups * _GROUP)
+        jc = torch.topk(vals.gather(1, c), keep, dim=1, largest=False, sorted=False).indices
+        tile_of = (torch.arange(rows, device=q.device) // tile)[:, None]
+        pos = colpos.view(-1)[tile_of * width + c.gather(1, jc)]  # (R, keep)
+        # exact, from the points in the table's order (they fit in cache at these sizes)
+        diff = xs.index_select(0, pos.view(-1)).view(*pos.shape, -1)[..., :-1]
+        dc = (diff - q.reshape(rows, 1, -1)).square_().sum(-1)
+        dc.masked_fill_(pos == n_pts, float("inf"))  # padding
+        d, jc = torch.topk(dc, kk, dim=1, largest=False, sorted=False)
+        return pos.gather(1, jc), d
 
     def __repr__(self) -> str:
         return (
@@ -1206,6 +1342,40 @@ def _prism_tile_key(
     return cell_hilbert(torch.cat([cells, seg[:, None]], 1), radix)
 
 
+def bf16_native(device: torch.device) -> bool:
+    """Whether ``device`` is a CPU with bfloat16 dot-product instructions (AVX512-BF16 or AMX),
+    where bfloat16 matrix products are several times faster than float32 ones (this machine's
+    (384, 18) x (18, 22016) products: 1.4-2.7 ms against 3.9-13 ms)."""
+    if device.type != "cpu":
+        return False
+    try:
+        caps = torch.cpu.get_capabilities()
+    except (AttributeError, RuntimeError):
+        return False
+    return bool(caps.get("avx512_bf16") or caps.get("amx_bf16"))
+
+
+def _bf16_points(xs: torch.Tensor) -> torch.Tensor:
+    """(N + 1, D + 1) points with squared norms (``_search_table``'s ``xs``) -> bfloat16
+    (N + 1, D + 4) rows [x, 1, 1, n_hi, n_lo], n_hi + n_lo the squared norm (split so that it
+    loses less than the products; the padding row's is inf)."""
+    norm = xs[:, -1:]
+    hi = norm.bfloat16()
+    lo = torch.where(torch.isinf(norm), 0.0, norm - hi.to(norm.dtype)).bfloat16()
+    one = torch.ones_like(hi)
+    return torch.cat([xs[:, :-1].bfloat16(), one, one, hi, lo], 1)
+
+
+def _bf16_queries(q: torch.Tensor) -> torch.Tensor:
+    """(..., D) queries -> bfloat16 (..., D + 4) rows [-2 q, n_hi, n_lo, 1, 1], whose product
+    with a ``_bf16_points`` row is the squared distance."""
+    norm = q.square().sum(-1, keepdim=True)
+    hi = norm.bfloat16()
+    lo = (norm - hi.to(norm.dtype)).bfloat16()
+    one = torch.ones_like(hi)
+    return torch.cat([(q * -2.0).bfloat16(), hi, lo, one, one], -1)
+
+
 def _pad64(width: int) -> int:
     return -(-width // 64) * 64
 
@@ -1280,6 +1450,41 @@ def _narrows(width: int, k: int, group: int) -> bool:
 def _group_columns(gi: torch.Tensor, ng: int, group: int) -> torch.Tensor:
     """(R, k) group ids -> (R, k * group) their columns (group j: j, j + ng, j + 2 ng, ...)."""
     return (gi[:, :, None] + torch.arange(group, device=gi.device) * ng).flatten(1)
+
+
+def add_reverse(d2: torch.Tensor, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """All-kNN lists (N, k) of squared distances (>= 0) and ids (-1: none), each row i also
+    given the rows j that list i, nearest first, up to k of them; duplicates removed, the k
+    best kept (in no particular order).
+
+    One sort orders the (j -> i) pairs by (i, distance): a key of i and the distance's
+    float32 bit pattern (which sorts like the distance, as it is >= 0). A pair's rank among its
+    row's pairs is its position minus the row's first. No loop, no host sync.
+    """
+    n, k = idx.shape
+    dev = idx.device
+    none = idx < 0
+    dst = idx.masked_fill(none, n).view(-1)  # i, or the spare row n for no pair
+    bits = d2.to(torch.float32).masked_fill(none, 0.0).view(torch.int32).view(-1)
+    order = torch.sort((dst << 32) | bits.to(torch.int64)).indices
+    dst = dst[order]
+    src = torch.div(order, k, rounding_mode="floor")  # j: pair p comes from row p // k
+    count = torch.bincount(dst, minlength=n + 1)
+    first = torch.cumsum(count, 0) - count
+    rank = torch.arange(dst.numel(), device=dev) - first[dst]
+    # slot of each pair in the (N + 1, k) reverse lists; beyond k: a spare last slot
+    slot = torch.where(rank < k, dst * k + rank, (n + 1) * k)
+    rev_i = idx.new_full(((n + 1) * k + 1,), -1)
+    rev_d = d2.new_full(((n + 1) * k + 1,), float("inf"))
+    rev_i[slot] = src
+    rev_d[slot] = d2.view(-1)[order]
+    rev_i = rev_i[: n * k].view(n, k)
+    rev_d = rev_d[: n * k].view(n, k)
+    # empty slots (-1) match the -1 of short rows, but their distance is inf already
+    rev_d.masked_fill_((rev_i[:, :, None] == idx[:, None, :]).any(-1), float("inf"))
+    d = torch.cat([d2, rev_d], 1)
+    best, j = torch.topk(d, k, dim=1, largest=False, sorted=False)
+    return best, torch.where(torch.isinf(best), -1, torch.cat([idx, rev_i], 1).gather(1, j))
 
 
 def _drop_self(
