@@ -1453,38 +1453,52 @@ def _group_columns(gi: torch.Tensor, ng: int, group: int) -> torch.Tensor:
 
 
 def add_reverse(d2: torch.Tensor, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """All-kNN lists (N, k) of squared distances (>= 0) and ids (-1: none), each row i also
-    given the rows j that list i, nearest first, up to k of them; duplicates removed, the k
-    best kept (in no particular order).
+    """All-kNN lists (N, k) of squared distances and ids (-1: none) -> new lists where each row
+    i also has the rows j that list i as candidates (at the distance j measured), the k best
+    of both kept (in no particular order).
 
-    One sort orders the (j -> i) pairs by (i, distance): a key of i and the distance's
-    float32 bit pattern (which sorts like the distance, as it is >= 0). A pair's rank among its
-    row's pairs is its position minus the row's first. No loop, no host sync.
+    Only pairs listed one way can add anything, and only where nearer than the row's worst: one
+    sort of the pairs' unordered keys finds the pairs listed both ways; the rest, nearer than
+    the worst of the row they would join, are ordered by (row, distance) and merged into their
+    rows (at most k per row can enter). One host sync (the count of such pairs).
     """
     n, k = idx.shape
     dev = idx.device
-    none = idx < 0
-    dst = idx.masked_fill(none, n).view(-1)  # i, or the spare row n for no pair
-    bits = d2.to(torch.float32).masked_fill(none, 0.0).view(torch.int32).view(-1)
-    order = torch.sort((dst << 32) | bits.to(torch.int64)).indices
-    dst = dst[order]
-    src = torch.div(order, k, rounding_mode="floor")  # j: pair p comes from row p // k
-    count = torch.bincount(dst, minlength=n + 1)
+    row = torch.arange(n, device=dev)[:, None]
+    # unordered pair keys; padding (-1) gets -n + row, below every pair and never useful
+    pair = torch.minimum(row, idx) * n + torch.maximum(row, idx)
+    srt, order = torch.sort(pair.view(-1))
+    twice = srt[1:] == srt[:-1]
+    both = torch.zeros(n * k, dtype=torch.bool, device=dev)
+    both[order[1:][twice]] = True
+    both[order[:-1][twice]] = True
+    flat = idx.reshape(-1)
+    d_flat = d2.reshape(-1)
+    worst = d2.amax(1)  # inf for short rows
+    useful = (d_flat < worst[flat.clamp(min=0)]).logical_and_(flat >= 0).logical_and_(~both)
+    cand = torch.nonzero(useful).squeeze(1)  # the host sync
+    out_d, out_i = d2.clone(), idx.clone()
+    if cand.numel() == 0:
+        return out_d, out_i
+    dst, dist = flat[cand], d_flat[cand]
+    src = torch.div(cand, k, rounding_mode="floor")
+    # (row, distance) order: the distance's float32 bits sort like it, as it is >= 0
+    bits = dist.to(torch.float32).view(torch.int32).to(torch.int64)
+    by = torch.sort((dst << 32) | bits).indices
+    dst, src, dist = dst[by], src[by], dist[by]
+    rows, inverse, count = torch.unique_consecutive(dst, return_inverse=True, return_counts=True)
     first = torch.cumsum(count, 0) - count
-    rank = torch.arange(dst.numel(), device=dev) - first[dst]
-    # slot of each pair in the (N + 1, k) reverse lists; beyond k: a spare last slot
-    slot = torch.where(rank < k, dst * k + rank, (n + 1) * k)
-    rev_i = idx.new_full(((n + 1) * k + 1,), -1)
-    rev_d = d2.new_full(((n + 1) * k + 1,), float("inf"))
-    rev_i[slot] = src
-    rev_d[slot] = d2.view(-1)[order]
-    rev_i = rev_i[: n * k].view(n, k)
-    rev_d = rev_d[: n * k].view(n, k)
-    # empty slots (-1) match the -1 of short rows, but their distance is inf already
-    rev_d.masked_fill_((rev_i[:, :, None] == idx[:, None, :]).any(-1), float("inf"))
-    d = torch.cat([d2, rev_d], 1)
-    best, j = torch.topk(d, k, dim=1, largest=False, sorted=False)
-    return best, torch.where(torch.isinf(best), -1, torch.cat([idx, rev_i], 1).gather(1, j))
+    rank = torch.arange(dst.numel(), device=dev) - first[inverse]
+    keep = rank < k
+    rev_i = idx.new_full((rows.numel(), k), -1)
+    rev_d = d2.new_full((rows.numel(), k), float("inf"))
+    rev_i[inverse[keep], rank[keep]] = src[keep]
+    rev_d[inverse[keep], rank[keep]] = dist[keep]
+    both_d = torch.cat([d2[rows], rev_d], 1)
+    best, j = torch.topk(both_d, k, dim=1, largest=False, sorted=False)
+    out_d[rows] = best
+    out_i[rows] = torch.where(torch.isinf(best), -1, torch.cat([idx[rows], rev_i], 1).gather(1, j))
+    return out_d, out_i
 
 
 def _drop_self(
