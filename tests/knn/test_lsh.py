@@ -44,7 +44,10 @@ def test_all_knn_default_config(device, n, dim, dtype):
 
 def test_default_recall_7d():
     pts = uniform(20000, 7, seed=3)
-    res = LSHIndex(pts).all_knn(15)
+    index = LSHIndex(pts)
+    assert index.intrinsic_dim < 7
+    assert index.bucket_width == LSHIndex(pts, LSHConfig(width_factor=2.5)).bucket_width
+    res = index.all_knn(15)
     q = knn_quality(res, knn_brute(pts, 15))
     assert q.recall >= 0.95, q.recall
     assert q.rmax_ratio < 1.05
@@ -58,6 +61,9 @@ def test_default_grows_tables_for_high_dimensions():
     exact = knn_brute(pts, 15)
     index = LSHIndex(pts)
     assert (index.tile_size, index.bucket_budget) == (384, 256)
+    # W is 2.2 k-th-neighbour distances with the wide tiles, 2.5 below (test_default_recall_7d)
+    wide = LSHIndex(pts, LSHConfig(width_factor=2.5, num_tables=1)).bucket_width
+    assert index.bucket_width == pytest.approx(wide * 2.2 / 2.5)
     q = knn_quality(index.all_knn(15), exact)
     assert q.recall >= 0.95 and index.estimated_recall >= 0.95, q.recall
     assert abs(q.recall - index.estimated_recall) < 0.03
@@ -504,3 +510,17 @@ def test_reverse_neighbours_only_add():
     # each row's k-th distance can only shrink
     assert (on.dists[:, -1] <= off.dists[:, -1]).all()
     assert LSHConfig.paper(4, 6).reverse_neighbours is False
+
+
+@pytest.mark.parametrize("dim", [8, 14])
+def test_exact_knn_ranked_in_bf16_is_exact(dim):
+    """The build's brute force ranked in bfloat16 (the recall estimate, with bf16_scan) gives
+    the same k-th distances as in float32: its 24 extra candidates absorb the rounding."""
+    from torchplan.knn.lsh import _exact_knn
+
+    x = uniform(20000, dim, seed=14)
+    x = x - x.mean(0)
+    ids = torch.randperm(20000, generator=torch.Generator().manual_seed(2))[:500]
+    ref = _exact_knn(x, x[ids], 15, ids)
+    assert torch.equal(_exact_knn(x, x[ids], 15, ids, bf16=True), ref)
+    assert torch.equal(_exact_knn(x, x[ids], 15, bf16=True), _exact_knn(x, x[ids], 15))

@@ -14,7 +14,9 @@ points are sorted along it instead, and a tile scans only the part within reach 
 Multi-probe LSH (Lv et al., VLDB 2007) adds the ``num_probes`` neighbouring buckets most likely
 to hold near points, ranked per query by the distance of its projections to the cell boundaries.
 Candidates of one table are distinct points; the per-table top k are merged across tables with
-duplicates removed.
+duplicates removed. Wide tiles (high dimensions) are ranked in bfloat16 on CPUs with bfloat16
+dot products and their best columns measured exactly; all-kNN lists then take in the points
+that list them (reverse neighbours).
 """
 
 from __future__ import annotations
@@ -451,7 +453,7 @@ class LSHIndex:
         found = torch.where(found == ids[:, None], -1, found)  # the query itself does not count
         d = torch.where(found >= 0, d, float("inf")).sqrt_()
         if exact is None:
-            exact = _exact_knn(self._x, self._x[ids], k, ids)[:, -1]  # (S,) k-th distances
+            exact = _exact_knn(self._x, self._x[ids], k, ids, self._bf16)[:, -1]  # (S,) k-th
             self._recall_sample = (ids, exact)
         bound = exact[:, None] * (1 + 1e-5) + 1e-12
         hits = ((found >= 0) & (d <= bound)).sum(1).clamp(max=k)
@@ -1077,34 +1079,49 @@ def _gamma_median(a: float) -> float:
 
 
 def _exact_knn(
-    x: torch.Tensor, q: torch.Tensor, k: int, self_ids: torch.Tensor | None = None
+    x: torch.Tensor,
+    q: torch.Tensor,
+    k: int,
+    self_ids: torch.Tensor | None = None,
+    bf16: bool = False,
 ) -> torch.Tensor:
     """(Q, k) exact distances, ascending, from each query to its k nearest points of ``x``
     (N >= k), query ``i`` not counting point ``self_ids[i]`` (itself).
 
     Brute force like :func:`knn_brute`, for the estimates of every build: one matrix product
     of [-2 q, 1] and [x, |x|^2] (about five times faster than ``addmm`` with a broadcast norm
-    row and a transposed operand), candidates by :func:`smallest_k`, re-ranked exactly.
+    row and a transposed operand), candidates by :func:`smallest_k`, re-ranked exactly. With
+    ``bf16`` the product is ``_bf16_queries`` by ``_bf16_points`` (the squared distances,
+    ranked as int16) and 24 candidates beyond k are re-ranked: at the estimate's neighbour
+    distances (14-D, 50k points) 24 points span ~0.1 of squared distance, bfloat16's rounding
+    ~0.003.
     """
     n = x.shape[0]
     extra = 0 if self_ids is None else 1
-    take = min(k + 8 + extra, n)  # a margin for the matrix-product form
+    take = min(k + (24 if bf16 else 8) + extra, n)  # a margin for the matrix-product form
     pad = (-n) % 512  # columns of norm inf, so that smallest_k can group the columns
     xa = torch.cat([x, x.square().sum(1, keepdim=True)], 1)
     xa = torch.cat([xa, xa.new_zeros(pad, xa.shape[1])])
     xa[n:, -1] = float("inf")
-    xa_t = xa.T.contiguous()  # (D + 1, N + pad)
+    if bf16:
+        xa = _bf16_points(xa)
+    xa_t = xa.T.contiguous()  # (D + 1, N + pad), bfloat16: (D + 4, N + pad)
     rows = max(1, _BLOCK_BYTES // ((n + pad) * x.element_size()))
-    block = x.new_empty(min(rows, q.shape[0]), n + pad)
+    block = xa.new_empty(min(rows, q.shape[0]), n + pad)
     out = []
     for s in range(0, q.shape[0], rows):
         qs = q[s : s + rows]
-        qa = torch.cat([qs * -2.0, torch.ones_like(qs[:, :1])], 1)
-        d2 = torch.mm(qa, xa_t, out=block[: qs.shape[0]])
+        if bf16:
+            d2 = torch.mm(_bf16_queries(qs), xa_t, out=block[: qs.shape[0]]).view(torch.int16)
+        else:
+            qa = torch.cat([qs * -2.0, torch.ones_like(qs[:, :1])], 1)
+            d2 = torch.mm(qa, xa_t, out=block[: qs.shape[0]])
         keep = None
         if self_ids is not None:
             own = self_ids[s : s + rows]
-            d2[torch.arange(qs.shape[0], device=x.device), own] = float("inf")
+            d2[torch.arange(qs.shape[0], device=x.device), own] = (
+                torch.iinfo(torch.int16).max if bf16 else float("inf")
+            )
             keep = own[:, None]
         cand = smallest_k(d2, take, sorted=False)[1]
         bad = cand >= n if keep is None else (cand >= n) | (cand == keep)
