@@ -323,7 +323,11 @@ def section_paper(n, dim, tables_paper, device, log) -> dict:
 
     m = max(2, min(10, dim + 1))
     sweep(LSHConfig.paper(max(tables_paper), m, k_hint=K), set(tables_paper), "paper")
-    sweep(LSHConfig(num_tables=12, k_hint=K), set(range(1, 13)), "multiprobe")
+    # probes against tables alone: without the reverse lists (which paper mode leaves out)
+    sweep(
+        LSHConfig(num_tables=12, k_hint=K, reverse_neighbours=False), set(range(1, 13)),
+        "multiprobe",
+    )  # fmt: skip
     best_paper = max(out["paper"], key=lambda r: r["frac_14_of_15"])
     target = min(0.99, best_paper["frac_14_of_15"])
     paper_l = next(r["tables"] for r in out["paper"] if r["frac_14_of_15"] >= target)
