@@ -110,10 +110,13 @@ class LSHConfig:
             smaller at equal W, so with a fixed L and no probes they find less: 50k 6-D points,
             160 tables, 97.6% of points with >= 14 of 15 neighbours against 99% at 80 Gaussian.
         bf16_scan: rank the columns of wide tiles (the union scans of high-dimensional data)
-            by distances computed in bfloat16, then measure the best ``_BF16_MARGIN`` groups
-            more than needed exactly; None: where the points are on a CPU with bfloat16 dot
-            products (AVX512-BF16 or AMX), whose bfloat16 matrix products run several times
-            faster than float32 ones (see ``bf16_native``).
+            by squared distances computed in bfloat16, then measure ``_BF16_MARGIN`` groups
+            and ``_BF16_KEEP`` columns more than needed exactly (so the recall estimate's brute
+            force too). None: where the points are on a CPU with bfloat16 dot products
+            (AVX512-BF16 or AMX: ``bf16_native``), whose bfloat16 products run several times
+            faster than float32 ones, and where bfloat16's rounding of |x|^2 is under 2% of the
+            squared k-th-neighbour distance. True: also elsewhere (GPUs included), except
+            where tiles must be centred for float precision (``_centre_tiles``); False: never.
         reverse_neighbours: ``all_knn`` also offers every point to the points it found, as a
             candidate at the distance already measured (the relation is nearly symmetric:
             where j is among i's nearest, i is likely among j's). Uniform 14-D points, 50k, one
