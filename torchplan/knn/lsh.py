@@ -51,12 +51,12 @@ _BLOCK_BYTES = 24 << 20  # one batch of tiles' distances (measured best between 
 _SLICE_ABOVE = 8 << 20
 _SLICE_BYTES = 4 << 20
 _GROUP = 8  # smallest_k's column groups
-# Wide tiles ranked in bfloat16 (LSHConfig.bf16_scan) keep _BF16_MARGIN column groups and then
-# _BF16_KEEP columns beyond k for the exact measure: rounding reorders near ties. 50k uniform
-# 14-D points, two seeds, without reverse neighbours: recall 0.9616 and 0.9575 as in float32
-# with (4, 4) or (8, 8); 0.9558 and 0.9520 with (0, 8), 0.9554 and 0.9516 with (8, 0).
+# Wide tiles ranked in bfloat16 (LSHConfig.bf16_scan) narrow to _BF16_MARGIN column groups and
+# then columns beyond k for the exact measure: rounding reorders near ties. 50k uniform 14-D
+# points, two seeds, without reverse neighbours: recall 0.9616 and 0.9575 as in float32 with 4
+# (or 8) more groups and columns; 0.9558 and 0.9520 with no more groups, 0.9554 and 0.9516
+# with no more columns.
 _BF16_MARGIN = 4
-_BF16_KEEP = 4
 
 
 @dataclass(frozen=True)
@@ -110,10 +110,10 @@ class LSHConfig:
             smaller at equal W, so with a fixed L and no probes they find less: 50k 6-D points,
             160 tables, 97.6% of points with >= 14 of 15 neighbours against 99% at 80 Gaussian.
         bf16_scan: rank the columns of wide tiles (the union scans of high-dimensional data)
-            by squared distances computed in bfloat16, then measure ``_BF16_MARGIN`` groups
-            and ``_BF16_KEEP`` columns more than needed exactly (so the recall estimate's brute
-            force too). None: where the points are on a CPU with bfloat16 dot products
-            (AVX512-BF16 or AMX: ``bf16_native``), whose bfloat16 products run several times
+            by squared distances computed in bfloat16, then measure ``_BF16_MARGIN`` columns
+            more than needed exactly (so the recall estimate's brute force too). None: where
+            the points are on a CPU with bfloat16 dot products (AVX512-BF16 or AMX:
+            ``bf16_native``), whose bfloat16 products run several times
             faster than float32 ones, and where bfloat16's rounding of |x|^2 is under 2% of the
             squared k-th-neighbour distance. True: also elsewhere (GPUs included), except
             where tiles must be centred for float precision (``_centre_tiles``); False: never.
@@ -421,9 +421,11 @@ class LSHIndex:
 
     def _bf16_wanted(self, device: torch.device) -> bool:
         """Whether wide tiles are ranked in bfloat16 on ``device`` (``LSHConfig.bf16_scan``)."""
+        if self._centre_tiles:  # float precision needs tiles centred: no bfloat16
+            return False
         if self.config.bf16_scan is not None:
-            return self.config.bf16_scan and not self._centre_tiles
-        return bf16_native(device) and self._bf16_precise and not self._centre_tiles
+            return self.config.bf16_scan
+        return bf16_native(device) and self._bf16_precise
 
     def _estimate_recall(self) -> float:
         """Recall@k_hint of about ``recall_sample`` indexed points, tie-aware.
@@ -920,9 +922,8 @@ class LSHIndex:
         if home is not None:  # the paper's scheme: only the query's own bucket
             bpos = torch.cat([t.bpos, t.bpos.new_full((1,), -2)])  # padding: no bucket
             col_bucket = bpos[colpos][:, None, :]
-        # Exact distances of kept columns from the tile's rows (in cache; a gather of the
-        # points in their original order misses it at a million points): one index_select of
-        # rows of the flattened block, ~3x faster than indexing b by (tile, column) pairs.
+        # exact distances of kept columns from the tile's rows (in cache; a gather of the
+        # points in their original order misses it at a million points)
         rows_of = b.view(-1, b.shape[-1])
         if wide:
             ng = width // _GROUP
@@ -938,8 +939,7 @@ class LSHIndex:
                     torch.amin(part.view(m.shape[0], _GROUP, ng), 1, out=m)
             gi = smallest_k(mins.view(nt * tile, ng), kk, sorted=False)[1]
             flat = tile_of * width + _group_columns(gi, ng, _GROUP)  # (R, C') in (NT * C)
-            diff = rows_of.index_select(0, flat.view(-1)).view(*flat.shape, -1)
-            dc = (diff[..., :-1] - a.reshape(nt * tile, 1, -1)).square_().sum(-1)
+            dc = _exact_rows(rows_of, flat, a.reshape(nt * tile, -1))
             skip = colpos.view(-1)[flat] == n_pts  # padding
             if home is not None:
                 skip |= col_bucket.view(-1)[flat] != home.reshape(-1, 1)
@@ -953,9 +953,9 @@ class LSHIndex:
                 d2.masked_fill_(col_bucket != home[:, :, None], inf)
             d, j = smallest_k(d2.view(nt * tile, width), kk)
             flat = tile_of * width + j
-            diff = rows_of.index_select(0, flat.view(-1)).view(*flat.shape, -1)
-            dc = (diff[..., :-1] - a.reshape(nt * tile, 1, -1)).square_().sum(-1)
-            d = torch.where(torch.isinf(d), inf, dc)
+            d = torch.where(
+                torch.isinf(d), inf, _exact_rows(rows_of, flat, a.reshape(nt * tile, -1))
+            )
         return colpos.view(-1)[flat], d
 
     def _wide_bf16(
@@ -972,38 +972,26 @@ class LSHIndex:
 
         The bfloat16 product of ``_bf16_queries`` and ``_bf16_points`` rows is the squared
         distance, >= 0 up to rounding: its bit patterns then sort like int16 (the few rounded
-        below 0 sort below every positive one), and group minima are int16 minima. Rounding
-        can reorder near ties, so ``_BF16_MARGIN`` groups more than needed are measured
-        exactly.
+        below 0 sort below every positive one), so ``smallest_k`` narrows on int16. Rounding
+        can reorder near ties, so ``_BF16_MARGIN`` groups and columns more than needed go on
+        to the exact measure.
         """
         nt, tile = q.shape[:2]
         rows = nt * tile
         width = colpos.shape[1]
-        n_pts = xs.shape[0] - 1
-        ng = width // _GROUP
-        groups = min(kk + _BF16_MARGIN, ng // _GROUP)
-        keep = min(kk + _BF16_KEEP, groups * _GROUP)
         lhs = _bf16_queries(q)  # (NT, T, D + 4)
         rhs = xs16.index_select(0, colpos.view(-1)).view(nt, width, -1).transpose(1, 2)
         # one product per batch (wide tiles come one or two to a batch: 14-D tiles of 384 x
         # 18k columns, 14 MB): faster than slices of rows, with fewer, larger selections
         vals = work.view(torch.bfloat16)[: rows * width].view(nt, tile, width)
         torch.bmm(lhs, rhs, out=vals)
-        vals = vals.view(torch.int16).view(rows, width)
-        # the keep smallest of each row, narrowed twice by group minima (as in smallest_k)
-        m1 = vals.view(rows, _GROUP, ng).amin(1)  # (R, ng)
-        m2 = m1.view(rows, _GROUP, ng // _GROUP).amin(1)
-        g2 = torch.topk(m2, groups, dim=1, largest=False, sorted=False).indices
-        g1 = _group_columns(g2, ng // _GROUP, _GROUP)
-        best = torch.topk(m1.gather(1, g1), groups, dim=1, largest=False, sorted=False).indices
-        c = _group_columns(g1.gather(1, best), ng, _GROUP)  # (R, groups * _GROUP)
-        jc = torch.topk(vals.gather(1, c), keep, dim=1, largest=False, sorted=False).indices
+        keep = min(kk + _BF16_MARGIN, width)
+        c = smallest_k(vals.view(torch.int16).view(rows, width), keep, sorted=False)[1]
         tile_of = (torch.arange(rows, device=q.device) // tile)[:, None]
-        pos = colpos.view(-1)[tile_of * width + c.gather(1, jc)]  # (R, keep)
+        pos = colpos.view(-1)[tile_of * width + c]  # (R, keep)
         # exact, from the points in the table's order (they fit in cache at these sizes)
-        diff = xs.index_select(0, pos.view(-1)).view(*pos.shape, -1)[..., :-1]
-        dc = (diff - q.reshape(rows, 1, -1)).square_().sum(-1)
-        dc.masked_fill_(pos == n_pts, float("inf"))  # padding
+        dc = _exact_rows(xs, pos, q.reshape(rows, -1))
+        dc.masked_fill_(pos == xs.shape[0] - 1, float("inf"))  # padding
         d, jc = torch.topk(dc, kk, dim=1, largest=False, sorted=False)
         return pos.gather(1, jc), d
 
@@ -1379,9 +1367,7 @@ def _bf16_points(xs: torch.Tensor) -> torch.Tensor:
     """(N + 1, D + 1) points with squared norms (``_search_table``'s ``xs``) -> bfloat16
     (N + 1, D + 4) rows [x, 1, 1, n_hi, n_lo], n_hi + n_lo the squared norm (split so that it
     loses less than the products; the padding row's is inf)."""
-    norm = xs[:, -1:]
-    hi = norm.bfloat16()
-    lo = torch.where(torch.isinf(norm), 0.0, norm - hi.to(norm.dtype)).bfloat16()
+    hi, lo = _bf16_split(xs[:, -1:])
     one = torch.ones_like(hi)
     return torch.cat([xs[:, :-1].bfloat16(), one, one, hi, lo], 1)
 
@@ -1389,11 +1375,23 @@ def _bf16_points(xs: torch.Tensor) -> torch.Tensor:
 def _bf16_queries(q: torch.Tensor) -> torch.Tensor:
     """(..., D) queries -> bfloat16 (..., D + 4) rows [-2 q, n_hi, n_lo, 1, 1], whose product
     with a ``_bf16_points`` row is the squared distance."""
-    norm = q.square().sum(-1, keepdim=True)
-    hi = norm.bfloat16()
-    lo = (norm - hi.to(norm.dtype)).bfloat16()
+    hi, lo = _bf16_split(q.square().sum(-1, keepdim=True))
     one = torch.ones_like(hi)
     return torch.cat([(q * -2.0).bfloat16(), hi, lo, one, one], -1)
+
+
+def _bf16_split(v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``v`` as bfloat16 hi + lo (its rounding remainder; 0 where v is inf)."""
+    hi = v.bfloat16()
+    return hi, torch.where(torch.isinf(v), 0.0, v - hi.to(v.dtype)).bfloat16()
+
+
+def _exact_rows(table: torch.Tensor, at: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    """(R, C) exact squared distances from queries a (R, D) to the rows ``at`` (R, C) of
+    ``table`` (N', D + 1: points, then a column it ignores). One index_select of whole rows:
+    ~3x faster than indexing a 3-D block by (tile, column) pairs."""
+    rows = table.index_select(0, at.view(-1)).view(*at.shape, -1)[..., :-1]
+    return (rows - a[:, None, :]).square_().sum(-1)
 
 
 def _pad64(width: int) -> int:
