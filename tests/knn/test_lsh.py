@@ -61,9 +61,11 @@ def test_default_grows_tables_for_high_dimensions():
     exact = knn_brute(pts, 15)
     index = LSHIndex(pts)
     assert (index.tile_size, index.bucket_budget) == (384, 256)
-    # W is 2.2 k-th-neighbour distances with the wide tiles, 2.5 below (test_default_recall_7d)
+    # five hashes and W 1.7 k-th-neighbour distances from intrinsic dimension 8 up, 2.5 below
+    # 7 (test_default_recall_7d)
+    assert index.num_hashes == 5 and round(index.intrinsic_dim) >= 8
     wide = LSHIndex(pts, LSHConfig(width_factor=2.5, num_tables=1)).bucket_width
-    assert index.bucket_width == pytest.approx(wide * 2.2 / 2.5)
+    assert index.bucket_width == pytest.approx(wide * 1.7 / 2.5)
     q = knn_quality(index.all_knn(15), exact)
     assert q.recall >= 0.95 and index.estimated_recall >= 0.95, q.recall
     assert abs(q.recall - index.estimated_recall) < 0.03

@@ -252,23 +252,32 @@ class LSHConfig:
 
 
 def default_num_hashes(dim: int) -> int:
-    """M for data of (intrinsic) dimension D: D up to 6, then D - 1, at most 7.
+    """M for data of (intrinsic) dimension D: D up to 6, 6 at 7, then 5.
 
     Measured on uniform data with the default width and probes: fewer hashes than dimensions
     leave cells unbounded along some direction (slabs), more make cells too small to hold the
     neighbours; D - 1 was best at D = 7 (recall and time). Above, with the tiles and windows of
-    ``default_tiling``, 7 beat 8 from 9 to 14 dimensions (50k uniform points: one table and
-    recall 0.96-0.97 at 0.9-1.2 s, where 8 needed 48-64 probes, or two tables at 10 and 11).
+    ``default_tiling``, larger cells in fewer directions won (50k uniform points, W from
+    ``default_width_factor``, one table and 32 probes each, one process): at 14-D, 5 hashes
+    0.80-0.87 s (recall 0.977-0.978) against 7 hashes 0.93-0.97 s (0.979-0.981); at 12-D
+    0.60 against 0.80 s, at 10-D 0.88 against 0.95 s (7 hashes needed 40 and 48 probes there),
+    recall 0.986-0.987 against 0.983-0.984. 4 hashes needed two tables at 14-D.
     """
-    return max(1, dim if dim <= 6 else min(dim - 1, 7))
+    return max(1, dim if dim <= 6 else (6 if dim == 7 else 5))
 
 
-def default_width_factor(intrinsic_dim: float) -> float:
-    """W / (k-th neighbour distance): 2.5, or 2.2 from intrinsic dimension 7 up (with the wide
-    tiles of ``default_tiling``). Uniform points, 50k, 32 probes, ``reverse_neighbours``:
-    recall 0.992-0.997 at 8-D, 0.978-0.991 at 12-D and 0.980-0.987 at 14-D for 2.2-2.5, with
-    21% fewer columns scanned at 14-D for 2.2; in 7-D (intrinsic 6.5) 2.2 lost recall (100k
-    points: 0.937 against 0.968 without reverse neighbours)."""
+def default_width_factor(intrinsic_dim: float, num_hashes: int | None = None) -> float:
+    """W / (k-th neighbour distance): 2.5; 2.2 from intrinsic dimension 7 up (with the wide
+    tiles of ``default_tiling``); 1.7 where it rounds to 8 or more and ``num_hashes`` is the
+    five of ``default_num_hashes`` there (None: taken to be; cells unbounded in more
+    directions are then made narrower). Uniform points, 50k, 32
+    probes, ``reverse_neighbours``: at 8-D (intrinsic about 7.3, six hashes) recall 0.992-0.997
+    and at 12-D 0.978-0.991 for 2.2-2.5, with 21% fewer columns scanned at 14-D for 2.2; in 7-D
+    (intrinsic 6.5) 2.2 lost recall (100k points: 0.937 against 0.968 without reverse
+    neighbours). With five hashes at 14-D, 1.6 came within 0.005 of the recall gate (estimate
+    0.955), 1.7 gave 0.959-0.966, 2.0 needed more probes."""
+    if round(intrinsic_dim) >= 8 and num_hashes in (None, 5):
+        return 1.7
     return 2.2 if intrinsic_dim >= 7.0 else 2.5
 
 
@@ -381,7 +390,7 @@ class LSHIndex:
         self.num_hashes = config.num_hashes or default_num_hashes(
             max(1, min(euclid_dims, round(self.intrinsic_dim)))
         )
-        factor = config.width_factor or default_width_factor(self.intrinsic_dim)
+        factor = config.width_factor or default_width_factor(self.intrinsic_dim, self.num_hashes)
         self.bucket_width = config.bucket_width or factor * knn_distance
         tile, budget = default_tiling(self.intrinsic_dim)
         self.tile_size = config.tile_size or tile
