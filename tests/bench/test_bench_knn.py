@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 import torch
 
 from torchplan.bench import knn as bench_knn
@@ -29,3 +30,28 @@ def test_isolated_peak_memory_is_the_childs_own():
     child = run_isolated("torchplan.bench._common:machine_info", {})["peak_rss_mb"]
     assert parent > 400 and child < parent - 300, (parent, child)
     del big
+
+
+def test_bench_knn_sizes_option(tmp_path, capsys):
+    """--sizes picks the main section's cases; a malformed one is an argparse error naming it."""
+    code = bench_knn.main(
+        [
+            "--quick",
+            "--sections",
+            "main",
+            "--sizes",
+            "3000x5",
+            "--no-memory",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert code == 0
+    rows = json.loads((tmp_path / "knn_quick.json").read_text())["main"]
+    assert {(r["n"], r["d"]) for r in rows} == {(3000, 5)}
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        bench_knn.main(["--sections", "main", "--sizes", "3000by5"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--sizes" in err and "3000by5" in err

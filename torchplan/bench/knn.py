@@ -473,6 +473,17 @@ def plot(results: dict, out_dir: Path) -> list[Path]:
 METHODS = ["lsh", "lsh-auto", "lsh-paper", "brute", "ckdtree", "faiss", "hnswlib"]
 
 
+def _parse_sizes(text: str, parser: argparse.ArgumentParser) -> list[tuple[int, int]]:
+    """'200000x7,50000x14' -> [(200000, 7), (50000, 14)]."""
+    sizes = []
+    for part in text.split(","):
+        n, sep, d = part.strip().lower().partition("x")
+        if not (sep and n.isdigit() and d.isdigit() and int(n) > 1 and int(d) > 0):
+            parser.error(f"--sizes: expected NxD pairs like 50000x14, got {part.strip()!r}")
+        sizes.append((int(n), int(d)))
+    return sizes
+
+
 def main(argv: list[str] | None = None, prog: str = "torchplan bench knn") -> int:
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small sizes, under a minute")
@@ -486,6 +497,11 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench knn") -> in
         type=int,
         default=None,
         help="timed runs per method in main and scaling, median reported (default 3; --quick: 1)",
+    )
+    parser.add_argument(
+        "--sizes",
+        default=None,
+        help="main section's cases as NxD, comma-separated (default 200000x7,50000x14)",
     )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--device", default="cpu")
@@ -513,6 +529,8 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench knn") -> in
     q = args.quick
     if "main" in sections:
         sizes = [(20_000, 7), (5_000, 14)] if q else [(200_000, 7), (50_000, 14)]
+        if args.sizes:
+            sizes = _parse_sizes(args.sizes, parser)
         methods = [m for m in METHODS if m != "lsh-auto"] if q else METHODS
         results["main"] = section_main(
             sizes, methods, args.threads, args.device, memory, log, repeat
