@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from torchplan.knn import LSHConfig, LSHIndex, knn_brute
+from torchplan.knn import lsh as lsh_module
 from torchplan.knn.hashing import (
     TableHash,
     cell_hilbert,
@@ -181,6 +182,49 @@ def test_probe_codes_are_the_moved_cells(dim, hashes, probes):
             assert int(key[p, r]) == int(universal_hash(moved, t.hash.coeffs))
             if inside:
                 assert code[p, r].tolist() == t.layout.encode(moved).tolist()
+
+
+@pytest.mark.parametrize("by_map", [False, True])
+def test_tile_cells_are_each_tiles_distinct_probed_buckets(monkeypatch, by_map):
+    """Each tile scans every bucket its members probe, once, in a window of at most the
+    budget inside the bucket: found by a sort of the tile's probes, or by a (tile, code)
+    presence map where codes span few values. Small buckets (budget 6) make many overfull."""
+    x = torch.rand(6000, 10, generator=torch.Generator().manual_seed(12))
+    cfg = LSHConfig(num_tables=1, num_hashes=5, num_probes=32, tile_size=96, bucket_budget=6)
+    index = LSHIndex(x, cfg)
+    t, tile, probes = index.tables[0], 96, 32
+    assert t.axis is None and t.layout.num_words == 1 and t.max_count > 6
+    assert t.layout.span <= lsh_module._MAP_SPAN * tile * (probes + 1)  # the map would apply
+    calls = []
+    real = LSHIndex._tile_cells_by_map
+    monkeypatch.setattr(lsh_module, "_MAP_SPAN", lsh_module._MAP_SPAN if by_map else 0)
+    monkeypatch.setattr(
+        LSHIndex, "_tile_cells_by_map", lambda *a, **k: calls.append(1) or real(*a, **k)
+    )
+    nt = 5
+    rows = t.perm[: nt * tile]
+    start, length, home = index._tile_probes(t, index._x[rows], rows, tile, probes)
+    assert home is None and len(calls) == int(by_map)
+    code, _, ok, _, _ = _probe_codes(t, index._x[rows], probes)
+    bucket_of = {c[0]: b for b, c in enumerate(t.code.tolist())}
+    for i in range(nt):
+        want = {
+            bucket_of[c]
+            for c, inside in zip(
+                code[:, i * tile : (i + 1) * tile, 0].reshape(-1).tolist(),
+                ok[:, i * tile : (i + 1) * tile].reshape(-1).tolist(),
+            )
+            if inside and c in bucket_of
+        }
+        got = []
+        for s, n in zip(start[i].tolist(), length[i].tolist()):
+            if n == 0:
+                continue
+            b = int(t.bpos[s])
+            bs, bc = int(t.start[b]), int(t.count[b])
+            assert n == min(bc, 6) and bs <= s and s + n <= bs + bc
+            got.append(b)
+        assert len(got) == len(set(got)) and set(got) == want
 
 
 @pytest.mark.parametrize(("count", "dim"), [(1, 3), (6, 7), (7, 7), (16, 5)])

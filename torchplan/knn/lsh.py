@@ -51,6 +51,9 @@ _BLOCK_BYTES = 24 << 20  # one batch of tiles' distances (measured best between 
 _SLICE_ABOVE = 8 << 20
 _SLICE_BYTES = 4 << 20
 _GROUP = 8  # smallest_k's column groups
+# Tiles find their distinct probed cells by a presence map over (tile, code) where one-word
+# codes span at most _MAP_SPAN times the probes of a tile, else by a sort of those probes.
+_MAP_SPAN = 4
 # Wide tiles ranked in bfloat16 (LSHConfig.bf16_scan) narrow to _BF16_MARGIN column groups and
 # then columns beyond k for the exact measure: rounding reorders near ties. 50k uniform 14-D
 # points, two seeds, without reverse neighbours: recall 0.9616 and 0.9575 as in float32 with 4
@@ -79,7 +82,7 @@ class LSHConfig:
         bucket_width: W in weighted units; None sets ``width_factor`` times the median distance to
             the ``k_hint``-th neighbour, estimated from a sample at build time.
         width_factor: W / (k-th neighbour distance) when ``bucket_width`` is None; None:
-            ``default_width_factor`` of the intrinsic dimension.
+            ``default_width_factor`` of the intrinsic dimension and M.
         num_probes: extra buckets probed per table (multi-probe LSH); 0 is the paper's scheme.
             None: 64 where ``num_tables`` is given; with ``num_tables=None`` the first of 32,
             40, 48 and 64 whose estimated recall reaches ``target_recall``, before any table is
@@ -269,13 +272,13 @@ def default_num_hashes(dim: int) -> int:
 def default_width_factor(intrinsic_dim: float, num_hashes: int | None = None) -> float:
     """W / (k-th neighbour distance): 2.5; 2.2 from intrinsic dimension 7 up (with the wide
     tiles of ``default_tiling``); 1.7 where it rounds to 8 or more and ``num_hashes`` is the
-    five of ``default_num_hashes`` there (None: taken to be; cells unbounded in more
-    directions are then made narrower). Uniform points, 50k, 32
-    probes, ``reverse_neighbours``: at 8-D (intrinsic about 7.3, six hashes) recall 0.992-0.997
-    and at 12-D 0.978-0.991 for 2.2-2.5, with 21% fewer columns scanned at 14-D for 2.2; in 7-D
+    five of ``default_num_hashes`` there (None: taken to be so), cells unbounded in more
+    directions being made narrower. Uniform points, 50k, 32 probes, ``reverse_neighbours``:
+    at 8-D (intrinsic about 7.3, six hashes) recall 0.992-0.997, and with seven hashes at
+    12-D 0.978-0.991 for 2.2-2.5, with 21% fewer columns scanned at 14-D for 2.2; in 7-D
     (intrinsic 6.5) 2.2 lost recall (100k points: 0.937 against 0.968 without reverse
-    neighbours). With five hashes at 14-D, 1.6 came within 0.005 of the recall gate (estimate
-    0.955), 1.7 gave 0.959-0.966, 2.0 needed more probes."""
+    neighbours). With five hashes at 14-D (two seeds), 1.7 gave estimates of 0.959-0.966, 1.6
+    came within 0.005 of the recall gate (0.955-0.959) and 1.5 needed 48 probes."""
     if round(intrinsic_dim) >= 8 and num_hashes in (None, 5):
         return 1.7
     return 2.2 if intrinsic_dim >= 7.0 else 2.5
@@ -749,6 +752,8 @@ class LSHIndex:
         ok &= (rows >= 0)[None, :]
         p1, r, words = code.shape
         nt, u = r // tile, tile * p1
+        if words == 1 and probes > 0 and t.axis is None and t.layout.span <= _MAP_SPAN * u:
+            return self._tile_cells_by_map(t, code[..., 0], ok, frac, moves, tile)
         # Cells are the same exactly when their codes are: sort each tile's probes by code and
         # look up every distinct cell once (members share most of their probes).
         by = code[..., 0] if words == 1 else key  # multi-word codes: group by key, then bucket
@@ -844,6 +849,77 @@ class LSHIndex:
         out_start[tr, rank[tr, tc]] = start
         out_len[tr, rank[tr, tc]] = count.clamp(max=budget)
         return out_start, out_len, home
+
+    def _tile_cells_by_map(
+        self,
+        t: _Table,
+        code: torch.Tensor,
+        ok: torch.Tensor,
+        frac: torch.Tensor,
+        moves: tuple[torch.Tensor, torch.Tensor],
+        tile: int,
+    ) -> tuple[torch.Tensor, torch.Tensor, None]:
+        """``_tile_probes``' distinct cells per tile by a (tile, code) presence map instead of a
+        sort, where one-word codes span few values (``_MAP_SPAN``; 50k uniform 14-D points:
+        32,768 codes, 12,672 probes per tile): one fill and one ``nonzero`` give them in
+        (tile, code) order, keys are decoded from the codes, and only overfull cells look up
+        a member for their window (the first member of the tile, in tile order, to probe it).
+
+        Args:
+            code: (P1, R) one-word codes of every member's probes; ok: (P1, R) in range and a
+                real member; frac, moves: as ``_probe_codes`` returns them.
+        """
+        budget = self.bucket_budget
+        lay = t.layout
+        dev = code.device
+        p1, r = code.shape
+        nt = r // tile
+        span = lay.span
+        tile_of = torch.div(torch.arange(r, device=dev), tile, rounding_mode="floor")
+        slot = torch.where(ok, tile_of * span + code, nt * span)  # the last slot: no cell
+        present = torch.zeros(nt * span + 1, dtype=torch.bool, device=dev)
+        present[slot.view(-1)] = True
+        present[-1] = False
+        pos = torch.nonzero(present).squeeze(1)  # (E,) distinct (tile, cell), in that order
+        et = torch.div(pos, span, rounding_mode="floor")
+        cell = pos - et * span
+        g = torch.div(cell[:, None], lay.stride, rounding_mode="floor") % lay.radix + lay.low
+        group, found = t.cuckoo.lookup(universal_hash(g, t.hash.coeffs))
+        bucket = _walk_chain(t, cell[:, None], torch.where(found, group, -1))
+        b = bucket.clamp(min=0)
+        start = t.start[b]
+        count = torch.where(bucket >= 0, t.count[b], 0)
+        if t.max_count > budget:
+            # Only overfull buckets need a member's position (two host syncs): its window is
+            # centred on the Morton position of the first member of the tile to probe it.
+            big = torch.nonzero(count > budget).squeeze(1)
+            if big.numel():
+                present.zero_()
+                present[pos[big]] = True
+                hit = torch.nonzero(present[slot.view(-1)]).squeeze(1)  # entries (P1 * R)
+                which = torch.searchsorted(pos[big], slot.view(-1)[hit])
+                probe = torch.div(hit, r, rounding_mode="floor")
+                member_major = (hit - probe * r) * p1 + probe
+                first = torch.full_like(big, r * p1)
+                first.scatter_reduce_(0, which, member_major, "amin")
+                row = torch.div(first, p1, rounding_mode="floor")
+                col = first - row * p1  # the probe (0: the member's own cell)
+                pfrac = frac[row]
+                tmpl, order = moves
+                chosen = tmpl[(col - 1).clamp(min=0)].to(torch.bool) & (col > 0)[:, None]
+                m = pfrac.shape[1]
+                side = torch.zeros_like(chosen).scatter_(1, order[row], chosen)
+                # a moved coordinate sits on the boundary it crossed
+                pfrac = torch.where(side[:, :m], 1 - 1e-6, torch.where(side[:, m:], 0.0, pfrac))
+                start[big] = _window_start(t, start[big], count[big], morton_keys(pfrac), budget)
+        per_tile = torch.bincount(et, minlength=nt)
+        rank = torch.arange(et.numel(), device=dev) - (torch.cumsum(per_tile, 0) - per_tile)[et]
+        width = max(1, int(per_tile.max())) if nt else 1  # one host sync
+        out_start = torch.zeros(nt, width, dtype=torch.int64, device=dev)
+        out_len = torch.zeros(nt, width, dtype=torch.int64, device=dev)
+        out_start[et, rank] = start
+        out_len[et, rank] = count.clamp(max=budget)
+        return out_start, out_len, None
 
     def _tile_topk(
         self,
