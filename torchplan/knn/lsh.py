@@ -889,7 +889,7 @@ class LSHIndex:
         b = bucket.clamp(min=0)
         start = t.start[b]
         count = torch.where(bucket >= 0, t.count[b], 0)
-        if t.max_count > budget:
+        if t.max_count > budget and t.hash.num_pstable > 0:
             # Only overfull buckets need a member's position (two host syncs): its window is
             # centred on the Morton position of the first member of the tile to probe it.
             big = torch.nonzero(count > budget).squeeze(1)
