@@ -55,3 +55,6 @@ def test_bench_knn_sizes_option(tmp_path, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert "--sizes" in err and "3000by5" in err
+    with pytest.raises(SystemExit) as exc:  # only the main section has sizes
+        bench_knn.main(["--sections", "paper", "--sizes", "3000x5"])
+    assert exc.value.code == 2 and "--sizes" in capsys.readouterr().err

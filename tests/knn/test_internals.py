@@ -184,16 +184,25 @@ def test_probe_codes_are_the_moved_cells(dim, hashes, probes):
                 assert code[p, r].tolist() == t.layout.encode(moved).tolist()
 
 
+@pytest.mark.parametrize("spherical", [False, True])
 @pytest.mark.parametrize("by_map", [False, True])
-def test_tile_cells_are_each_tiles_distinct_probed_buckets(monkeypatch, by_map):
+def test_tile_cells_are_each_tiles_distinct_probed_buckets(monkeypatch, by_map, spherical):
     """Each tile scans every bucket its members probe, once, in a window of at most the
     budget inside the bucket: found by a sort of the tile's probes, or by a (tile, code)
-    presence map where codes span few values. Small buckets (budget 6) make many overfull."""
+    presence map where codes span few values (its keys decoded from the codes, sign-hash
+    columns included). Small buckets (budget 6) make many overfull."""
     x = torch.rand(6000, 10, generator=torch.Generator().manual_seed(12))
-    cfg = LSHConfig(num_tables=1, num_hashes=5, num_probes=32, tile_size=96, bucket_budget=6)
+    extra = {}
+    if spherical:  # the last 4 columns unit vectors, hashed by signs beside 5 p-stable hashes
+        x[:, 6:] = torch.nn.functional.normalize(x[:, 6:] - 0.5, dim=1)
+        extra = {"spherical": ((6, 10),), "sign_hashes": 3}
+    cfg = LSHConfig(
+        num_tables=1, num_hashes=5, num_probes=32, tile_size=96, bucket_budget=6, **extra
+    )
     index = LSHIndex(x, cfg)
     t, tile, probes = index.tables[0], 96, 32
     assert t.axis is None and t.layout.num_words == 1 and t.max_count > 6
+    assert t.hash.sign_proj.shape[0] == (3 if spherical else 0)
     assert t.layout.span <= lsh_module._MAP_SPAN * tile * (probes + 1)  # the map would apply
     calls = []
     real = LSHIndex._tile_cells_by_map

@@ -478,7 +478,7 @@ def _parse_sizes(text: str, parser: argparse.ArgumentParser) -> list[tuple[int, 
     sizes = []
     for part in text.split(","):
         n, sep, d = part.strip().lower().partition("x")
-        if not (sep and n.isdigit() and d.isdigit() and int(n) > 1 and int(d) > 0):
+        if not (sep and n.isdecimal() and d.isdecimal() and int(n) > 1 and int(d) > 0):
             parser.error(f"--sizes: expected NxD pairs like 50000x14, got {part.strip()!r}")
         sizes.append((int(n), int(d)))
     return sizes
@@ -501,7 +501,8 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench knn") -> in
     parser.add_argument(
         "--sizes",
         default=None,
-        help="main section's cases as NxD, comma-separated (default 200000x7,50000x14)",
+        help="main section's cases as NxD, comma-separated (default 200000x7,50000x14; "
+        "--quick: 20000x7,5000x14)",
     )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--device", default="cpu")
@@ -524,6 +525,8 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench knn") -> in
     sections = {s.strip() for s in args.sections.split(",") if s.strip()}
     if args.plot:
         sections |= {"paper", "fig5"}
+    if args.sizes and "main" not in sections:
+        parser.error("--sizes: picks the main section's cases; add main to --sections")
     log = (lambda *_: None) if args.quiet else print
     results: dict[str, Any] = {"machine": machine_info(args.device), "k": K}
     q = args.quick

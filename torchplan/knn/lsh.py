@@ -757,7 +757,9 @@ class LSHIndex:
         # Cells are the same exactly when their codes are: sort each tile's probes by code and
         # look up every distinct cell once (members share most of their probes).
         by = code[..., 0] if words == 1 else key  # multi-word codes: group by key, then bucket
-        # member-major rows (NT, T * P1): of the entries of a cell, the first member's is kept
+        # member-major rows (NT, T * P1), one entry of each cell kept: torch.sort is not
+        # stable, so among equal codes which member's is the sort's (fixed on a device; the
+        # presence map keeps the first member's)
         by = torch.where(ok, by, _NO_KEY).view(p1, nt, tile).permute(1, 2, 0)
         skey, o = torch.sort(by.reshape(nt, u).contiguous(), dim=1)
         first = skey != _NO_KEY
@@ -856,7 +858,7 @@ class LSHIndex:
         code: torch.Tensor,
         ok: torch.Tensor,
         frac: torch.Tensor,
-        moves: tuple[torch.Tensor, torch.Tensor],
+        moves: tuple[torch.Tensor, torch.Tensor] | None,
         tile: int,
     ) -> tuple[torch.Tensor, torch.Tensor, None]:
         """``_tile_probes``' distinct cells per tile by a (tile, code) presence map instead of a
@@ -864,6 +866,8 @@ class LSHIndex:
         32,768 codes, 12,672 probes per tile): one fill and one ``nonzero`` give them in
         (tile, code) order, keys are decoded from the codes, and only overfull cells look up
         a member for their window (the first member of the tile, in tile order, to probe it).
+        Host syncs: the ``nonzero`` of the map, the width, and two where buckets overflow (as
+        many as the sort path's).
 
         Args:
             code: (P1, R) one-word codes of every member's probes; ok: (P1, R) in range and a
@@ -890,8 +894,8 @@ class LSHIndex:
         start = t.start[b]
         count = torch.where(bucket >= 0, t.count[b], 0)
         if t.max_count > budget and t.hash.num_pstable > 0:
-            # Only overfull buckets need a member's position (two host syncs): its window is
-            # centred on the Morton position of the first member of the tile to probe it.
+            # Only overfull buckets need a member's position: its window is centred on the
+            # Morton position of the first member of the tile to probe it.
             big = torch.nonzero(count > budget).squeeze(1)
             if big.numel():
                 present.zero_()
