@@ -829,27 +829,14 @@ class LSHIndex:
                     highest = lowest + count[big] - budget
                     start[big] = torch.minimum(torch.maximum(centre, lowest), highest)
                 else:  # centred on its Morton position in the cell
-                    pfrac = frac[row]
-                    if moves is not None:
-                        col = torch.div(entry[big], r, rounding_mode="floor")
-                        tmpl, order = moves
-                        chosen = tmpl[(col - 1).clamp(min=0)].to(torch.bool) & (col > 0)[:, None]
-                        m = pfrac.shape[1]
-                        hit = torch.zeros_like(chosen).scatter_(1, order[row], chosen)  # by side
-                        # a moved coordinate sits on the boundary it crossed
-                        pfrac = torch.where(
-                            hit[:, :m], 1 - 1e-6, torch.where(hit[:, m:], 0.0, pfrac)
-                        )
-                    target = morton_keys(pfrac)
+                    col = torch.div(entry[big], r, rounding_mode="floor")
+                    target = morton_keys(_probe_frac(frac, moves, row, col))
                     start[big] = _window_start(t, start[big], count[big], target, budget)
         # left-aligned: a tile's distinct cells first, so later passes skip the repeats
         rank = torch.cumsum(first, 1) - 1
         width = max(1, int(rank[:, -1].max()) + 1) if nt else 1  # one host sync
         tr, tc = torch.nonzero(first, as_tuple=True)
-        out_start = torch.zeros(nt, width, dtype=torch.int64, device=q.device)
-        out_len = torch.zeros(nt, width, dtype=torch.int64, device=q.device)
-        out_start[tr, rank[tr, tc]] = start
-        out_len[tr, rank[tr, tc]] = count.clamp(max=budget)
+        out_start, out_len = _pack_windows(nt, width, tr, rank[tr, tc], start, count, budget)
         return out_start, out_len, home
 
     def _tile_cells_by_map(
@@ -908,21 +895,12 @@ class LSHIndex:
                 first.scatter_reduce_(0, which, member_major, "amin")
                 row = torch.div(first, p1, rounding_mode="floor")
                 col = first - row * p1  # the probe (0: the member's own cell)
-                pfrac = frac[row]
-                tmpl, order = moves
-                chosen = tmpl[(col - 1).clamp(min=0)].to(torch.bool) & (col > 0)[:, None]
-                m = pfrac.shape[1]
-                side = torch.zeros_like(chosen).scatter_(1, order[row], chosen)
-                # a moved coordinate sits on the boundary it crossed
-                pfrac = torch.where(side[:, :m], 1 - 1e-6, torch.where(side[:, m:], 0.0, pfrac))
-                start[big] = _window_start(t, start[big], count[big], morton_keys(pfrac), budget)
+                target = morton_keys(_probe_frac(frac, moves, row, col))
+                start[big] = _window_start(t, start[big], count[big], target, budget)
         per_tile = torch.bincount(et, minlength=nt)
         rank = torch.arange(et.numel(), device=dev) - (torch.cumsum(per_tile, 0) - per_tile)[et]
         width = max(1, int(per_tile.max())) if nt else 1  # one host sync
-        out_start = torch.zeros(nt, width, dtype=torch.int64, device=dev)
-        out_len = torch.zeros(nt, width, dtype=torch.int64, device=dev)
-        out_start[et, rank] = start
-        out_len[et, rank] = count.clamp(max=budget)
+        out_start, out_len = _pack_windows(nt, width, et, rank, start, count, budget)
         return out_start, out_len, None
 
     def _tile_topk(
@@ -1329,6 +1307,43 @@ def _probe_codes(
         frac,
         (tmpl, order),
     )
+
+
+def _probe_frac(
+    frac: torch.Tensor,
+    moves: tuple[torch.Tensor, torch.Tensor] | None,
+    row: torch.Tensor,
+    col: torch.Tensor,
+) -> torch.Tensor:
+    """Fractional position (B, M) of member ``row`` in the cell of its probe ``col`` (0: its
+    own cell), for a window centred on it: a coordinate the probe moved sits on the boundary
+    it crossed. ``frac`` and ``moves`` as ``_probe_codes`` returns them."""
+    pfrac = frac[row]
+    if moves is None:
+        return pfrac
+    tmpl, order = moves
+    chosen = tmpl[(col - 1).clamp(min=0)].to(torch.bool) & (col > 0)[:, None]
+    m = pfrac.shape[1]
+    side = torch.zeros_like(chosen).scatter_(1, order[row], chosen)  # by side
+    return torch.where(side[:, :m], 1 - 1e-6, torch.where(side[:, m:], 0.0, pfrac))
+
+
+def _pack_windows(
+    nt: int,
+    width: int,
+    tile: torch.Tensor,
+    rank: torch.Tensor,
+    start: torch.Tensor,
+    count: torch.Tensor,
+    budget: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each distinct cell's window (start, count clipped to ``budget``) at slot ``rank`` of
+    its tile's row: (NT, width) starts and lengths, 0 in the unused slots."""
+    out_start = torch.zeros(nt, width, dtype=torch.int64, device=start.device)
+    out_len = torch.zeros(nt, width, dtype=torch.int64, device=start.device)
+    out_start[tile, rank] = start
+    out_len[tile, rank] = count.clamp(max=budget)
+    return out_start, out_len
 
 
 def _resolve(t: _Table, code: torch.Tensor, key: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
