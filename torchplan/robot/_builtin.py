@@ -6,7 +6,7 @@ the joint limits Franka's published ranges; the hand sits on the flange turned -
 z, its fingers 0.0584 m above it, fixed 0.065 m to each side (the opening of the
 MotionBenchMaker Panda), the grasp point at Franka's TCP offset 0.1034 m. Link names and frames
 are those of the usual ``panda_*`` URDFs, so sphere and SRDF files written for those apply.
-The spheres (``data/panda_spheres.yml``, 116) were fitted by ``torchplan spherize`` to the
+The spheres (``robot/assets/panda_spheres.yml``, 116) were fitted by ``torchplan spherize`` to the
 collision meshes of the MotionBenchMaker Panda; no mesh ships with the package. The wrist and
 gripper links (link5 to the fingers) are fitted tighter (``--link-offset`` 15 mm instead of
 30 mm): they come closest to grasped objects, and with 59 spheres of the looser fit a quarter of
@@ -94,7 +94,7 @@ BUILTINS = {"panda": (panda_urdf, "panda_spheres.yml")}
 
 def builtin_sphere_file(name: str):
     """The packaged sphere file of a built-in robot (a path-like resource)."""
-    return resources.files("torchplan").joinpath("data", BUILTINS[name][1])
+    return resources.files("torchplan.robot").joinpath("assets", BUILTINS[name][1])
 
 
 def load_builtin(cls, name: str):
