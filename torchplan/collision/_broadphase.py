@@ -144,7 +144,7 @@ class WorldGrid:
         sx, sy, sz = self.shape
         h, lip = self.spacing, self.lipschitz
         # coarse pass: cells of 4h, each bound valid for the 64 fine cells inside it
-        coarse = world._distance(self._centres(4 * h, (sx // 4, sy // 4, sz // 4)))
+        coarse = world.packed_distance(self._centres(4 * h, (sx // 4, sy // 4, sz // 4)))
         coarse = (coarse - lip * 4 * h * math.sqrt(3) / 2).view(
             num_worlds, sx // 4, sy // 4, sz // 4
         )
@@ -155,13 +155,7 @@ class WorldGrid:
         centres = self._centres(h, self.shape)
         rows, cols = torch.nonzero(near, as_tuple=True)
         if rows.numel():
-            counts = torch.bincount(rows, minlength=num_worlds)
-            width = int(counts.max())
-            start = torch.cumsum(counts, 0) - counts
-            slot = rows * width + (torch.arange(rows.numel(), device=rows.device) - start[rows])
-            block = centres[0, :1].expand(num_worlds * width, 3).clone()
-            block[slot] = centres[rows, cols]
-            exact = world._distance(block.view(num_worlds, width, 3)).reshape(-1)[slot]
+            exact = world.indexed_distance(centres[rows, cols], rows)
             fine[rows, cols] = exact - lip * h * math.sqrt(3) / 2
         fine = fine.view(num_worlds, sx, sy, sz)
         # outermost cells of each world's own box hold at most pad (see the module docstring);

@@ -339,24 +339,8 @@ class CollisionChecker:
     ) -> torch.Tensor:
         """points (M, 3) each with its world -> (M,) exact world distances."""
         if widx is None:
-            return self.world._distance(points.unsqueeze(0))[0]
-        # pack each world's points into the rows of a (P, M_max, 3) block, padded with copies
-        num_worlds = self.batch_size
-        order = torch.argsort(widx, stable=True)
-        counts = torch.bincount(widx, minlength=num_worlds)
-        width = int(counts.max()) if counts.numel() else 0
-        if width == 0:
-            return points.new_zeros(0)
-        start = torch.cumsum(counts, 0) - counts
-        sorted_w = widx[order]
-        rank = torch.arange(widx.numel(), device=widx.device) - start[sorted_w]
-        slot = sorted_w * width + rank
-        block = points[:1].expand(num_worlds * width, 3).clone()
-        block[slot] = points[order]
-        dist = self.world._distance(block.view(num_worlds, width, 3)).reshape(-1)
-        out = torch.empty_like(dist[: points.shape[0]])
-        out[order] = dist[slot]
-        return out
+            return self.world.packed_distance(points.unsqueeze(0))[0]
+        return self.world.indexed_distance(points, widx)
 
     # ------------------------------------------------------------------ clearance
     def distance(self, q: torch.Tensor) -> torch.Tensor:
@@ -384,7 +368,7 @@ class CollisionChecker:
         s = spheres.shape[1]
         out = spheres.new_full((p * b,), float("inf"))
         if not self.world.is_empty:
-            d = self.world._distance(spheres[..., :3].reshape(p, b * s, 3)).view(p * b, s)
+            d = self.world.packed_distance(spheres[..., :3].reshape(p, b * s, 3)).view(p * b, s)
             out = torch.minimum(out, (d - spheres[..., 3]).amin(-1))
         if self.self_collision:
             out = torch.minimum(out, self._self.clearance(spheres))

@@ -282,7 +282,7 @@ class SphereClearance:
             if self.world.is_empty:
                 out[:, :s] = float("inf")
             elif not self.stacked:
-                out[:, :s] = self.world._distance(centres.reshape(1, -1, 3)).view(m, s)
+                out[:, :s] = self.world.packed_distance(centres.reshape(1, -1, 3)).view(m, s)
             else:
                 out[:, :s] = self._stacked_distance(centres, problem)
             out[:, :s] -= spheres[..., 3] + self.margin
@@ -296,19 +296,8 @@ class SphereClearance:
     def _stacked_distance(self, centres: torch.Tensor, problem: torch.Tensor) -> torch.Tensor:
         """(M, S, 3) centres, each configuration in its world -> (M, S) distances."""
         m, s = centres.shape[:2]
-        order = torch.argsort(problem, stable=True)
-        pb = problem[order]
-        counts = torch.bincount(pb, minlength=self.num_worlds)
-        width = int(counts.max())
-        start = torch.cumsum(counts, 0) - counts
-        pos = torch.arange(m, device=centres.device) - start[pb]
-        packed = centres[order[:1]].expand(self.num_worlds, width, s, 3).clone()
-        packed[pb, pos] = centres[order]
-        d = self.world._distance(packed.reshape(self.num_worlds, width * s, 3))
-        d = d.view(self.num_worlds, width, s)[pb, pos]
-        out = torch.empty_like(d)
-        out[order] = d
-        return out
+        widx = problem[:, None].expand(m, s).reshape(-1)
+        return self.world.indexed_distance(centres.reshape(-1, 3), widx).view(m, s)
 
 
 Clearance = Callable[[torch.Tensor, "torch.Tensor | None"], torch.Tensor]

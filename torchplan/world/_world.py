@@ -487,6 +487,42 @@ class World:
         out = self._distance(flat)
         return out.reshape(lead)
 
+    def packed_distance(self, points: torch.Tensor) -> torch.Tensor:
+        """Signed distances of points packed per world: (P, M, 3) -> (P, M), row p against
+        world p (P = 1 for a single world).
+
+        The hot-path entry for callers that validated their points already: no shape, device,
+        dtype or finiteness checks (:meth:`distance` does them). Chunked over M to bound
+        temporaries.
+        """
+        return self._distance(points)
+
+    def indexed_distance(self, points: torch.Tensor, world_index: torch.Tensor) -> torch.Tensor:
+        """Signed distances of points each in its own world: (M, 3), (M,) int64 -> (M,).
+
+        Packs each world's points into the rows of one (P, M_max, 3) block (one host sync sizes
+        it), so any mix of worlds costs one batched query. Unchecked, as :meth:`packed_distance`.
+        """
+        m = points.shape[0]
+        if m == 0:
+            return points.new_zeros(0)
+        if not self._batched:
+            return self._distance(points.unsqueeze(0))[0]
+        num_worlds = self._rows["cuboids"].shape[0]
+        order = torch.argsort(world_index, stable=True)
+        sorted_w = world_index[order]
+        counts = torch.bincount(sorted_w, minlength=num_worlds)
+        width = int(counts.max())
+        start = torch.cumsum(counts, 0) - counts
+        rank = torch.arange(m, device=points.device) - start[sorted_w]
+        block = points[:1].expand(num_worlds * width, 3).clone()
+        slot = sorted_w * width + rank
+        block[slot] = points[order]
+        dist = self._distance(block.view(num_worlds, width, 3)).reshape(-1)
+        out = torch.empty_like(dist[:m])
+        out[order] = dist[slot]
+        return out
+
     def _distance(self, points: torch.Tensor) -> torch.Tensor:
         """Unchecked: points (P, M, 3) -> (P, M), chunked over M to bound temporaries."""
         m = points.shape[1]
