@@ -16,6 +16,7 @@ from collections.abc import Sequence
 import torch
 
 __all__ = [
+    "BudgetExceeded",
     "BuildError",
     "CuckooBuildError",
     "DTypeError",
@@ -23,6 +24,8 @@ __all__ = [
     "InputError",
     "MeshError",
     "NonFiniteError",
+    "ProblemError",
+    "SceneError",
     "ShapeError",
     "SphereSpecError",
     "TorchplanError",
@@ -74,6 +77,18 @@ class UnknownLinkError(InputError):
 
 class SphereSpecError(InputError):
     """A sphere file or sphere tensor is malformed (missing keys, negative radius, ...)."""
+
+
+class SceneError(InputError):
+    """A scene or request file is missing, does not parse, or holds something unsupported."""
+
+
+class ProblemError(InputError):
+    """A problem name is unknown or a problem file is missing or malformed."""
+
+
+class BudgetExceeded(TorchplanError):
+    """Raised inside the planners when the time limit passes mid-way; never escapes them."""
 
 
 class BuildError(TorchplanError, RuntimeError):

@@ -7,8 +7,8 @@ import json
 import pytest
 import torch
 
+from torchplan._report import peak_rss_mb, run_isolated
 from torchplan.bench import knn as bench_knn
-from torchplan.bench._common import peak_rss_mb, run_isolated
 
 
 def test_bench_knn_quick_main(tmp_path, capsys):
@@ -27,7 +27,7 @@ def test_isolated_peak_memory_is_the_childs_own():
     """A child started from a process that holds a large buffer reports its own peak only."""
     big = torch.ones(100_000_000)  # 400 MB in the parent
     parent = peak_rss_mb()
-    child = run_isolated("torchplan.bench._common:machine_info", {})["peak_rss_mb"]
+    child = run_isolated("torchplan._report:machine_info", {})["peak_rss_mb"]
     assert parent > 400 and child < parent - 300, (parent, child)
     del big
 

@@ -12,8 +12,8 @@ import math
 
 import torch
 
+from torchplan._rotations import euler_to_matrix
 from torchplan.planners import BoxSpace, SE3Space
-from torchplan.planners.space import euler_to_matrix
 
 
 def discs_validity(centres: torch.Tensor, radii: torch.Tensor, margin: float = 0.0):

@@ -8,14 +8,14 @@ import pytest
 import torch
 from scipy import stats
 
-from torchplan.errors import InputError
-from torchplan.planners import BoxSpace, ConfigSpace, SE3Space, hash_uniform, space_from_robot
-from torchplan.planners.space import (
+from torchplan._rotations import (
     euler_to_matrix,
     euler_to_quaternion,
     matrix_to_euler,
-    quaternion_to_matrix,
+    quat_wxyz_to_matrix,
 )
+from torchplan.errors import InputError
+from torchplan.planners import BoxSpace, ConfigSpace, SE3Space, hash_uniform, space_from_robot
 
 
 def _rz(a):
@@ -164,7 +164,7 @@ def test_euler_chart_matches_the_free_flyer_convention():
         assert bool((back[:, 1].abs() <= math.pi / 2 + 1e-12).all())
     q = euler_to_quaternion(e)
     assert torch.allclose(q.norm(dim=-1), torch.ones(50, dtype=torch.float64))
-    assert torch.allclose(quaternion_to_matrix(-q), m)  # q and -q are one rotation
+    assert torch.allclose(quat_wxyz_to_matrix(-q), m)  # q and -q are one rotation
 
 
 def _angle_oracle(ea, eb):

@@ -8,7 +8,7 @@ import torch
 import trimesh
 
 import torchplan as tp
-from torchplan.world._geometry import quaternion_to_matrix
+from torchplan._rotations import quat_xyzw_to_matrix
 
 
 def _signed_reference(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
@@ -19,7 +19,7 @@ def _signed_reference(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
 
 def _pose(quat, pos) -> np.ndarray:
     m = np.eye(4)
-    m[:3, :3] = quaternion_to_matrix(torch.tensor(quat, dtype=torch.float64)).numpy()
+    m[:3, :3] = quat_xyzw_to_matrix(torch.tensor(quat, dtype=torch.float64)).numpy()
     m[:3, 3] = pos
     return m
 
@@ -33,7 +33,7 @@ def _points(rng, centre, spread, n=3000) -> np.ndarray:
 
 def test_quaternion_matches_trimesh():
     q = np.array(QUAT) / np.linalg.norm(QUAT)
-    ours = quaternion_to_matrix(torch.tensor(q)).numpy()
+    ours = quat_xyzw_to_matrix(torch.tensor(q)).numpy()
     ref = trimesh.transformations.quaternion_matrix([q[3], q[0], q[1], q[2]])[:3, :3]
     np.testing.assert_allclose(ours, ref, atol=1e-12)
 

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from torchplan.bench._common import (
+from torchplan._report import (
     format_table,
     machine_info,
     progress,
@@ -131,9 +131,9 @@ class MeshOracle:
 
 
 def _transform(fcl, row: np.ndarray):
-    from torchplan.world._geometry import quaternion_to_matrix
+    from torchplan._rotations import quat_xyzw_to_matrix
 
-    rot = quaternion_to_matrix(torch.as_tensor(row[3:7])).numpy()
+    rot = quat_xyzw_to_matrix(torch.as_tensor(row[3:7])).numpy()
     return fcl.Transform(rot, row[:3])
 
 

@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from torchplan.bench._common import format_table, machine_info, sync, write_json
+from torchplan._report import format_table, machine_info, sync, write_json
 
 __all__ = ["main", "native_steps_per_second", "sync_steps_per_second"]
 

@@ -24,7 +24,7 @@ from typing import Any
 
 import torch
 
-from torchplan.bench._common import (
+from torchplan._report import (
     format_table,
     machine_info,
     progress,

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import torch
 
-from torchplan.bench._common import format_table, machine_info, progress, write_json
+from torchplan._report import format_table, machine_info, progress, write_json
 
 __all__ = ["OMPLPlanner", "main", "mbm_one", "ompl_available", "path_certified", "table1_run"]
 
@@ -69,8 +69,8 @@ def _sync(device: torch.device) -> None:
 
 
 def _warm_checker(problem) -> float:
-    """The checker and its world grid built before timing (see ``torchplan.plan``)."""
-    from torchplan.plan import warm_checker
+    """The checker and its world grid built before timing (see ``torchplan.cli.plan``)."""
+    from torchplan.cli.plan import warm_checker
 
     return warm_checker(problem)
 
@@ -147,9 +147,9 @@ class OMPLPlanner:
             return [state[i] for i in range(self.space.dof)]
         r = state.rotation()
         quat = torch.tensor([[r.w, r.x, r.y, r.z]], dtype=torch.float64)
-        from torchplan.planners.space import matrix_to_euler, quaternion_to_matrix
+        from torchplan._rotations import matrix_to_euler, quat_wxyz_to_matrix
 
-        euler = matrix_to_euler(quaternion_to_matrix(quat))[0].tolist()
+        euler = matrix_to_euler(quat_wxyz_to_matrix(quat))[0].tolist()
         return [state.getX(), state.getY(), state.getZ(), *euler]
 
     def _from_q(self, q: torch.Tensor):
@@ -159,7 +159,7 @@ class OMPLPlanner:
             for i, v in enumerate(values.tolist()):
                 state[i] = v
             return state
-        from torchplan.planners.space import euler_to_quaternion
+        from torchplan._rotations import euler_to_quaternion
 
         w, x, y, z = euler_to_quaternion(values[3:][None])[0].tolist()
         state.setXYZ(*values[:3].tolist())
@@ -494,7 +494,7 @@ def table1_run(
 
 
 def run_table1(args, device: str, log) -> dict:
-    from torchplan.plan import PHASES
+    from torchplan.cli.plan import PHASES
     from torchplan.scenes import helicopter, piano
 
     specs = [("piano", piano, args.piano_samples), ("helicopter", helicopter, args.heli_samples)]

@@ -38,15 +38,10 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from torchplan._rotations import euler_to_quaternion, quat_wxyz_angle
 from torchplan._segments import segments
 from torchplan.errors import InputError
-from torchplan.planners.space import (
-    BoxSpace,
-    ConfigSpace,
-    SE3Space,
-    _quaternion_angle,
-    euler_to_quaternion,
-)
+from torchplan.planners.space import BoxSpace, ConfigSpace, SE3Space
 
 __all__ = [
     "MotionBound",
@@ -93,9 +88,7 @@ class MotionBound:
         coeff = self.coeff.to(device=q0.device, dtype=q0.dtype)
         if self.kind == "se3":
             shift = (q1[:, :3] - q0[:, :3]).norm(dim=-1, keepdim=True)
-            theta = _quaternion_angle(
-                euler_to_quaternion(q0[:, 3:]), euler_to_quaternion(q1[:, 3:])
-            )
+            theta = quat_wxyz_angle(euler_to_quaternion(q0[:, 3:]), euler_to_quaternion(q1[:, 3:]))
             return shift * coeff[0] + theta[:, None] * coeff[1]
         delta = (space._delta(q0, q1)).abs()
         return delta @ coeff

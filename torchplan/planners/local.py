@@ -24,6 +24,7 @@ from collections.abc import Callable
 
 import torch
 
+from torchplan.errors import BudgetExceeded
 from torchplan.planners.sampling import hash_uniform
 from torchplan.planners.space import ConfigSpace
 
@@ -42,10 +43,6 @@ Certify = Callable[..., "tuple[torch.Tensor, torch.Tensor]"]
 
 
 _ONE_CALL = 1024  # up to this many states, a motion batch is checked in a single call
-
-
-class BudgetExceeded(Exception):
-    """Raised inside the planners when the time limit passes mid-way; never escapes them."""
 
 
 def _steps(space: ConfigSpace, q0, q1, resolution):

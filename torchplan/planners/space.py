@@ -22,6 +22,16 @@ from collections.abc import Sequence
 
 import torch
 
+from torchplan._rotations import (
+    euler_to_matrix,
+    euler_to_quaternion,
+    matrix_to_euler,
+    quat_wxyz_angle,
+    quat_wxyz_multiply,
+    quat_wxyz_slerp,
+    quat_wxyz_to_matrix,
+    wrap_angle,
+)
 from torchplan.errors import InputError, check_finite, check_tensor
 from torchplan.planners.sampling import hash_uniform
 
@@ -32,16 +42,10 @@ __all__ = [
     "euler_to_matrix",
     "euler_to_quaternion",
     "matrix_to_euler",
-    "quaternion_to_matrix",
     "space_from_robot",
 ]
 
 _TWO_PI = 2.0 * math.pi
-
-
-def _wrap(x: torch.Tensor) -> torch.Tensor:
-    """Angles wrapped into [-π, π)."""
-    return torch.remainder(x + math.pi, _TWO_PI) - math.pi
 
 
 def _as_vector(value, name: str, size: int | None, like: torch.Tensor | None) -> torch.Tensor:
@@ -231,7 +235,7 @@ class BoxSpace(ConfigSpace):
 
     def _delta(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         d = b - a
-        return torch.where(self.continuous, _wrap(d), d) if self._any_continuous else d
+        return torch.where(self.continuous, wrap_angle(d), d) if self._any_continuous else d
 
     def distance(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         return (self._delta(a, b) * self.weights).norm(dim=-1)
@@ -260,7 +264,7 @@ class BoxSpace(ConfigSpace):
     def normalize(self, q: torch.Tensor) -> torch.Tensor:
         if not self._any_continuous:
             return q
-        return torch.where(self.continuous, _wrap(q), q)
+        return torch.where(self.continuous, wrap_angle(q), q)
 
     def to(self, device=None, dtype=None) -> BoxSpace:
         dtype = dtype or self.dtype
@@ -281,104 +285,6 @@ class BoxSpace(ConfigSpace):
             "weights": self.weights,
             "resolution": self.resolution,
         }
-
-
-# --- rotations ------------------------------------------------------------------------------
-# Quaternions are (w, x, y, z), unit norm. Euler angles are (yaw, pitch, roll) with
-# R = Rz(yaw) @ Ry(pitch) @ Rx(roll), the free flyer's joint order.
-
-
-def euler_to_quaternion(e: torch.Tensor) -> torch.Tensor:
-    """(..., 3) yaw, pitch, roll -> (..., 4) unit quaternion (w, x, y, z)."""
-    half = 0.5 * e
-    c, s = torch.cos(half), torch.sin(half)
-    cy, cp, cr = c.unbind(-1)
-    sy, sp, sr = s.unbind(-1)
-    return torch.stack(
-        [
-            cy * cp * cr + sy * sp * sr,
-            cy * cp * sr - sy * sp * cr,
-            cy * sp * cr + sy * cp * sr,
-            sy * cp * cr - cy * sp * sr,
-        ],
-        dim=-1,
-    )
-
-
-def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
-    """(..., 4) unit quaternion (w, x, y, z) -> (..., 3, 3) rotation matrix."""
-    w, x, y, z = q.unbind(-1)
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
-    rows = [
-        1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
-        2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
-        2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy),
-    ]  # fmt: skip
-    return torch.stack(rows, dim=-1).reshape(*q.shape[:-1], 3, 3)
-
-
-def euler_to_matrix(e: torch.Tensor) -> torch.Tensor:
-    """(..., 3) yaw, pitch, roll -> (..., 3, 3) ``Rz(yaw) @ Ry(pitch) @ Rx(roll)``."""
-    return quaternion_to_matrix(euler_to_quaternion(e))
-
-
-def matrix_to_euler(m: torch.Tensor) -> torch.Tensor:
-    """(..., 3, 3) rotation -> (..., 3) yaw in [-π, π), pitch in [-π/2, π/2], roll in [-π, π).
-
-    Yaw and pitch come from the first column; roll is then read from what remains,
-    ``Ry(pitch)ᵀ Rz(yaw)ᵀ R = Rx(roll)``, so the triple reproduces R even at gimbal lock
-    (pitch = ±π/2), where yaw alone is arbitrary and roll absorbs it.
-    """
-    r00, r10, r20 = m[..., 0, 0], m[..., 1, 0], m[..., 2, 0]
-    yaw = torch.atan2(r10, r00)
-    pitch = torch.atan2(-r20, torch.hypot(r00, r10))
-    cy, sy, cp, sp = torch.cos(yaw), torch.sin(yaw), torch.cos(pitch), torch.sin(pitch)
-    r01, r11, r21 = m[..., 0, 1], m[..., 1, 1], m[..., 2, 1]
-    roll_sin = sp * (cy * r01 + sy * r11) + cp * r21
-    roll_cos = cy * r11 - sy * r01
-    roll = torch.atan2(roll_sin, roll_cos)
-    return torch.stack([_wrap(yaw), pitch, _wrap(roll)], dim=-1)
-
-
-def _quaternion_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Hamilton product of (w, x, y, z) quaternions."""
-    aw, ax, ay, az = a.unbind(-1)
-    bw, bx, by, bz = b.unbind(-1)
-    return torch.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        -1,
-    )
-
-
-def _quaternion_angle(qa: torch.Tensor, qb: torch.Tensor) -> torch.Tensor:
-    """Rotation angle in [0, π] between unit quaternions, by the well-conditioned half-angle form.
-
-    With s = sign(<qa, qb>), ``|qa - s qb| = 2 sin(θ/4)`` and ``|qa + s qb| = 2 cos(θ/4)``.
-    """
-    dot = (qa * qb).sum(-1, keepdim=True)
-    qb = torch.where(dot < 0, -qb, qb)
-    return 4.0 * torch.atan2((qa - qb).norm(dim=-1), (qa + qb).norm(dim=-1))
-
-
-def _slerp(qa: torch.Tensor, qb: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    """Shortest-arc spherical interpolation of unit quaternions; t (...,)."""
-    dot = (qa * qb).sum(-1, keepdim=True)
-    qb = torch.where(dot < 0, -qb, qb)
-    half = 0.5 * _quaternion_angle(qa, qb)[..., None]  # the angle between qa and qb on S³
-    t = t[..., None]
-    sin_half = torch.sin(half)
-    small = sin_half < 1e-4
-    safe = torch.where(small, torch.ones_like(sin_half), sin_half)
-    wa = torch.where(small, 1.0 - t, torch.sin((1.0 - t) * half) / safe)
-    wb = torch.where(small, t, torch.sin(t * half) / safe)
-    q = wa * qa + wb * qb
-    return q / q.norm(dim=-1, keepdim=True)
 
 
 class SE3Space(ConfigSpace):
@@ -471,18 +377,18 @@ class SE3Space(ConfigSpace):
         quat = torch.stack(
             [b * torch.cos(u3), a * torch.sin(u2), a * torch.cos(u2), b * torch.sin(u3)], -1
         )
-        return torch.cat([xyz, matrix_to_euler(quaternion_to_matrix(quat))], dim=-1)
+        return torch.cat([xyz, matrix_to_euler(quat_wxyz_to_matrix(quat))], dim=-1)
 
     def distance(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         dt = ((b[..., :3] - a[..., :3]) * self.translation_weight).square().sum(-1)
-        theta = _quaternion_angle(euler_to_quaternion(a[..., 3:]), euler_to_quaternion(b[..., 3:]))
+        theta = quat_wxyz_angle(euler_to_quaternion(a[..., 3:]), euler_to_quaternion(b[..., 3:]))
         return torch.sqrt(dt + (self.rotation_weight * theta).square())
 
     def interpolate(self, a: torch.Tensor, b: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         xyz = a[..., :3] + t[..., None] * (b[..., :3] - a[..., :3])
         qa, qb = euler_to_quaternion(a[..., 3:]), euler_to_quaternion(b[..., 3:])
         qa, qb = torch.broadcast_tensors(qa, qb)
-        euler = matrix_to_euler(quaternion_to_matrix(_slerp(qa, qb, t)))
+        euler = matrix_to_euler(quat_wxyz_to_matrix(quat_wxyz_slerp(qa, qb, t)))
         xyz, euler = torch.broadcast_tensors(xyz, euler)
         return torch.cat([xyz, euler], dim=-1)
 
@@ -499,8 +405,8 @@ class SE3Space(ConfigSpace):
         angle = omega.norm(dim=-1, keepdim=True)
         axis = omega / angle.clamp(min=1e-12)
         dq = torch.cat([torch.cos(0.5 * angle), torch.sin(0.5 * angle) * axis], -1)
-        rot = _quaternion_multiply(euler_to_quaternion(q[:, 3:]), dq)
-        return torch.cat([xyz, matrix_to_euler(quaternion_to_matrix(rot))], -1)
+        rot = quat_wxyz_multiply(euler_to_quaternion(q[:, 3:]), dq)
+        return torch.cat([xyz, matrix_to_euler(quat_wxyz_to_matrix(rot))], -1)
 
     def contains(self, q: torch.Tensor) -> torch.Tensor:
         xyz = ((q[..., :3] >= self.lower) & (q[..., :3] <= self.upper)).all(-1)
@@ -508,7 +414,9 @@ class SE3Space(ConfigSpace):
         return xyz & pitch & torch.isfinite(q).all(-1)
 
     def normalize(self, q: torch.Tensor) -> torch.Tensor:
-        return torch.cat([q[..., :3], _wrap(q[..., 3:4]), q[..., 4:5], _wrap(q[..., 5:6])], -1)
+        return torch.cat(
+            [q[..., :3], wrap_angle(q[..., 3:4]), q[..., 4:5], wrap_angle(q[..., 5:6])], -1
+        )
 
     def to(self, device=None, dtype=None) -> SE3Space:
         dtype = dtype or self.dtype

@@ -9,13 +9,9 @@ from typing import Any
 
 import torch
 
-from torchplan.errors import InputError, check_tensor, describe
+from torchplan.errors import InputError, ProblemError, check_tensor, describe
 
 __all__ = ["Problem", "ProblemError"]
-
-
-class ProblemError(InputError):
-    """A problem name is unknown or a problem file is missing or malformed."""
 
 
 @dataclass

@@ -16,7 +16,6 @@ __all__ = [
     "capsule_distance",
     "cylinder_distance",
     "exact_matmul",
-    "quaternion_to_matrix",
     "sphere_distance",
 ]
 
@@ -35,20 +34,6 @@ def exact_matmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     ):
         return (a.unsqueeze(-1) * b.unsqueeze(-3)).sum(-2)
     return a @ b
-
-
-def quaternion_to_matrix(quat: torch.Tensor) -> torch.Tensor:
-    """Rotation matrices from unit quaternions in MoveIt order.
-
-    quat: (..., 4) as (x, y, z, w), normalised here. Returns (..., 3, 3) with the columns the
-    rotated local axes (so ``R @ p_local + t`` maps local points to the parent frame).
-    """
-    q = quat / quat.norm(dim=-1, keepdim=True)
-    x, y, z, w = q.unbind(-1)
-    row0 = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1)
-    row1 = torch.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1)
-    row2 = torch.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)
-    return torch.stack([row0, row1, row2], -2)
 
 
 def _combine(outside_parts: torch.Tensor, dim: int = -1) -> torch.Tensor:

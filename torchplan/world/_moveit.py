@@ -13,7 +13,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from torchplan.errors import InputError
+from torchplan.errors import SceneError
 
 __all__ = [
     "MotionPlanRequest",
@@ -24,10 +24,6 @@ __all__ = [
 
 # shape_msgs/SolidPrimitive type constants, for files that store numbers instead of names
 _PRIMITIVE_TYPES = {1: "box", 2: "sphere", 3: "cylinder", 4: "cone"}
-
-
-class SceneError(InputError):
-    """A scene or request file is missing, does not parse, or holds something unsupported."""
 
 
 def _load_yaml(path: Any, what: str) -> dict:

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from torchplan._rotations import quat_xyzw_to_matrix
 from torchplan.errors import (
     DeviceError,
     DTypeError,
@@ -23,7 +24,6 @@ from torchplan.world._geometry import (
     capsule_distance,
     cylinder_distance,
     exact_matmul,
-    quaternion_to_matrix,
     sphere_distance,
 )
 
@@ -223,7 +223,7 @@ class World:
     @staticmethod
     def _frames(center: torch.Tensor, quat: torch.Tensor):
         num_worlds, k = center.shape[:2]
-        rot = quaternion_to_matrix(quat)  # (P, K, 3, 3), columns = local axes in the world
+        rot = quat_xyzw_to_matrix(quat)  # (P, K, 3, 3), columns = local axes in the world
         proj = rot.permute(0, 2, 1, 3).reshape(num_worlds, 3, 3 * k)
         offset = (center.unsqueeze(-1) * rot).sum(-2).reshape(num_worlds, 1, 3 * k)
         return proj, offset
@@ -409,12 +409,12 @@ class World:
                 continue
             if kind == "cuboids":
                 # the box's axis-aligned extent: |R| @ half_extents
-                rot = quaternion_to_matrix(rows[..., 3:7])
+                rot = quat_xyzw_to_matrix(rows[..., 3:7])
                 ext = (rot.abs() * (rows[..., 7:10] / 2).unsqueeze(-2)).sum(-1)
                 lo, hi = rows[..., :3] - ext, rows[..., :3] + ext
             elif kind == "cylinders":
                 # per axis i: half_height |a_i| + radius sqrt(1 - a_i^2), a = the cylinder axis
-                axis = quaternion_to_matrix(rows[..., 3:7])[..., :, 2]
+                axis = quat_xyzw_to_matrix(rows[..., 3:7])[..., :, 2]
                 half, radius = rows[..., 7:8] / 2, rows[..., 8:9]
                 ext = half * axis.abs() + radius * (1 - axis * axis).clamp_min(0).sqrt()
                 lo, hi = rows[..., :3] - ext, rows[..., :3] + ext

@@ -11,9 +11,9 @@ import sys
 
 # command words -> (module, one-line help)
 COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
-    ("demo",): ("torchplan.demo", "plan the piano mover's problem and print the time split"),
-    ("plan",): ("torchplan.plan", "plan a problem file or built-in problem; write a PNG"),
-    ("spherize",): ("torchplan.robot.spherize_cli", "fit conservative spheres to a URDF's links"),
+    ("demo",): ("torchplan.cli.demo", "plan the piano mover's problem and print the time split"),
+    ("plan",): ("torchplan.cli.plan", "plan a problem file or built-in problem; write a PNG"),
+    ("spherize",): ("torchplan.cli.spherize", "fit conservative spheres to a URDF's links"),
     ("bench", "knn"): ("torchplan.bench.knn", "LSH kNN against brute force, cKDTree, faiss"),
     ("bench", "collision"): ("torchplan.bench.collision", "sphere collision fidelity, throughput"),
     ("bench", "prm"): ("torchplan.bench.prm", "PRM on MotionBenchMaker and the paper's scenes"),
@@ -21,10 +21,12 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
 }
 
 
-def _usage() -> str:
-    lines = ["usage: torchplan COMMAND [options]", "", "commands:"]
+def _usage(prefix: tuple[str, ...] = ()) -> str:
+    what = " ".join(["torchplan", *prefix])
+    lines = [f"usage: {what} COMMAND [options]", "", "commands:"]
     for words, (_, text) in COMMANDS.items():
-        lines.append(f"  {' '.join(words):<18} {text}")
+        if words[: len(prefix)] == prefix:
+            lines.append(f"  {' '.join(words):<18} {text}")
     lines.append("")
     lines.append("Run 'torchplan COMMAND --help' for a command's options.")
     return "\n".join(lines)
@@ -39,6 +41,9 @@ def main(argv: list[str] | None = None) -> int:
         from torchplan import __version__
 
         print(__version__)
+        return 0
+    if argv[0] == "bench" and (len(argv) == 1 or argv[1] in ("-h", "--help")):
+        print(_usage(("bench",)))
         return 0
     for words, (module_name, _) in sorted(COMMANDS.items(), key=lambda kv: -len(kv[0])):
         if tuple(argv[: len(words)]) == words:

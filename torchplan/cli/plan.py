@@ -77,7 +77,7 @@ def warm_checker(problem, samples: int = 2048) -> float:
 
 def phase_table(rows: dict[str, dict[str, float]]) -> str:
     """A table of time splits in ms: one row per run (name -> PlanResult.timings)."""
-    from torchplan.bench._common import format_table
+    from torchplan._report import format_table
 
     out = []
     for name, timings in rows.items():
@@ -267,7 +267,7 @@ def main(argv: list[str] | None = None, prog: str = "torchplan plan") -> int:
         tp.scenes.plot_path(problem, shown, out, title=title)
         print(f"\npicture  {out}")
     if args.json:
-        from torchplan.bench._common import write_json
+        from torchplan._report import write_json
 
         write_json(
             args.json,

@@ -87,7 +87,7 @@ def run_isolated(target: str, kwargs: dict[str, Any], *, timeout: float | None =
     """
     code = (
         "import json, sys, importlib\n"
-        "from torchplan.bench._common import peak_rss_mb\n"
+        "from torchplan._report import peak_rss_mb\n"
         "mod, fn = sys.argv[1].split(':')\n"
         "out = getattr(importlib.import_module(mod), fn)(**json.loads(sys.argv[2]))\n"
         "out['peak_rss_mb'] = peak_rss_mb()\n"

@@ -95,7 +95,7 @@ def _total(model: str, rows: list[dict], reports: list) -> dict:
 
 
 def main(argv: list[str] | None = None, prog: str = "torchplan spherize") -> int:
-    from torchplan.bench._common import format_table
+    from torchplan._report import format_table
     from torchplan.errors import InputError
     from torchplan.robot._fit import SphereFitConfig, evaluate_spheres, fit_spheres
     from torchplan.robot._spheres import read_sphere_file, write_sphere_yaml

@@ -50,9 +50,9 @@ def _parser(prog: str) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None, prog: str = "torchplan demo") -> int:
     args = _parser(prog).parse_args(argv)
     import torchplan as tp
-    from torchplan.bench._common import format_table, machine_info
+    from torchplan._report import format_table, machine_info
+    from torchplan.cli.plan import PHASES, ms, run_prm, warm_checker
     from torchplan.errors import InputError
-    from torchplan.plan import PHASES, ms, run_prm, warm_checker
 
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     bad = [m for m in modes if m not in ("lazy", "non-lazy")]
@@ -147,7 +147,7 @@ def main(argv: list[str] | None = None, prog: str = "torchplan demo") -> int:
         tp.scenes.plot_path(problem, [], out, title=title + " (not solved)")
     print(f"picture: {out}")
     if args.json:
-        from torchplan.bench._common import write_json
+        from torchplan._report import write_json
 
         write_json(
             args.json,
