@@ -23,7 +23,7 @@ import gymnasium as gym
 import torch
 from torch import nn
 
-import torchplan  # noqa: F401  (registers the environments)
+import torchplan.envs  # noqa: F401  (registers the environments)
 from torchplan.envs import success_rate
 
 ENV_ID = "torchplan/Maze2D-v0"

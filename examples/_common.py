@@ -19,7 +19,7 @@ import time
 import gymnasium as gym
 import torch
 
-import torchplan  # noqa: F401  (registers the environments)
+import torchplan.envs  # noqa: F401  (registers the environments)
 from torchplan.envs import NumpyVectorEnv, success_rate, to_sb3
 
 EVAL_SEED = 1_000_000  # training seeds the environments from 0 up

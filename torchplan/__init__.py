@@ -58,7 +58,3 @@ def __getattr__(name: str):
 
 def __dir__() -> list[str]:
     return __all__
-
-
-# Gymnasium environments: registered by name only (string entry points; torch loads on make).
-from torchplan.envs import _registration  # noqa: E402, F401

@@ -11,7 +11,7 @@ import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
 
-import torchplan  # noqa: F401  (registers the environments)
+import torchplan.envs  # noqa: F401  (registers the environments)
 from torchplan.envs import (
     ENV_IDS,
     NumpyVectorEnv,
@@ -405,3 +405,34 @@ def test_vector_env_on_each_device_matches_cpu(env_id, device):
             trace += [obs["observation"], reward, terminated.float(), truncated.float()]
         runs.append(torch.cat([t.reshape(-1).cpu() for t in trace]))
     torch.testing.assert_close(runs[0], runs[1], atol=1e-4, rtol=0)
+
+
+def test_registration_is_explicit_and_bounds_episodes():
+    """``import torchplan`` leaves Gymnasium alone; ``import torchplan.envs`` registers every id
+    with a step limit no shorter than any level's own truncation."""
+    import subprocess
+    import sys
+
+    code = "import sys, torchplan, torchplan.knn; print('gymnasium' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+    from torchplan.envs._tasks import Maze2DTask, PandaReachTask, PianoMoverTask
+
+    tasks = {
+        "torchplan/PandaReach-v0": PandaReachTask,
+        "torchplan/Maze2D-v0": Maze2DTask,
+        "torchplan/PianoMover-v0": PianoMoverTask,
+    }
+    assert set(tasks) == set(ENV_IDS)
+    for env_id, task in tasks.items():
+        longest = max(level.max_steps for level in task.LEVELS.values())
+        assert gym.spec(env_id).max_episode_steps == longest
+
+
+def test_make_vec_step_limit_is_an_upper_bound():
+    assert gym.make_vec("torchplan/Maze2D-v0", num_envs=2).core.max_steps == 100
+    assert gym.make_vec("torchplan/Maze2D-v0", num_envs=2, level=2).core.max_steps == 250
+    venv = gym.make_vec("torchplan/Maze2D-v0", num_envs=2, max_episode_steps=7)
+    assert venv.core.max_steps == 7
+    with pytest.raises(InputError, match="max_episode_steps"):
+        gym.make_vec("torchplan/Maze2D-v0", num_envs=2, max_episode_steps=0)

@@ -60,7 +60,7 @@ def prm_cases() -> dict[str, torch.Tensor]:
 def env_cases() -> dict[str, torch.Tensor]:
     import gymnasium as gym
 
-    import torchplan  # noqa: F401  (registers the environments)
+    import torchplan.envs  # noqa: F401  (registers the environments)
 
     out = {}
     for env_id in ("torchplan/Maze2D-v0", "torchplan/PandaReach-v0", "torchplan/PianoMover-v0"):

@@ -34,7 +34,7 @@ def native_steps_per_second(
     env_id: str, num_envs: int, device: str, seconds: float, seed: int = 0, **kwargs: Any
 ) -> dict[str, float]:
     """Steps/s of the native batch: warm-up steps, then as many as fit in ``seconds``."""
-    import torchplan  # noqa: F401  (registers the ids)
+    import torchplan.envs  # noqa: F401  (registers the environments)
 
     env = gym.make_vec(env_id, num_envs=num_envs, device=device, **kwargs)
     env.reset(seed=seed)
@@ -63,7 +63,7 @@ def sync_steps_per_second(
     env_id: str, num_envs: int, seconds: float, seed: int = 0, **kwargs: Any
 ) -> dict[str, float]:
     """Steps/s of gymnasium's SyncVectorEnv over ``num_envs`` single environments (numpy)."""
-    import torchplan  # noqa: F401
+    import torchplan.envs  # noqa: F401  (registers the environments)
 
     t0 = time.perf_counter()
     env = gym.make_vec(

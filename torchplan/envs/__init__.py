@@ -1,9 +1,9 @@
 """Gymnasium environments with the planner inside the agent's loop.
 
-Registered when ``torchplan`` is imported::
+Registered with Gymnasium by ``import torchplan.envs``::
 
     import gymnasium as gym
-    import torchplan  # noqa: F401  (registers the torchplan/ environments)
+    import torchplan.envs  # noqa: F401  (registers the torchplan/ environments)
 
     env = gym.make("torchplan/Maze2D-v0", level=1, planner_hint=True, render_mode="rgb_array")
     venv = gym.make_vec("torchplan/PandaReach-v0", num_envs=4096, device="cuda")
@@ -24,6 +24,8 @@ out large actions.
 from __future__ import annotations
 
 import importlib
+
+from torchplan.envs._registration import ENVIRONMENTS, register_environments
 
 _EXPORTS = {
     "EnvConfig": "torchplan.envs._core",
@@ -47,7 +49,9 @@ _EXPORTS = {
     "random_discs": "torchplan.envs._scenes",
     "load_discs": "torchplan.envs._scenes",
 }
-ENV_IDS = ("torchplan/PandaReach-v0", "torchplan/Maze2D-v0", "torchplan/PianoMover-v0")
+ENV_IDS = tuple(ENVIRONMENTS)
+
+register_environments()
 
 __all__ = sorted([*_EXPORTS, "ENV_IDS"])
 

@@ -118,6 +118,11 @@ def make_core(task_name: str, num_envs: int, device: Any, kwargs: dict, owner: s
     if device.type == "cuda" and device.index is None:  # tensors report cuda:N
         device = torch.device("cuda", torch.cuda.current_device())
     task_cls = TASKS[task_name]
+    kwargs = dict(kwargs)
+    # Gymnasium's make_vec passes the registered step limit: an upper bound on episode length
+    limit = kwargs.pop("max_episode_steps", None)
+    if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
+        raise InputError(f"{owner}(max_episode_steps): expected an int >= 1, got {limit!r}")
     import inspect
 
     task_params = set(inspect.signature(task_cls.__init__).parameters) - {"self", "device"}
@@ -129,7 +134,10 @@ def make_core(task_name: str, num_envs: int, device: Any, kwargs: dict, owner: s
         )
     config = EnvConfig(**{k: v for k, v in kwargs.items() if k in _CONFIG_FIELDS})
     task = task_cls(device, **{k: v for k, v in kwargs.items() if k in task_params})
-    return EnvCore(task, config, num_envs, device)
+    core = EnvCore(task, config, num_envs, device)
+    if limit is not None:
+        core.max_steps = min(core.max_steps, limit)
+    return core
 
 
 def draw(seeds: torch.Tensor, episodes: torch.Tensor, stream: int, dims: int) -> torch.Tensor:
