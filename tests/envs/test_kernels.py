@@ -124,11 +124,11 @@ def test_scene_generators_are_pure_and_well_formed():
 def test_load_discs(shared, tmp_path):
     discs = load_discs(shared / "data" / "ompl2d" / "circle_obstacles.txt")
     assert discs.shape == (70, 3) and discs[0].tolist() == [27.0, 15.0, 5.0]
-    with pytest.raises(ValueError, match="no such file"):
+    with pytest.raises(ValueError, match="cannot read"):
         load_discs(tmp_path / "missing.txt")
     with pytest.raises(ValueError, match=r"\(K, 3\)"):
         load_discs(np.zeros((4, 2)))
     bad = tmp_path / "bad.txt"
     bad.write_text("header only\n")
-    with pytest.raises(ValueError, match="no 'x y r' rows"):
+    with pytest.raises(ValueError, match="line 1: expected 'id x y r'"):
         load_discs(bad)

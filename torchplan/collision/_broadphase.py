@@ -22,15 +22,28 @@ Exact either way: a broad phase only ever skips a test that cannot fail.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 
 from torchplan.world._geometry import exact_matmul
 
-__all__ = ["SelfPairs", "SphereGroups", "WorldGrid"]
+__all__ = ["LinkSphereGroups", "SelfPairs", "SphereGroups", "WorldGrid", "link_sphere_groups"]
 
 
-def link_sphere_groups(sphere_links: torch.Tensor, spheres: torch.Tensor, group_size: int):
+class LinkSphereGroups(NamedTuple):
+    """Spheres cut into groups within their links (see :func:`link_sphere_groups`)."""
+
+    members: torch.Tensor  # (G, group_size) int64, padded with the first member
+    mask: torch.Tensor  # (G, group_size) bool, True for real members
+    anchor: torch.Tensor  # (G,) int64, the sphere at the group's bounding centre
+    reach: torch.Tensor  # (G,) float64, bounding radius about the anchor
+    group: torch.Tensor  # (S,) int64, each sphere's group
+
+
+def link_sphere_groups(
+    sphere_links: torch.Tensor, spheres: torch.Tensor, group_size: int
+) -> LinkSphereGroups:
     """Cut each link's spheres into groups of at most ``group_size`` along the principal axis of
     their centres (spheres: (S, 4) in any configuration, or in the link frames).
 
@@ -62,7 +75,7 @@ def link_sphere_groups(sphere_links: torch.Tensor, spheres: torch.Tensor, group_
         group_of[idx] = i
         best, reach[i] = _bounding(spheres[idx])
         anchor[i] = idx[best]
-    return members, mask, anchor, reach, group_of
+    return LinkSphereGroups(members, mask, anchor, reach, group_of)
 
 
 class SphereGroups:

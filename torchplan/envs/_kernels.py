@@ -24,7 +24,7 @@ from typing import NamedTuple
 import torch
 
 from torchplan._segments import segments
-from torchplan.collision._broadphase import link_sphere_groups
+from torchplan.collision import link_sphere_groups
 
 __all__ = ["BoxScenes", "DiscScenes", "SphereRobotClearance", "disc_clearance"]
 

@@ -218,24 +218,12 @@ def random_discs(
 
 
 def load_discs(obstacles) -> np.ndarray:
-    """Discs (K, 3) as (x, y, r) from an array-like or a text file of rows ``x y r`` (OMPL's
-    ``circle_obstacles.txt`` layout: optional header lines and an index column are skipped)."""
+    """Discs (K, 3) as (x, y, r) from an array-like, or from an OMPL ``circle_obstacles.txt``
+    file read by :func:`torchplan.scenes.read_disc_obstacles`."""
     if isinstance(obstacles, (str, Path)):
-        path = Path(obstacles)
-        if not path.is_file():
-            raise InputError(f"Maze2D(obstacles): no such file {str(path)!r}")
-        rows = []
-        for line in path.read_text().splitlines():
-            parts = line.split()
-            try:
-                values = [float(p) for p in parts]
-            except ValueError:
-                continue  # a header line
-            if len(values) in (3, 4):
-                rows.append(values[-3:])
-        if not rows:
-            raise InputError(f"Maze2D(obstacles): no 'x y r' rows in {str(path)!r}")
-        discs = np.asarray(rows, dtype=np.float64)
+        from torchplan.scenes import read_disc_obstacles
+
+        discs = read_disc_obstacles(obstacles)
     else:
         try:
             discs = np.asarray(
