@@ -157,3 +157,23 @@ def test_primitive_meshes_contain_the_primitive(toy_urdf):
     pts = np.array([0.02, 0, 0]) + 0.04 * d / np.linalg.norm(d, axis=1, keepdims=True)
     assert (meshes["tip"].nearest.signed_distance(pts) >= -1e-9).all()
     assert desc.collisions["base"][0].kind == "box"
+
+
+def test_parser_quieting_is_scoped_and_logged(caplog):
+    """The one use of pytorch-kinematics' parser hook: present, restored, logged."""
+    import logging
+
+    import pytorch_kinematics.urdf_parser_py.xml_reflection.core as xml_core
+
+    from torchplan.robot._urdf import parse_urdf, quiet_urdf_parser
+
+    before = xml_core.on_error
+    with quiet_urdf_parser():
+        assert xml_core.on_error is not before
+        with caplog.at_level(logging.DEBUG, logger="torchplan"):
+            xml_core.on_error("unknown tag")
+    assert xml_core.on_error is before
+    assert "unknown tag" in caplog.text
+    xml = '<robot name="r"><link name="a"><unknown_tag/></link></robot>'
+    parse_urdf(xml)
+    assert xml_core.on_error is before

@@ -116,7 +116,7 @@ class PlanningEnv(gym.Env):
     def step(self, action):
         if not self._started:
             raise InputError(f"{type(self).__name__}.step: call reset() first")
-        a = self._check_action(action)
+        a = self.check_action(action)
         reward, terminated, truncated = self.core.step(a)
         return (
             self._obs(),
@@ -158,7 +158,9 @@ class PlanningEnv(gym.Env):
         return self.core.path[0, : int(self.core.path_len[0])].cpu().numpy()
 
     # ------------------------------------------------------------------ helpers
-    def _check_action(self, action) -> torch.Tensor:
+    def check_action(self, action) -> torch.Tensor:
+        """The action validated (shape (dof,), floating, finite) as a (1, dof) tensor on the
+        env's device; raises an InputError naming the argument otherwise."""
         name = f"{type(self).__name__}.step(action)"
         dof = self.core.dof
         if isinstance(action, torch.Tensor):

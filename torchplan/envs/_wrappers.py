@@ -45,7 +45,7 @@ class PlannerActionWrapper(gym.Wrapper):
 
     def step(self, action):
         core = self.env.unwrapped.core
-        a = self.env.unwrapped._check_action(action)[0]
+        a = self.env.unwrapped.check_action(action)[0]
         if float(a.abs().max()) <= self.threshold:
             obs, reward, terminated, truncated, info = self.env.step(
                 (a / self.threshold).cpu().numpy()

@@ -12,16 +12,20 @@ parent always comes before its children.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from torchplan.errors import MeshError, UnknownLinkError, URDFError
+
+_LOG = logging.getLogger("torchplan")
 
 __all__ = [
     "Geometry",
@@ -148,13 +152,33 @@ class RobotDescription:
             ) from None
 
 
-def _quiet_parser():
-    """The URDF parser bundled with pytorch-kinematics, with its stderr chatter silenced."""
-    import pytorch_kinematics.urdf_parser_py.xml_reflection.core as xml_core
-    from pytorch_kinematics.urdf_parser_py.urdf import URDF
+@contextmanager
+def quiet_urdf_parser():
+    """Route the chatter of pytorch-kinematics' bundled URDF parser to the ``torchplan`` logger
+    (debug level) while parsing, and restore its previous handler after.
 
-    xml_core.on_error = lambda message: None
-    return URDF
+    The parser reports through the module attribute ``xml_reflection.core.on_error``, not through
+    ``logging``; this is the one place that touches it (a test fails if it disappears).
+    """
+    import pytorch_kinematics.urdf_parser_py.xml_reflection.core as xml_core
+
+    previous = xml_core.on_error
+    xml_core.on_error = lambda message: _LOG.debug("URDF parser: %s", message)
+    try:
+        yield
+    finally:
+        xml_core.on_error = previous
+
+
+def _with_axes(data: bytes, joints: set[str]) -> bytes:
+    """The URDF with ``<axis xyz="1 0 0"/>`` (the URDF default) added to the named joints."""
+    if not joints:
+        return data
+    root = ET.fromstring(data)
+    for joint in root.iter("joint"):
+        if joint.get("name") in joints and joint.find("axis") is None:
+            ET.SubElement(joint, "axis", xyz="1 0 0")
+    return ET.tostring(root)
 
 
 def _read_bytes(path_or_xml: str | os.PathLike) -> tuple[bytes, str, Path | None]:
@@ -253,12 +277,13 @@ def parse_urdf(
     a mimic of an unknown joint, or links that are not one connected tree.
     """
     import pytorch_kinematics as pk
-    import torch
 
     data, source, base_dir = _read_bytes(path_or_xml)
-    URDF = _quiet_parser()
+    from pytorch_kinematics.urdf_parser_py.urdf import URDF
+
     try:
-        robot = URDF.from_xml_string(data)
+        with quiet_urdf_parser():
+            robot = URDF.from_xml_string(data)
     except Exception as exc:  # the parser raises many types: report them all the same way
         raise URDFError(f"{what}: {source} does not parse as URDF: {exc}") from exc
     if not robot.links:
@@ -285,8 +310,11 @@ def parse_urdf(
             )
 
     if robot.joints:
+        # The URDF default axis is x; pytorch-kinematics assumes z: write the default out.
+        missing_axis = {j.name for j in robot.joints if j.axis is None and j.type != "fixed"}
         try:
-            chain = pk.build_chain_from_urdf(data)
+            with quiet_urdf_parser():
+                chain = pk.build_chain_from_urdf(_with_axes(data, missing_axis))
         except Exception as exc:
             raise URDFError(f"{what}: pytorch-kinematics cannot build {source}: {exc}") from exc
     else:  # a single rigid link: pytorch-kinematics needs a joint to find the root
@@ -294,19 +322,6 @@ def parse_urdf(
 
         root = Frame(robot.links[0].name, link=Link(robot.links[0].name), joint=Joint())
         chain = pk.Chain(root)
-
-    # The URDF default axis is x; pytorch-kinematics assumes z. Fix the frames, rebuild the chain.
-    missing_axis = [j.name for j in robot.joints if j.axis is None and j.type != "fixed"]
-    if missing_axis:
-
-        def fix(frame):
-            if frame.joint.name in missing_axis:
-                frame.joint.axis = torch.tensor([1.0, 0.0, 0.0])
-            for child in frame.children:
-                fix(child)
-
-        fix(chain._root)
-        chain = pk.Chain(chain._root)
 
     link_names = [chain.idx_to_frame[i] for i in range(len(chain.idx_to_frame))]
     if len(link_names) != len(robot.links):
