@@ -13,12 +13,8 @@ from torchplan.collision import CheckerConfig
 
 fcl = pytest.importorskip("fcl")
 
-from torchplan.bench.collision import (  # noqa: E402
-    TOLERANCE,
-    MeshOracle,
-    panda_robots,
-    problem_states,
-)
+from torchplan.bench.collision import TOLERANCE, panda_robots, problem_states  # noqa: E402
+from torchplan.collision.oracle import MeshOracle  # noqa: E402
 
 F64 = torch.float64
 

@@ -1,4 +1,4 @@
-"""The environment examples run in their fast modes and report the three success rates."""
+"""Every example runs in its fast mode and reports what it promises."""
 
 from __future__ import annotations
 
@@ -20,6 +20,34 @@ def load(name: str):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _png(path: Path) -> bool:
+    return path.is_file() and path.read_bytes()[:4] == b"\x89PNG" and path.stat().st_size > 5000
+
+
+def test_knn_example_fast(capsys):
+    out = load("01_knn").main(["--fast", "--device", "cpu"])
+    assert out["recall"] >= 0.9 and out["query_recall"] >= 0.9
+    assert "recall@15" in capsys.readouterr().out
+
+
+def test_example_piano_fast(tmp_path):
+    out = load("02_plan_piano").main(
+        ["--fast", "--device", "cpu", "--out", str(tmp_path / "piano.png")]
+    )
+    assert out["solved"] and out["valid"] and out["back_solved"]
+    assert out["reloaded_milestones"] == out["milestones"]
+    assert _png(Path(out["picture"]))
+
+
+def test_example_panda_fast(tmp_path, shared):
+    out = load("03_plan_panda_mbm").main(
+        ["--fast", "--device", "cpu", "--out", str(tmp_path / "panda.png")]
+    )
+    assert all(r["solved"] and r["valid"] for r in out["rows"])
+    assert all(out["batch_solved"]) and all(out["batch_valid"])
+    assert _png(Path(out["picture"]))
 
 
 def _check(out: dict, text: str) -> None:

@@ -1,17 +1,11 @@
-"""``torchplan plan`` and ``torchplan demo`` in fast modes, their bad input, and the planning
-examples (02, 03) in their fast modes."""
+"""``torchplan plan`` and ``torchplan demo`` in fast modes, the command list, bad input."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
-import pytest
-
 from torchplan.cli import main as cli
-
-EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 
 def _png(path: Path) -> bool:
@@ -108,56 +102,10 @@ def test_demo_bad_input(capsys):
     assert "num_samples" in capsys.readouterr().err
 
 
-def _example(name: str):
-    spec = importlib.util.spec_from_file_location(name, EXAMPLES / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_example_piano_fast(tmp_path):
-    out = _example("02_plan_piano").main(
-        ["--fast", "--device", "cpu", "--out", str(tmp_path / "piano.png")]
-    )
-    assert out["solved"] and out["valid"] and out["back_solved"]
-    assert out["reloaded_milestones"] == out["milestones"]
-    assert _png(Path(out["picture"]))
-
-
-def test_example_panda_fast(tmp_path, shared):
-    out = _example("03_plan_panda_mbm").main(
-        ["--fast", "--device", "cpu", "--out", str(tmp_path / "panda.png")]
-    )
-    assert all(r["solved"] and r["valid"] for r in out["rows"])
-    assert all(out["batch_solved"]) and all(out["batch_valid"])
-    assert _png(Path(out["picture"]))
-
-
-def test_bench_prm_bad_input(capsys):
-    assert cli(["bench", "prm", "--sections", "everything"]) == 2
-    assert "--sections" in capsys.readouterr().err
-    assert cli(["bench", "prm", "--scaling", "ten"]) == 2
-    assert "--scaling" in capsys.readouterr().err
-
-
-def test_bench_ompl_adapter_plans_with_our_checker():
-    """OMPL's PRM, driven through torchplan's validity, finds a path that our check accepts (up
-    to grazing by under a millimetre: it checks motions at the planner's resolution too)."""
-    pytest.importorskip("ompl")
-    import torch
-
-    import torchplan as tp
-    from torchplan.bench.prm import OMPLPlanner
-
-    problem = tp.scenes.random_disc_world(40, num_queries=1, seed=5)
-    planner = OMPLPlanner(problem, k=15, seed=0)
-    start, goal = problem.start[0], problem.goal[0]
-    q = torch.stack([start, goal])
-    state = planner._from_q(q[0])
-    assert planner._to_q(state) == pytest.approx(q[0].tolist())
-    out = planner.solve(start, goal, time_limit=10.0)
-    assert out["success"], out
-    path = out["path"]
-    assert torch.allclose(path[0], start) and torch.allclose(path[-1], goal)
-    assert problem.path_is_valid(path) or problem.path_clearance(path) > -1e-3
-    assert planner.state_checks > 0 and planner.motion_checks > 0
+def test_command_lists(capsys):
+    assert cli([]) == 0 and "bench knn" in capsys.readouterr().out
+    assert cli(["bench"]) == 0
+    text = capsys.readouterr().out
+    assert "bench prm" in text and "spherize" not in text
+    assert cli(["bench", "nothing"]) == 2
+    assert "unknown command" in capsys.readouterr().err
