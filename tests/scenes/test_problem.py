@@ -102,9 +102,9 @@ def test_to_device(device):
 
 def test_registry():
     assert set(tp.scenes.BUILTIN_PROBLEMS) == {"piano", "helicopter", "disc2d"}
-    assert tp.scenes.get("disc2d", num_queries=3).num_queries == 3
-    with pytest.raises(ProblemError, match="unknown problem 'kitchen'"):
-        tp.scenes.get("kitchen")
+    assert tp.scenes.load("disc2d", num_queries=3).num_queries == 3
+    with pytest.deprecated_call():
+        assert tp.scenes.get("disc2d", num_queries=3).num_queries == 3
     with pytest.raises(ProblemError, match="unknown problem"):
         tp.scenes.load("kitchen")
     with pytest.raises(ValueError):  # a ProblemError is a ValueError

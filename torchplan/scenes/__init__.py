@@ -4,13 +4,10 @@
 
     import torchplan as tp
 
-    problem = tp.scenes.piano()                  # the paper's piano mover's problem (6 DOF)
-    problem = tp.scenes.helicopter()             # the paper's helicopter (6 DOF)
-    problem = tp.scenes.random_disc_world()      # a 2-D disc world, generated from a seed
-    problem = tp.scenes.disc_world("circle_obstacles.txt")        # OMPL's 2-D disc world file
-    problem = tp.scenes.load_mbm("scene0001.yaml", "request0001.yaml")   # MotionBenchMaker
-    problem = tp.scenes.get("piano")             # by name: piano, helicopter, disc2d
-    problem = tp.scenes.load("box_panda/0001")   # a name, a shared problem, or a problem file
+    problem = tp.scenes.load("piano")            # built-in: piano, helicopter, disc2d
+    problem = tp.scenes.load("box_panda/0001")   # a shared MotionBenchMaker problem
+    problem = tp.scenes.load("scene0001.yaml")   # a problem file (MoveIt scene, disc file)
+    problem = tp.scenes.load("disc2d", num_queries=4, seed=1)   # kwargs go to the constructor
 
     prm = problem.prm(tp.PRMConfig(num_samples=50_000, k=15))
     result = prm.plan(problem.start, problem.goal)
@@ -68,10 +65,21 @@ BUILTIN_PROBLEMS: dict[str, Callable[..., Problem]] = {
 
 
 def get(name: str, **kwargs) -> Problem:
-    """A built-in problem by name (:data:`BUILTIN_PROBLEMS`); ``kwargs`` go to its constructor."""
+    """Deprecated: use :func:`load`, which takes the same names (and files)."""
+    import warnings
+
+    warnings.warn(
+        "tp.scenes.get(name) is deprecated; use tp.scenes.load(name)",
+        DeprecationWarning,
+        stacklevel=2,
+    )
+    return _builtin(name, **kwargs)
+
+
+def _builtin(name: str, **kwargs) -> Problem:
     if name not in BUILTIN_PROBLEMS:
         raise ProblemError(
-            f"tp.scenes.get(name): unknown problem {name!r}; built-in: "
+            f"tp.scenes.load(name): unknown problem {name!r}; built-in: "
             f"{', '.join(sorted(BUILTIN_PROBLEMS))}"
         )
     return BUILTIN_PROBLEMS[name](**kwargs)
@@ -99,7 +107,7 @@ def load(spec: str | Path, request: str | Path | None = None, **kwargs) -> Probl
 
     text = str(spec)
     if text in BUILTIN_PROBLEMS:
-        return get(text, **kwargs)
+        return _builtin(text, **kwargs)
     if text == "ompl2d":
         shared = shared_dir()
         if shared is None or not (shared / "data" / "ompl2d").is_dir():
