@@ -16,6 +16,7 @@ from collections.abc import Sequence
 import torch
 
 __all__ = [
+    "MAX_COORDINATE",
     "BudgetExceeded",
     "BuildError",
     "CuckooBuildError",
@@ -31,6 +32,7 @@ __all__ = [
     "TorchplanError",
     "URDFError",
     "UnknownLinkError",
+    "check_coordinates",
     "check_device",
     "check_finite",
     "check_positive_int",
@@ -167,6 +169,23 @@ def check_finite(x: torch.Tensor, name: str) -> torch.Tensor:
     if x.numel() and not bool(torch.isfinite(x).all()):
         bad = int((~torch.isfinite(x)).sum())
         raise NonFiniteError(f"{name}: expected finite values, got {bad} NaN/inf in {describe(x)}")
+    return x
+
+
+MAX_COORDINATE = 1e9
+"""Largest magnitude accepted for a coordinate or size: squares of larger values overflow
+float32 (3.4e38) in distance computations, which would turn collisions into NaN."""
+
+
+def check_coordinates(x: torch.Tensor, name: str) -> torch.Tensor:
+    """Raise :class:`NonFiniteError` unless every value of ``x`` is finite and within
+    :data:`MAX_COORDINATE` in magnitude, in ``x``'s own dtype (one host sync)."""
+    check_finite(x, name)
+    if x.numel() and bool((x.abs() > MAX_COORDINATE).any()):
+        raise NonFiniteError(
+            f"{name}: values up to {x.abs().max().item():.3g} in magnitude; expected at most "
+            f"{MAX_COORDINATE:.0e} (larger values overflow float32 distance arithmetic)"
+        )
     return x
 
 

@@ -187,15 +187,16 @@ class WorldGrid:
         # cell coordinates in floating point (exact: cell counts are far below 2**24), clamped
         # into each world's box, combined into a flat index by one matrix-vector product
         inv_h = 1.0 / self.spacing
-        if world_index is None:
-            cell = (points[:, :3] - self.origin[0]).mul_(inv_h)
-            cell = torch.clamp(cell, self._zero, self._top[0]).floor_()
-            return self.bound[exact_matmul(cell, self._float_strides).squeeze(-1).long()]
-        cell = (points[:, :3] - self.origin[world_index]).mul_(inv_h)
-        cell = torch.clamp(cell, self._zero, self._top[world_index]).floor_()
+        origin = self.origin[0] if world_index is None else self.origin[world_index]
+        top = self._top[0] if world_index is None else self._top[world_index]
+        cell = (points[:, :3] - origin).mul_(inv_h)
+        # a NaN point (non-finite geometry) reads cell 0 and gets bound -inf: always checked
+        nan = torch.isnan(cell).any(-1)
+        cell = torch.clamp(cell.nan_to_num_(0.0), self._zero, top).floor_()
         flat = exact_matmul(cell, self._float_strides).squeeze(-1).long()
-        flat += world_index * self._world_stride
-        return self.bound[flat]
+        if world_index is not None:
+            flat += world_index * self._world_stride
+        return self.bound[flat].masked_fill_(nan, -math.inf)
 
     def to(self, device: torch.device, dtype: torch.dtype) -> WorldGrid:
         out = WorldGrid.__new__(WorldGrid)
@@ -300,7 +301,7 @@ class SelfPairs:
             hit = torch.zeros(m, dtype=torch.bool, device=spheres.device)
             if cull:  # (blocks, m): the bounding spheres of A and B overlap
                 gap = centres[:, self.anchors[:, 0]] - centres[:, self.anchors[:, 1]]
-                near = (gap * gap).sum(0) <= reach2
+                near = ~((gap * gap).sum(0) > reach2)  # NaN (non-finite spheres) is near
                 counts = near.sum(1).tolist()
             for j, ((a_rows, b_rows, _, _), neg_limit) in enumerate(zip(self.blocks, limits)):
                 xa, xb = centres[:, a_rows], centres[:, b_rows]  # (3, |A|, m), (3, |B|, m)
@@ -316,7 +317,7 @@ class SelfPairs:
                 for axis in (1, 2):
                     d = xa[axis].unsqueeze(1) - xb[axis].unsqueeze(0)
                     acc.addcmul_(d, d)
-                low = acc.view(-1, acc.shape[-1]).amin(0) <= 0
+                low = ~(acc.view(-1, acc.shape[-1]).amin(0) > 0)  # NaN counts as a hit
                 if cols is None:
                     hit |= low
                 else:

@@ -313,24 +313,27 @@ class CollisionChecker:
         if grid is None:
             sphere_world = None if widx is None else widx.repeat_interleave(s)
             clearance = self._exact_world_distance(flat[:, :3], sphere_world) - flat[:, 3]
-            out[torch.nonzero(clearance <= self.margin).flatten() // s] = True
+            # NaN clearance (non-finite geometry) is a collision: test "not clear", not "touching"
+            out[torch.nonzero(~(clearance > self.margin)).flatten() // s] = True
             return out
         groups = self._groups
         g = groups.anchor.numel()
         # groups whose bounding sphere may touch an obstacle ...
         anchors = spheres.index_select(1, groups.anchor).view(-1, 4)
         group_world = None if widx is None else widx.repeat_interleave(g)
-        need = grid.lower_bound(anchors, group_world).view(n, g) <= groups.reach + self.margin
+        bound = grid.lower_bound(anchors, group_world).view(n, g)
+        need = ~(bound > groups.reach + self.margin)
         cfg, grp = torch.nonzero(need, as_tuple=True)
         # ... then their spheres, by the same grid ...
         idx = (cfg.unsqueeze(1) * s + groups.members[grp])[groups.member_mask[grp]]
         points = flat[idx]
         sphere_world = None if widx is None else widx[idx // s]
-        need = grid.lower_bound(points, sphere_world) <= points[:, 3] + self.margin
+        need = ~(grid.lower_bound(points, sphere_world) > points[:, 3] + self.margin)
         idx, points = idx[need], points[need]
         sphere_world = None if sphere_world is None else sphere_world[need]
         # ... and exactly, for the few left
-        hit = self._exact_world_distance(points[:, :3], sphere_world) - points[:, 3] <= self.margin
+        clearance = self._exact_world_distance(points[:, :3], sphere_world) - points[:, 3]
+        hit = ~(clearance > self.margin)
         out[idx[hit] // s] = True
         return out
 
@@ -359,6 +362,8 @@ class CollisionChecker:
         step = max(1, min(self.config.chunk_size, _DISTANCE_CHUNK_ELEMENTS // max(per_config, 1)))
         parts = [self._clearance(q3[:, i : i + step]) for i in range(0, q3.shape[1], step)]
         out = torch.cat(parts, 1) if parts else q3.new_zeros(q3.shape[:2])
+        # non-finite geometry gives NaN: report it as deep penetration, never as clearance
+        out = torch.where(torch.isnan(out), -math.inf, out)
         return out[0] if squeeze else out
 
     def _clearance(self, q: torch.Tensor) -> torch.Tensor:

@@ -34,7 +34,7 @@ from torchplan.errors import (
 )
 from torchplan.robot._kinematics import KinematicModel, LinkDrive
 from torchplan.robot._self_collision import SelfCollisionPairs, compute_self_collision_pairs
-from torchplan.robot._spheres import read_sphere_file
+from torchplan.robot._spheres import check_sphere_rows, read_sphere_file
 from torchplan.robot._urdf import (
     Geometry,
     JointInfo,
@@ -292,14 +292,9 @@ class Robot:
                         f"Robot.from_urdf(spheres): link {link!r} needs (K, 4) rows of "
                         f"(x, y, z, r), got shape {rows.shape}"
                     )
-                if not np.isfinite(rows).all() or (rows[:, 3] <= 0).any():
-                    raise SphereSpecError(
-                        f"Robot.from_urdf(spheres): link {link!r} has a non-finite value or a "
-                        "radius <= 0"
-                    )
                 model[str(link)] = rows
         elif isinstance(spheres, str) and spheres == "auto":
-            return _auto_spheres(desc, fit_config)
+            model = _auto_spheres(desc, fit_config)
         elif isinstance(spheres, (str, os.PathLike)):
             model = read_sphere_file(spheres)
         else:
@@ -307,8 +302,10 @@ class Robot:
                 "Robot.from_urdf(spheres): expected 'auto', a sphere file path, a mapping "
                 f"link -> (K, 4) array, or None; got {describe(spheres)}"
             )
-        for link in model:
-            desc.link_index(link, f"Robot.from_urdf(spheres={str(spheres)[:80]!r})")
+        source = f"Robot.from_urdf(spheres={str(spheres)[:80]!r})"
+        for link, rows in model.items():
+            desc.link_index(link, source)
+            check_sphere_rows(rows, link, source)  # every source, fitted and cached ones too
         return model
 
     @classmethod

@@ -24,18 +24,22 @@ from pathlib import Path
 
 import numpy as np
 
-from torchplan.errors import SphereSpecError
+from torchplan.errors import MAX_COORDINATE, SphereSpecError
 
 __all__ = ["read_sphere_file", "read_sphere_yaml", "read_spherized_urdf", "write_sphere_yaml"]
 
 SphereModel = dict[str, np.ndarray]
 
 
-def _check_rows(rows: np.ndarray, link: str, source: str) -> np.ndarray:
+def check_sphere_rows(rows: np.ndarray, link: str, source: str) -> np.ndarray:
+    """Raise SphereSpecError unless ``rows`` are (K, 4) finite (x, y, z, r) with r > 0 and
+    every value within ``MAX_COORDINATE``."""
     if rows.ndim != 2 or rows.shape[1] != 4:
         raise SphereSpecError(f"{source}: spheres of link {link!r} must be (x, y, z, r) rows")
-    if not np.isfinite(rows).all():
-        raise SphereSpecError(f"{source}: link {link!r} has a non-finite sphere centre or radius")
+    if not np.isfinite(rows).all() or (rows.size and np.abs(rows).max() > MAX_COORDINATE):
+        raise SphereSpecError(
+            f"{source}: link {link!r} has a non-finite or out-of-range sphere centre or radius"
+        )
     bad = rows[:, 3] <= 0
     if bad.any():
         raise SphereSpecError(
@@ -79,7 +83,7 @@ def read_spherized_urdf(path: str | os.PathLike) -> SphereModel:
                 ) from None
             rows.append([*xyz, radius])
         if rows:
-            model[name] = _check_rows(np.asarray(rows, dtype=np.float64), name, source)
+            model[name] = check_sphere_rows(np.asarray(rows, dtype=np.float64), name, source)
     return model
 
 
@@ -123,7 +127,9 @@ def read_sphere_yaml(path: str | os.PathLike) -> SphereModel:
                 )
             rows.append([*centre, radius])
         if rows:
-            model[str(link)] = _check_rows(np.asarray(rows, dtype=np.float64), str(link), source)
+            model[str(link)] = check_sphere_rows(
+                np.asarray(rows, dtype=np.float64), str(link), source
+            )
     return model
 
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from torchplan.errors import MeshError, UnknownLinkError, URDFError
+from torchplan.errors import MAX_COORDINATE, MeshError, UnknownLinkError, URDFError
 
 _LOG = logging.getLogger("torchplan")
 
@@ -63,11 +63,22 @@ def transform(xyz=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0)) -> np.ndarray:
     return T
 
 
-def _origin_matrix(origin) -> np.ndarray:
+def _origin_matrix(origin, where: str = "an <origin>") -> np.ndarray:
+    """The 4x4 transform of a parsed ``<origin>``; raises URDFError for NaN, inf or values
+    beyond ``MAX_COORDINATE`` (they would pose spheres at NaN, which no check could see)."""
     if origin is None:
         return np.eye(4)
     xyz = origin.xyz if origin.xyz is not None else (0.0, 0.0, 0.0)
     rpy = origin.rpy if origin.rpy is not None else (0.0, 0.0, 0.0)
+    values = np.asarray([*xyz, *rpy], dtype=np.float64)
+    if (
+        values.shape != (6,)
+        or not np.isfinite(values).all()
+        or np.abs(values).max() > MAX_COORDINATE
+    ):
+        raise URDFError(
+            f"{where} has origin xyz {list(xyz)} rpy {list(rpy)}: expected finite values"
+        )
     return transform(xyz, rpy)
 
 
@@ -233,11 +244,16 @@ def _collision_geometry(link, base_dir, package_dirs, what: str) -> list[Geometr
     out = []
     for col in link.collisions:
         geom = col.geometry
-        origin = _origin_matrix(col.origin)
+        origin = _origin_matrix(col.origin, f"{what}: link {link.name!r}'s <collision>")
         if isinstance(geom, Mesh):
             scale = geom.scale if geom.scale is not None else (1.0, 1.0, 1.0)
             if np.isscalar(scale):
                 scale = (float(scale),) * 3
+            if len(scale) != 3 or not all(math.isfinite(v) and 0 < abs(v) < 1e6 for v in scale):
+                raise URDFError(
+                    f"{what}: link {link.name!r} has a mesh scale {list(scale)}: expected three "
+                    "finite non-zero factors"
+                )
             path, tried = resolve_mesh_path(geom.filename, base_dir, package_dirs)
             scale = tuple(map(float, scale))
             out.append(Geometry("mesh", origin, scale, geom.filename, path, tried))
@@ -353,7 +369,8 @@ def parse_urdf(
             lower = upper = 0.0
         else:
             lower, upper = float(j.limit.lower), float(j.limit.upper)
-            if not (math.isfinite(lower) and math.isfinite(upper)) or lower > upper:
+            finite = math.isfinite(lower) and math.isfinite(upper)
+            if not finite or lower > upper or max(abs(lower), abs(upper)) > MAX_COORDINATE:
                 raise URDFError(
                     f"{what}: joint {j.name!r} in {source} has limits [{lower}, {upper}]"
                 )
@@ -361,14 +378,21 @@ def parse_urdf(
         if j.mimic is not None and kind != "fixed":
             mult = 1.0 if j.mimic.multiplier is None else float(j.mimic.multiplier)
             off = 0.0 if j.mimic.offset is None else float(j.mimic.offset)
+            if not (math.isfinite(mult) and math.isfinite(off)):
+                raise URDFError(
+                    f"{what}: joint {j.name!r} in {source} has a mimic with multiplier {mult} "
+                    f"and offset {off}: expected finite values"
+                )
             mimic = (j.mimic.joint, mult, off)
-        link_offset = _origin_matrix(getattr(links[name], "origin", None))
+        link_offset = _origin_matrix(
+            getattr(links[name], "origin", None), f"{what}: link {name!r} in {source}"
+        )
         joints.append(
             JointInfo(
                 j.name,
                 kind,
                 axis,
-                link_offset @ _origin_matrix(j.origin),
+                link_offset @ _origin_matrix(j.origin, f"{what}: joint {j.name!r} in {source}"),
                 lower,
                 upper,
                 continuous,

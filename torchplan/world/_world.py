@@ -14,6 +14,7 @@ from torchplan.errors import (
     DTypeError,
     InputError,
     ShapeError,
+    check_coordinates,
     check_finite,
     check_tensor,
     describe,
@@ -69,6 +70,8 @@ def _as_rows(value: Any, kind: str, dtype: torch.dtype, device: torch.device) ->
         value = value.to(torch.float64)
     check_finite(value, name)
     value = value.to(device=device, dtype=dtype)
+    # again after the cast: 1e39 is finite in float64 and infinite in float32
+    check_coordinates(value, name)
     sizes = {"cuboids": value[:, 7:10], "cylinders": value[:, 7:9]}.get(kind, value[:, -1:])
     if bool((sizes < 0).any()):
         raise InputError(f"{name}: sizes and radii must be >= 0, got {sizes.min().item():.4g}")
@@ -103,6 +106,8 @@ def _as_meshes(meshes: Any) -> list:
             if pose.shape != (4, 4) or not np.isfinite(pose).all():
                 raise InputError(f"World(meshes[{i}]): pose must be a finite 4x4 matrix")
             mesh.apply_transform(pose)
+        vertices = torch.as_tensor(np.asarray(mesh.vertices, dtype=np.float64))
+        check_coordinates(vertices, f"World(meshes[{i}]) vertices")
         out.append(mesh)
     return out
 
@@ -149,7 +154,7 @@ class World:
         for name, v in (("grid_resolution", grid_resolution), ("grid_padding", grid_padding)):
             if not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
                 raise InputError(f"World({name}): expected a positive number of metres, got {v!r}")
-        if not isinstance(point_radius, (int, float)) or not point_radius >= 0:
+        if not isinstance(point_radius, (int, float)) or not 0 <= point_radius < 1e9:
             raise InputError(f"World(point_radius): expected a number >= 0, got {point_radius!r}")
         rows = {
             kind: _as_rows(value, kind, dtype, device)
@@ -165,7 +170,7 @@ class World:
         if points is not None:
             cloud = torch.as_tensor(points) if not isinstance(points, torch.Tensor) else points
             check_tensor(cloud, "World(points)", shape=("N", 3))
-            cloud = check_finite(cloud.to(torch.float64), "World(points)")
+            cloud = check_coordinates(cloud.to(torch.float64), "World(points)")
             if cloud.shape[0] == 0:
                 cloud = None
         field = None
