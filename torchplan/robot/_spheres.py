@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 import os
-import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
@@ -53,11 +52,10 @@ def read_spherized_urdf(path: str | os.PathLike) -> SphereModel:
     """The ``<collision><geometry><sphere radius>`` elements (with their ``<origin xyz>``) of a
     URDF, per link. Links whose collision geometry is not all spheres raise SphereSpecError.
     """
+    from torchplan.robot._urdf import parse_xml
+
     source = str(path)
-    try:
-        root = ET.parse(path).getroot()
-    except (ET.ParseError, OSError) as exc:
-        raise SphereSpecError(f"sphere file {source!r} does not parse as URDF: {exc}") from exc
+    root = parse_xml(path, "sphere file", SphereSpecError)
     model: SphereModel = {}
     for link in root.iter("link"):
         name = link.get("name")

@@ -181,6 +181,28 @@ def quiet_urdf_parser():
         xml_core.on_error = previous
 
 
+def refuse_dtd(data: bytes, source: str, what: str, error: type[Exception] = URDFError) -> bytes:
+    """Robot files never need a document type: refuse any ``<!DOCTYPE`` or ``<!ENTITY`` before
+    a parser sees it, so no external entity is fetched and no entity expansion can explode."""
+    head = data.lower()
+    if b"<!doctype" in head or b"<!entity" in head:
+        raise error(f"{what}: {source} declares a DOCTYPE or ENTITY, which robot files never need")
+    return data
+
+
+def parse_xml(path: str | os.PathLike, what: str, error: type[Exception] = URDFError):
+    """The root element of an XML file (ElementTree), after :func:`refuse_dtd`."""
+    try:
+        data = Path(path).expanduser().read_bytes()
+    except OSError as exc:
+        raise error(f"{what}: cannot read {str(path)!r}: {exc.strerror or exc}") from exc
+    refuse_dtd(data, repr(str(path)), what, error)
+    try:
+        return ET.fromstring(data)
+    except ET.ParseError as exc:
+        raise error(f"{what}: {str(path)!r} does not parse: {exc}") from exc
+
+
 def _with_axes(data: bytes, joints: set[str]) -> bytes:
     """The URDF with ``<axis xyz="1 0 0"/>`` (the URDF default) added to the named joints."""
     if not joints:
@@ -295,6 +317,7 @@ def parse_urdf(
     import pytorch_kinematics as pk
 
     data, source, base_dir = _read_bytes(path_or_xml)
+    refuse_dtd(data, source, what)
     from pytorch_kinematics.urdf_parser_py.urdf import URDF
 
     try:
@@ -503,10 +526,7 @@ def parse_srdf_disabled(path: str | os.PathLike, link_names: list[str]) -> list[
     path = Path(path).expanduser()
     if not path.is_file():
         raise URDFError(f"Robot.from_urdf(srdf): no such file {str(path)!r}")
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as exc:
-        raise URDFError(f"Robot.from_urdf(srdf): {str(path)!r} does not parse: {exc}") from exc
+    root = parse_xml(path, "Robot.from_urdf(srdf)")
     known = set(link_names)
     pairs = []
     for el in root.iter("disable_collisions"):
