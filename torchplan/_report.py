@@ -18,8 +18,10 @@ import torch
 
 __all__ = [
     "Timing",
+    "colormap",
     "format_table",
     "machine_info",
+    "new_figure",
     "peak_rss_mb",
     "progress",
     "run_isolated",
@@ -175,3 +177,21 @@ def progress(iterable: Iterable, *, desc: str, total: int | None = None, enabled
     except ImportError:  # pragma: no cover
         return iterable
     return tqdm(iterable, desc=desc, total=total, leave=False, file=sys.stderr)
+
+
+def new_figure(**kwargs: Any):
+    """A matplotlib ``Figure`` drawn by its own Agg canvas: no pyplot, so the caller's backend
+    and pyplot's figure list (a notebook's, say) are left alone. ``kwargs`` go to ``Figure``."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def colormap(name: str):
+    """A registered matplotlib colormap by name."""
+    import matplotlib
+
+    return matplotlib.colormaps[name]

@@ -143,3 +143,19 @@ def test_margin_and_clearance():
     piano = tp.scenes.piano()
     ends = torch.stack([piano.start, piano.goal])
     assert torch.allclose(piano.clearance(ends), piano.checker().distance(ends))
+
+
+def test_pictures_leave_the_matplotlib_session_alone(tmp_path):
+    """Drawing switches no backend and opens no pyplot figure (a notebook's stay as they are)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import matplotlib; matplotlib.use('svg'); import matplotlib.pyplot as plt\n"
+        "import torchplan as tp\n"
+        f"tp.scenes.plot_path(tp.scenes.load('disc2d', num_queries=1), [], r'{tmp_path}/a.png')\n"
+        "print(matplotlib.get_backend(), len(plt.get_fignums()))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["svg", "0"]
+    assert (tmp_path / "a.png").stat().st_size > 1000

@@ -27,6 +27,7 @@ import torch
 from torchplan._report import (
     format_table,
     machine_info,
+    new_figure,
     progress,
     run_isolated,
     sync,
@@ -409,21 +410,23 @@ def section_fig5(sizes, dim, methods, threads, device, log) -> list[dict]:
 # ---------------------------------------------------------------------------- plots
 
 
+def _fractions(histogram) -> list[float]:
+    """Counts as fractions, zeros as NaN: a log axis shows them as gaps, not plunges."""
+    h = torch.tensor(histogram, dtype=torch.float64)
+    f = h / h.sum()
+    return torch.where(f > 0, f, torch.nan).tolist()
+
+
 def plot(results: dict, out_dir: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     paths = []
     paper = results.get("paper")
     if paper:
-        fig, ax = plt.subplots(figsize=(6, 4))
+        fig = new_figure(figsize=(6, 4))
+        ax = fig.subplots()
         for row in paper["paper"]:
-            h = torch.tensor(row["histogram"], dtype=torch.float64)
             ax.plot(
-                range(len(h)),
-                (h / h.sum()).tolist(),
+                range(len(row["histogram"])),
+                _fractions(row["histogram"]),
                 marker="o",
                 ms=3,
                 label=f"L = {row['tables']}",
@@ -431,10 +434,9 @@ def plot(results: dict, out_dir: Path) -> list[Path]:
         mp = paper["summary"]["multiprobe_tables"]
         if mp:
             row = next(r for r in paper["multiprobe"] if r["tables"] == mp)
-            h = torch.tensor(row["histogram"], dtype=torch.float64)
             ax.plot(
-                range(len(h)),
-                (h / h.sum()).tolist(),
+                range(len(row["histogram"])),
+                _fractions(row["histogram"]),
                 "k--",
                 marker="s",
                 ms=3,
@@ -448,10 +450,10 @@ def plot(results: dict, out_dir: Path) -> list[Path]:
         fig.tight_layout()
         paths.append(out_dir / "knn_fig4.png")
         fig.savefig(paths[-1], dpi=120)
-        plt.close(fig)
     fig5 = results.get("fig5")
     if fig5:
-        fig, ax = plt.subplots(figsize=(6, 4))
+        fig = new_figure(figsize=(6, 4))
+        ax = fig.subplots()
         for name in dict.fromkeys(r["method"] for r in fig5):
             rs = [r for r in fig5 if r["method"] == name]
             ax.plot([r["n"] for r in rs], [r["total_s"] for r in rs], marker="o", label=name)
@@ -464,7 +466,6 @@ def plot(results: dict, out_dir: Path) -> list[Path]:
         fig.tight_layout()
         paths.append(out_dir / "knn_fig5.png")
         fig.savefig(paths[-1], dpi=120)
-        plt.close(fig)
     return paths
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from torchplan._report import colormap, new_figure
 from torchplan.errors import InputError, check_tensor
 from torchplan.scenes._problem import Problem
 
@@ -47,20 +48,15 @@ def plot_path(
         out: the PNG to write (folders are created).
         poses: robot poses drawn along each path in 3-D (>= 2; the first path only).
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
     paths = _as_paths(paths, problem.dof)
     if not isinstance(poses, int) or poses < 2:
         raise InputError(f"plot_path(poses): expected an int >= 2, got {poses!r}")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if problem.dof == 2 and problem.robot is None:
-        fig = _plot_2d(problem, paths, plt)
+        fig = _plot_2d(problem, paths)
     elif problem.robot is not None:
-        fig = _plot_3d(problem, paths, poses, plt)
+        fig = _plot_3d(problem, paths, poses)
     else:
         raise InputError(
             f"plot_path: can draw 2-D problems and robot problems, got {problem.dof} DOF "
@@ -68,18 +64,18 @@ def plot_path(
         )
     fig.suptitle(title or problem.description or problem.name, fontsize=10)
     fig.savefig(out, dpi=dpi)
-    plt.close(fig)
     return out
 
 
 # --- 2-D ----------------------------------------------------------------------------------------
 
 
-def _plot_2d(problem: Problem, paths, plt):
+def _plot_2d(problem: Problem, paths):
     space = problem.config_space()
     lo = space.lower.detach().cpu().double().numpy()
     hi = space.upper.detach().cpu().double().numpy()
-    fig, ax = plt.subplots(figsize=(6.4, 6.4 * (hi[1] - lo[1]) / max(hi[0] - lo[0], 1e-9) + 0.4))
+    fig = new_figure(figsize=(6.4, 6.4 * (hi[1] - lo[1]) / max(hi[0] - lo[0], 1e-9) + 0.4))
+    ax = fig.subplots()
     discs = problem.info.get("discs")
     if discs is not None:
         from matplotlib.patches import Circle
@@ -101,7 +97,7 @@ def _plot_2d(problem: Problem, paths, plt):
             vmin=0,
             vmax=2.2,
         )
-    colours = plt.get_cmap("tab10")
+    colours = colormap("tab10")
     for i, p in enumerate(paths):
         ax.plot(p[:, 0], p[:, 1], "-", color=colours(i % 10), lw=1.6)
     starts = problem.start.reshape(-1, 2).detach().cpu().numpy()
@@ -165,13 +161,13 @@ def _pose_indices(num: int, poses: int) -> np.ndarray:
     return np.unique(np.round(np.linspace(0, num - 1, min(poses, num))).astype(int))
 
 
-def _plot_3d(problem: Problem, paths, poses: int, plt):
+def _plot_3d(problem: Problem, paths, poses: int):
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     from torchplan.planners import interpolate_path
 
     robot = problem.robot
-    fig = plt.figure(figsize=(8.0, 6.4))
+    fig = new_figure(figsize=(8.0, 6.4))
     ax = fig.add_subplot(projection="3d")
     space = problem.config_space()
     dense_paths = []
@@ -213,7 +209,7 @@ def _plot_3d(problem: Problem, paths, poses: int, plt):
                 )
             )
 
-    cmap = plt.get_cmap("viridis")
+    cmap = colormap("viridis")
     states = shown[0].detach().cpu().double().numpy()
     idx = _pose_indices(len(states), poses)
     mesh = problem.info.get("body_mesh") if getattr(robot, "is_free_flyer", False) else None
