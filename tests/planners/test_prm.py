@@ -206,6 +206,9 @@ def test_bad_input_raises_clear_errors():
         ("tree_samples", -1),
         ("lazy_neighbourhood", 1.5),
         ("round_iterations", 0),
+        ("lazy", "no"),
+        ("lazy", 1),
+        ("learn_witnesses", None),
     ]:
         with pytest.raises(InputError, match=field):
             PRMConfig(**{field: value})
@@ -426,6 +429,48 @@ def test_lsh_neighbours_when_available():
     assert_paths_valid(r, space, true_world, RES / 10)
 
 
+def test_knn_takes_an_lsh_config_and_the_old_lsh_keyword_warns():
+    import dataclasses
+    import warnings
+
+    from torchplan.knn import LSHConfig
+
+    lsh = LSHConfig(num_tables=2, tile_size=32, bucket_budget=64, seed=3)
+    cfg = PRMConfig(knn=lsh, num_samples=600, seed=0, time_limit=None)
+    assert cfg.knn_method == "lsh" and cfg.lsh_config == lsh
+    assert PRMConfig.from_dict(cfg.to_dict()) == cfg
+    assert dataclasses.replace(cfg, k=7).knn == lsh  # replace keeps the one knn field
+    with pytest.warns(DeprecationWarning, match="knn"):
+        old = PRMConfig(num_samples=600, seed=0, time_limit=None, lsh=lsh)
+    assert old == cfg
+    with pytest.warns(DeprecationWarning):
+        assert PRMConfig(knn="exact", lsh=lsh).knn == "exact"  # exact never used LSH settings
+    with pytest.warns(DeprecationWarning), pytest.raises(InputError, match="knn only"):
+        PRMConfig(knn=lsh, lsh=lsh)
+    with pytest.warns(DeprecationWarning), pytest.raises(InputError, match="lsh"):
+        PRMConfig(lsh={"num_tables": 2})
+    # dicts saved before knn took an LSHConfig read back without a warning
+    saved = {**cfg.to_dict(), "knn": "auto", "lsh": dataclasses.asdict(lsh)}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert PRMConfig.from_dict(saved) == cfg
+        assert PRMConfig.from_dict({**saved, "lsh": None}).knn == "auto"
+        assert PRMConfig.from_dict({**saved, "knn": "exact"}).knn == "exact"
+    space = unit_square()
+    plan_world = wall_validity(gap=0.06, margin=RES / 2)
+    prm = PRM(plan_world, cfg, space=space)
+    r = prm.plan(torch.tensor([0.1, 0.5]), torch.tensor([0.9, 0.5]))
+    assert bool(r.success) and r.info["knn"] == "lsh"
+    assert prm._maps.neighbours.index.config.num_tables == 2  # the given config is used
+    # a roadmap saved with the old config layout loads and answers alike
+    state = prm.state_dict()
+    state["config"] = saved
+    again = PRM.from_state_dict(state, plan_world)
+    assert again.config == cfg
+    r2 = again.plan(torch.tensor([0.1, 0.5]), torch.tensor([0.9, 0.5]))
+    assert torch.equal(r2.path, prm.plan(torch.tensor([0.1, 0.5]), torch.tensor([0.9, 0.5])).path)
+
+
 @pytest.mark.parametrize(
     "settings",
     [
@@ -535,7 +580,7 @@ def test_components_match_scipy_and_trees_hold_only_connected_milestones():
     sp = pytest.importorskip("scipy.sparse")
     from scipy.sparse.csgraph import connected_components
 
-    from torchplan.planners.prm import _SCREENED, _VALID
+    from torchplan.planners.roadmap import SCREENED, VALID
 
     space = unit_square()
     valid = discs_validity(*random_discs(12, seed=4))
@@ -543,9 +588,9 @@ def test_components_match_scipy_and_trees_hold_only_connected_milestones():
     prm.build()
     maps = prm._maps
     g = torch.Generator().manual_seed(0)
-    maps.state[torch.rand(maps.state.shape, generator=g) < 0.3] = _VALID
+    maps.state[torch.rand(maps.state.shape, generator=g) < 0.3] = VALID
     label = maps.components()
-    ok = (maps.state == _VALID).numpy()
+    ok = (maps.state == VALID).numpy()
     n = maps.num_milestones
     adj = sp.coo_matrix(
         (ok[ok].astype(float), (maps.eu.numpy()[ok], maps.ev.numpy()[ok])), shape=(n, n)
@@ -560,7 +605,7 @@ def test_components_match_scipy_and_trees_hold_only_connected_milestones():
     assert torch.equal(label, smallest[ref])
     # screened unknown edges join components only when asked for
     unknown = (maps.state == 0).nonzero().squeeze(1)[:50]
-    maps.proven[unknown] |= _SCREENED
+    maps.proven[unknown] |= SCREENED
     assert len(torch.unique(maps.components(screened=True))) <= count
     assert torch.equal(maps.components(), label)
 
