@@ -129,6 +129,19 @@ def test_box_space_continuous_joints_wrap():
     )
 
 
+def test_box_space_delta_is_the_geodesic_step():
+    space = BoxSpace([-1.0, 0.0], [1.0, 1.0], continuous=[False, True])
+    a = torch.tensor([[0.5, 3.0], [-0.5, -1.0]])
+    b = torch.tensor([[-0.25, -3.0], [0.75, 1.5]])
+    d = space.delta(a, b)
+    assert torch.allclose(d[:, 0], b[:, 0] - a[:, 0])
+    # the continuous joint steps the short way round: 3 -> -3 is +(2π - 6), not -6
+    assert torch.allclose(d[:, 1], torch.tensor([2 * math.pi - 6.0, 2.5]), atol=1e-6)
+    t = torch.tensor([0.3, 0.7])
+    assert torch.allclose(space.interpolate(a, b, t), space.normalize(a + t[:, None] * d))
+    assert torch.allclose(space.distance(a, b), (d * space.weights).norm(dim=-1))
+
+
 def test_box_space_bad_input():
     with pytest.raises(InputError, match="upper > lower"):
         BoxSpace([0.0, 1.0], [1.0, 1.0])

@@ -6,12 +6,13 @@ motion is *certified* instead, from two facts about a sphere robot:
 - **how far its spheres can move.** Along a straight joint-space motion ``q0 + t Δq`` a sphere
   centre moves at most ``t Σ_j |Δq_j| C_js``, where ``C_js`` bounds the distance of sphere s from
   the axis of joint j over every configuration of the joints between them (1 for a prismatic
-  joint). :func:`motion_bound` computes the ``C`` once from the robot's kinematic tree: going up
-  from the sphere's link it keeps a ball that holds every position the centre can take in the
-  current link's frame (a revolute joint below turns the ball's centre onto its axis and widens
-  the ball by the distance it had from it), and the distance of that ball to joint j's axis is
-  ``C_js``. For a self-collision pair only the joints that move one sphere and not the other
-  change their distance (a common ancestor moves both rigidly), so a pair gets its own bound.
+  joint). ``Robot.sphere_lever_arms`` computes the ``C`` once from the robot's kinematic tree:
+  going up from the sphere's link it keeps a ball that holds every position the centre can take
+  in the current link's frame (a revolute joint below turns the ball's centre onto its axis and
+  widens the ball by the distance it had from it), and the distance of that ball to joint j's
+  axis is ``C_js``; :func:`motion_bound` sums them per dof. For a self-collision pair only the
+  joints that move one sphere and not the other change their distance (a common ancestor moves
+  both rigidly), so a pair gets its own bound.
   A free flyer moving along the SE(3) geodesic (linear translation, slerp) moves a point at
   distance ``ρ`` from its origin by at most ``|Δx| + θ ρ``.
 - **how far each sphere is from collision.** :class:`SphereClearance` gives, per configuration,
@@ -34,12 +35,14 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 import torch
 
 from torchplan._segments import segments
 from torchplan.errors import InputError
+from torchplan.planners.local import BudgetExceeded
 from torchplan.planners.space import (
     BoxSpace,
     ConfigSpace,
@@ -97,74 +100,8 @@ class MotionBound:
                 euler_to_quaternion(q0[:, 3:]), euler_to_quaternion(q1[:, 3:])
             )
             return shift * coeff[0] + theta[:, None] * coeff[1]
-        delta = (space._delta(q0, q1)).abs()
+        delta = space.delta(q0, q1).abs()
         return delta @ coeff
-
-
-def _ancestry(parents: list[int], link: int) -> list[int]:
-    """Links from ``link`` up to the root, ``link`` first."""
-    out = []
-    while link >= 0:
-        out.append(link)
-        link = parents[link]
-    return out
-
-
-def _joint_lever_arms(robot) -> tuple[np.ndarray, np.ndarray, list[set[int]]]:
-    """Per sphere and moving link k: the bound U[s, k] on the sphere's distance from joint k's
-    axis (1 for prismatic), its drive's dof and |multiplier|, and each sphere's moving links.
-
-    Returns ``contrib`` (S, L) = |mult_k| U[s, k] (0 where k does not move s), ``link_dof`` (L,)
-    (-1 for links whose joint does not move), and the ancestor sets of moving links per sphere.
-    """
-    desc, drives = robot._desc, robot._drives
-    parents = list(desc.parents)
-    lower = robot._f64["lower"]
-    upper = robot._f64["upper"]
-    local = np.asarray(robot._f64["spheres_local"], dtype=np.float64)
-    sphere_links = np.asarray(robot._sphere_links_np)
-    n_links = len(parents)
-    contrib = np.zeros((local.shape[0], n_links))
-    link_dof = np.array([d.dof for d in drives])
-    moving: list[set[int]] = []
-    for s in range(local.shape[0]):
-        f = local[s, :3].copy()  # centre of the ball of possible positions, in link k's frame
-        rho = 0.0
-        chain = _ancestry(parents, int(sphere_links[s]))
-        mine = set()
-        for k in chain:
-            if parents[k] < 0:
-                break
-            joint, drive = desc.joints[k], drives[k]
-            axis = np.asarray(joint.axis, dtype=np.float64)
-            axis = axis / max(np.linalg.norm(axis), 1e-300)
-            if drive.dof >= 0 and drive.kind == "revolute":
-                along = float(f @ axis)
-                off_axis = float(np.linalg.norm(f - along * axis))
-                contrib[s, k] = abs(drive.mult) * (off_axis + rho)
-                f, rho = along * axis, rho + off_axis
-                mine.add(k)
-            elif drive.dof >= 0 and drive.kind == "prismatic":
-                contrib[s, k] = abs(drive.mult)
-                lo = drive.mult * lower[drive.dof] + drive.offset
-                hi = drive.mult * upper[drive.dof] + drive.offset
-                f = f + 0.5 * (lo + hi) * axis
-                rho += 0.5 * abs(hi - lo)
-                mine.add(k)
-            elif drive.kind in ("revolute", "prismatic"):  # frozen at its offset
-                f = _frozen(drive.kind, axis, drive.offset, f)
-            origin = np.asarray(joint.origin, dtype=np.float64)
-            f = origin[:3, :3] @ f + origin[:3, 3]
-        moving.append(mine)
-    return contrib, link_dof, moving
-
-
-def _frozen(kind: str, axis: np.ndarray, value: float, f: np.ndarray) -> np.ndarray:
-    if kind == "prismatic":
-        return f + value * axis
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    rot = np.eye(3) + math.sin(value) * k + (1 - math.cos(value)) * (k @ k)
-    return rot @ f
 
 
 def self_pair_blocks(robot, self_collision: bool = True) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -196,8 +133,7 @@ def motion_bound(robot, space: ConfigSpace, *, self_collision: bool = True) -> M
     spheres.
     """
     device, dtype = space.device, space.dtype
-    needed = ("_desc", "_drives", "_f64", "_sphere_links_np")
-    if not all(hasattr(robot, a) for a in needed):
+    if not callable(getattr(robot, "sphere_lever_arms", None)):
         return None
     if getattr(robot, "is_free_flyer", False):
         if not isinstance(space, SE3Space):
@@ -215,7 +151,7 @@ def motion_bound(robot, space: ConfigSpace, *, self_collision: bool = True) -> M
         return MotionBound("se3", coeff.to(device=device, dtype=dtype))
     if not isinstance(space, BoxSpace) or space.dof != robot.dof:
         return None
-    contrib, link_dof, moving = _joint_lever_arms(robot)
+    contrib, link_dof, moving = robot.sphere_lever_arms()
     dof = robot.dof
     n_spheres = contrib.shape[0]
     per_dof = np.zeros((dof, contrib.shape[1]))
@@ -352,82 +288,137 @@ def certify_motions(
         valid (E,) bool (certified) and decided (E,) bool (certified, or blocked / rejected);
         without ``group`` every motion is decided.
     """
-    from torchplan.planners.local import BudgetExceeded
-
-    e_count, device, dtype = q0.shape[0], q0.device, q0.dtype
-    bad = torch.zeros(e_count, dtype=torch.bool, device=device)
-    cut = torch.zeros(e_count, dtype=torch.bool, device=device)  # given up with their group
+    e_count, device = q0.shape[0], q0.device
     if e_count == 0:
-        return bad.clone(), bad.clone()
-    lip = bound(space, q0, q1)  # (E, C)
-    sweep = lip.amax(-1)  # (E,) the fastest constraint's change over the motion
-    evaluated = 0
-
-    def evaluate(q, e):
-        nonlocal evaluated
-        parts = []
-        for s in range(0, q.shape[0], batch_size):
-            if deadline is not None and time.perf_counter() > deadline:
-                raise BudgetExceeded
-            pe = e[s : s + batch_size]
-            parts.append(clearance(q[s : s + batch_size], None if problem is None else problem[pe]))
-        evaluated += q.shape[0]
-        return torch.cat(parts) if parts else q.new_zeros(0, bound.num_constraints)
-
+        empty = torch.zeros(0, dtype=torch.bool, device=device)
+        return empty, empty.clone()
+    evaluate = _Evaluations(clearance, problem, bound.num_constraints, batch_size, deadline)
+    cover = _Cover(space, bound, q0, q1, group, tolerance, per_gap, evaluate)
     edges = torch.arange(e_count, device=device)
     if d0 is None or d1 is None:
         ends = evaluate(torch.cat([q0, q1]), torch.cat([edges, edges]))
         d0, d1 = ends[:e_count], ends[e_count:]
-    r0, r1 = _radius(d0, lip), _radius(d1, lip)
-    bad |= (r0 <= 0) | (r1 <= 0)
-    alive = None
-    if group is not None:
-        alive = torch.ones(int(group.max()) + 1, dtype=torch.bool, device=device)
-        alive[group[bad]] = False
-    # open intervals [ta, tb] of motion ie with certified half-widths ra, rb at their ends
-    ie, ta, tb = edges, torch.zeros(e_count, dtype=dtype, device=device), None
-    tb = torch.ones(e_count, dtype=dtype, device=device)
-    ra, rb = r0, r1
+    gaps = cover.start(d0, d1)
     rounds = 0
     while True:
-        covered = ra + rb >= tb - ta
-        gap = tb - ta - ra - rb
-        # too close to call: a tiny gap between two states that both clear less than the
-        # tolerance (a tiny gap beside a well-cleared state is covered by one more state)
-        near = torch.maximum(ra, rb) * sweep[ie] < tolerance
-        too_close = ~covered & (gap * sweep[ie] < tolerance) & near
-        bad[ie[too_close]] = True
-        drop = covered | bad[ie]
-        if alive is not None:
-            alive[group[ie[too_close]]] = False
-            dead = ~alive[group[ie]]
-            cut[ie[dead & ~drop]] = True
-            drop |= dead
-        keep = ~drop
-        ie, ta, tb, ra, rb, gap = ie[keep], ta[keep], tb[keep], ra[keep], rb[keep], gap[keep]
-        if ie.numel() == 0:
+        gaps, width = cover.settle(gaps)
+        if gaps.motion.numel() == 0:
             break
         if rounds >= max_rounds:
-            bad[ie] = True
-            if alive is not None:
-                alive[group[ie]] = False
+            cover.reject(gaps.motion)
             break
         rounds += 1
-        # new states spread over each gap, about two expected half-widths apart
+        gaps = cover.refine(gaps, width)
+    if stats is not None:
+        stats["states"] = stats.get("states", 0) + evaluate.count
+        stats["certify_rounds"] = max(stats.get("certify_rounds", 0), rounds)
+    valid = ~cover.bad & ~cover.cut
+    return valid, valid | cover.bad
+
+
+class _Evaluations:
+    """Clearances of states (M, dof) of motions e (M,), in calls of at most ``batch_size``,
+    counted; raises ``BudgetExceeded`` once ``deadline`` has passed."""
+
+    def __init__(self, clearance, problem, num_constraints: int, batch_size: int, deadline):
+        self.clearance, self.problem = clearance, problem
+        self.num_constraints, self.batch_size, self.deadline = num_constraints, batch_size, deadline
+        self.count = 0
+
+    def __call__(self, q: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
+        parts, size = [], self.batch_size
+        for s in range(0, q.shape[0], size):
+            if self.deadline is not None and time.perf_counter() > self.deadline:
+                raise BudgetExceeded
+            pe = e[s : s + size]
+            parts.append(
+                self.clearance(q[s : s + size], None if self.problem is None else self.problem[pe])
+            )
+        self.count += q.shape[0]
+        return torch.cat(parts) if parts else q.new_zeros(0, self.num_constraints)
+
+
+class _Gaps(NamedTuple):
+    """Uncovered intervals ``[ta, tb]`` of motions ``motion`` (G,), with the certified
+    half-widths ``ra``, ``rb`` of the states at their ends."""
+
+    motion: torch.Tensor
+    ta: torch.Tensor
+    tb: torch.Tensor
+    ra: torch.Tensor
+    rb: torch.Tensor
+
+
+class _Cover:
+    """The state of :func:`certify_motions`: which motions are blocked (``bad``) or given up
+    with their group (``cut``), and how the uncovered gaps are settled and refined."""
+
+    def __init__(self, space, bound, q0, q1, group, tolerance: float, per_gap: int, evaluate):
+        e_count, device = q0.shape[0], q0.device
+        self.space, self.q0, self.q1, self.group = space, q0, q1, group
+        self.tolerance, self.per_gap, self.evaluate = tolerance, per_gap, evaluate
+        self.lip = bound(space, q0, q1)  # (E, C)
+        self.sweep = self.lip.amax(-1)  # (E,) the fastest constraint's change over the motion
+        self.bad = torch.zeros(e_count, dtype=torch.bool, device=device)
+        self.cut = torch.zeros(e_count, dtype=torch.bool, device=device)
+        self.alive = None  # per group: no motion of it blocked yet
+        if group is not None:
+            self.alive = torch.ones(int(group.max()) + 1, dtype=torch.bool, device=device)
+
+    def start(self, d0: torch.Tensor, d1: torch.Tensor) -> _Gaps:
+        """Every motion's whole interval [0, 1], from its endpoints' clearances (E, C)."""
+        e_count, device, dtype = d0.shape[0], self.q0.device, self.q0.dtype
+        r0, r1 = _radius(d0, self.lip), _radius(d1, self.lip)
+        self.bad |= (r0 <= 0) | (r1 <= 0)
+        if self.alive is not None:
+            self.alive[self.group[self.bad]] = False
+        zeros = torch.zeros(e_count, dtype=dtype, device=device)
+        ones = torch.ones(e_count, dtype=dtype, device=device)
+        return _Gaps(torch.arange(e_count, device=device), zeros, ones, r0, r1)
+
+    def reject(self, motions: torch.Tensor) -> None:
+        self.bad[motions] = True
+        if self.alive is not None:
+            self.alive[self.group[motions]] = False
+
+    def settle(self, gaps: _Gaps) -> tuple[_Gaps, torch.Tensor]:
+        """Drop the covered gaps and those of decided motions; reject the gaps too close to
+        call. Returns the open gaps and the width each leaves uncovered."""
+        ie, ta, tb, ra, rb = gaps
+        covered = ra + rb >= tb - ta
+        width = tb - ta - ra - rb
+        # too close to call: a tiny gap between two states that both clear less than the
+        # tolerance (a tiny gap beside a well-cleared state is covered by one more state)
+        near = torch.maximum(ra, rb) * self.sweep[ie] < self.tolerance
+        too_close = ~covered & (width * self.sweep[ie] < self.tolerance) & near
+        self.bad[ie[too_close]] = True
+        drop = covered | self.bad[ie]
+        if self.alive is not None:
+            self.alive[self.group[ie[too_close]]] = False
+            dead = ~self.alive[self.group[ie]]
+            self.cut[ie[dead & ~drop]] = True
+            drop |= dead
+        keep = ~drop
+        return _Gaps(ie[keep], ta[keep], tb[keep], ra[keep], rb[keep]), width[keep]
+
+    def refine(self, gaps: _Gaps, width: torch.Tensor) -> _Gaps:
+        """Evaluate new states spread over each gap, about two expected half-widths apart;
+        each gap becomes the n + 1 pieces between them: (ta, t_0), ..., (t_{n-1}, tb)."""
+        ie, ta, tb, ra, rb = gaps
+        dtype = ta.dtype
         guess = (0.5 * (ra + rb)).clamp(min=1e-12)
-        n = torch.ceil(gap / (2.0 * guess)).clamp(1, per_gap).to(torch.int64)
+        n = torch.ceil(width / (2.0 * guess)).clamp(1, self.per_gap).to(torch.int64)
         total = int(n.sum())
         owner, k = segments(n, total)
         first = torch.cumsum(n, 0) - n  # each gap's first new state
-        t = ta[owner] + ra[owner] + gap[owner] * (k.to(dtype) + 0.5) / n[owner].to(dtype)
+        t = ta[owner] + ra[owner] + width[owner] * (k.to(dtype) + 0.5) / n[owner].to(dtype)
         e_new = ie[owner]
-        states = space.interpolate(q0[e_new], q1[e_new], t)
-        r_new = _radius(evaluate(states, e_new), lip[e_new])
+        states = self.space.interpolate(self.q0[e_new], self.q1[e_new], t)
+        r_new = _radius(self.evaluate(states, e_new), self.lip[e_new])
         hit = r_new <= 0
-        bad[e_new[hit]] = True
-        if alive is not None:
-            alive[group[e_new[hit]]] = False
-        # each interval becomes n + 1: (ta, t_0), (t_0, t_1), ..., (t_{n-1}, tb)
+        self.bad[e_new[hit]] = True
+        if self.alive is not None:
+            self.alive[self.group[e_new[hit]]] = False
         pieces = total + ie.numel()
         parent, j = segments(n + 1, pieces)  # j: 0..n within the parent
         lo_idx = first[parent] + j - 1  # new state before the piece (-1: the parent's start)
@@ -437,12 +428,7 @@ def certify_motions(
         r_lo = torch.where(is_first, ra[parent], r_new[lo_idx.clamp(min=0, max=total - 1)])
         t_hi = torch.where(is_last, tb[parent], t[hi_idx.clamp(max=total - 1)])
         r_hi = torch.where(is_last, rb[parent], r_new[hi_idx.clamp(max=total - 1)])
-        ie, ta, tb, ra, rb = ie[parent], t_lo, t_hi, r_lo, r_hi
-    if stats is not None:
-        stats["states"] = stats.get("states", 0) + evaluated
-        stats["certify_rounds"] = max(stats.get("certify_rounds", 0), rounds)
-    valid = ~bad & ~cut
-    return valid, valid | bad
+        return _Gaps(ie[parent], t_lo, t_hi, r_lo, r_hi)
 
 
 def world_lipschitz(world) -> float:

@@ -93,6 +93,12 @@ class ConfigSpace:
         """The metric: a, b (..., dof) broadcastable -> (...,)."""
         raise NotImplementedError
 
+    def delta(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """The coordinate step of the geodesic from a to b: (..., dof) -> (..., dof), in spaces
+        whose geodesics are straight in coordinates (``a + t delta``, wrapped where a coordinate
+        wraps). Motion bounds use it: how far each coordinate moves along a motion."""
+        raise NotImplementedError
+
     def interpolate(self, a: torch.Tensor, b: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         """The geodesic from a (t = 0) to b (t = 1): a, b (..., dof), t (...,) -> (..., dof)."""
         raise NotImplementedError
@@ -229,15 +235,16 @@ class BoxSpace(ConfigSpace):
         u = hash_uniform(seed, index.to(self.device), self.dof, dtype=self.dtype)
         return self.lower + u * (self.upper - self.lower)
 
-    def _delta(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    def delta(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """``b - a``, the shorter way round along continuous joints."""
         d = b - a
         return torch.where(self.continuous, _wrap(d), d) if self._any_continuous else d
 
     def distance(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        return (self._delta(a, b) * self.weights).norm(dim=-1)
+        return (self.delta(a, b) * self.weights).norm(dim=-1)
 
     def interpolate(self, a: torch.Tensor, b: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        q = a + t[..., None] * self._delta(a, b)
+        q = a + t[..., None] * self.delta(a, b)
         return self.normalize(q) if self._any_continuous else q
 
     def embed(self, q: torch.Tensor) -> torch.Tensor:

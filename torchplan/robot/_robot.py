@@ -33,6 +33,7 @@ from torchplan.errors import (
     describe,
 )
 from torchplan.robot._kinematics import KinematicModel, LinkDrive
+from torchplan.robot._lever_arms import SphereLeverArms, sphere_lever_arms
 from torchplan.robot._self_collision import SelfCollisionPairs, compute_self_collision_pairs
 from torchplan.robot._spheres import read_sphere_file
 from torchplan.robot._urdf import (
@@ -388,6 +389,20 @@ class Robot:
         for k in np.unique(self._sphere_links_np):
             out[self.link_names[k]] = rows[self._sphere_links_np == k].copy()
         return {name: out[name] for name in self.link_names if name in out}
+
+    def sphere_lever_arms(self) -> SphereLeverArms:
+        """Bounds (m) on each sphere's distance from the axis of every joint that moves it, over
+        all configurations within the limits (float64): how fast a joint can move the sphere,
+        which motion certificates need (see :class:`SphereLeverArms`)."""
+        f = self._f64
+        return sphere_lever_arms(
+            self._desc,
+            self._drives,
+            f["lower"],
+            f["upper"],
+            f["spheres_local"],
+            self._sphere_links_np,
+        )
 
     def __repr__(self) -> str:
         return (
