@@ -21,6 +21,7 @@ from __future__ import annotations
 import itertools
 import time
 from collections.abc import Callable
+from typing import NamedTuple
 
 import torch
 
@@ -304,101 +305,156 @@ def shortcut_paths(
     Returns:
         The shortened (Q, L', dof) paths (padded the same way) and their (Q,) lengths.
     """
-    q, l, dof = path.shape
+    q, l, _ = path.shape
     device, dtype = path.device, path.dtype
     if q == 0 or rounds <= 0 or l < 3:
         return path, lengths
     width = l + rounds  # a corner cut adds at most one waypoint
     path = _pad_to(path, lengths, width)
-    rows = torch.arange(q, device=device)
     counter = torch.arange(q * attempts, device=device)
     snapped = (torch.arange(attempts, device=device) % 2 == 0)[None, :]
-    pos = torch.arange(width, device=device)[None, :]
     stale = torch.zeros(q, dtype=torch.int64, device=device)
+    kw = {"batch_size": batch_size, "deadline": deadline, "stats": stats}
     for rnd in range(rounds):
-        seg = space.distance(path[:, :-1], path[:, 1:])  # (Q, W-1)
-        seg = seg * (pos[:, :-1] < (lengths[:, None] - 1))
-        cum = torch.cat([torch.zeros(q, 1, dtype=dtype, device=device), seg.cumsum(1)], 1)
-        total = cum[:, -1:]
         u = hash_uniform(seed, counter + rnd * q * attempts, 3, stream=7, dtype=dtype)
-        u = u.reshape(q, attempts, 3)
-        n_seg = (lengths - 1).clamp(min=1)[:, None]  # (Q, 1)
-        # waypoint shortcuts: segments a and b - 1 with a + 2 <= b (waypoint indices)
-        a = (u[..., 0] * (n_seg - 1).clamp(min=1)).long().minimum(n_seg - 1)
-        b = a + 2 + (u[..., 1] * (n_seg - a - 1).clamp(min=0)).long()
-        # corner cuts: two arc lengths, their segments and fractions
-        s1 = torch.minimum(u[..., 0], u[..., 2]) * total
-        s2 = torch.maximum(u[..., 0], u[..., 2]) * total
-        top = (lengths - 2).clamp(min=0)[:, None]
-        c1 = (torch.searchsorted(cum, s1, right=True) - 1).clamp(min=0).minimum(top)
-        c2 = (torch.searchsorted(cum, s2, right=True) - 1).clamp(min=0).minimum(top)
-        f1 = ((s1 - cum.gather(1, c1)) / seg.gather(1, c1).clamp(min=1e-12)).clamp(0, 1)
-        f2 = ((s2 - cum.gather(1, c2)) / seg.gather(1, c2).clamp(min=1e-12)).clamp(0, 1)
-        i1 = torch.where(snapped, a, c1)
-        i2 = torch.where(snapped, (b - 1).minimum(top), c2)
-        t1 = torch.where(snapped, torch.zeros_like(f1), f1)
-        t2 = torch.where(snapped, torch.ones_like(f2), f2)
-        p1 = _point_at(space, path, seg, i1, t1)
-        p2 = _point_at(space, path, seg, i2, t2)
-        along = (cum.gather(1, i2) + t2 * seg.gather(1, i2)) - (
-            cum.gather(1, i1) + t1 * seg.gather(1, i1)
-        )
-        saving = along - space.distance(p1, p2)
-        useful = (i2 > i1) & (saving > 1e-6 * total.clamp(min=1e-12))
-        useful &= (~snapped | (b <= n_seg)) & (stale < patience)[:, None]
-        cand = useful.nonzero()
+        tries = _draw_shortcuts(space, path, lengths, u.reshape(q, attempts, 3), snapped)
+        cand = (tries.useful & (stale < patience)[:, None]).nonzero()
         if cand.shape[0] == 0:
             break
-        # screen every attempt at a coarse resolution, then check the best few in full
-        cq, ca = cand[:, 0], cand[:, 1]
-        kw = {"batch_size": batch_size, "deadline": deadline, "stats": stats}
-        ok = check_motions(
+        best_gain, best = _best_valid_shortcuts(
             space,
             validate,
-            p1[cq, ca],
-            p2[cq, ca],
-            coarse * resolution,
-            problem=None if problem is None else problem[cq],
-            **kw,
-        )
-        gain = torch.full((q, attempts), -1.0, dtype=dtype, device=device)
-        gain[cq[ok], ca[ok]] = saving[cq[ok], ca[ok]]
-        top_gain, top = gain.topk(min(finalists, attempts), dim=1)
-        fq, fj = (top_gain > 0).nonzero(as_tuple=True)
-        fa = top[fq, fj]
-        ok = check_motions(
-            space,
-            validate,
-            p1[fq, fa],
-            p2[fq, fa],
+            tries,
+            cand,
             resolution,
-            problem=None if problem is None else problem[fq],
+            problem=problem,
+            coarse=coarse,
+            finalists=finalists,
             certify=certify,
-            **kw,
+            kw=kw,
         )
-        gain = torch.full((q, attempts), -1.0, dtype=dtype, device=device)
-        gain[fq[ok], fa[ok]] = saving[fq[ok], fa[ok]]
-        best_gain, best = gain.max(1)
         apply = best_gain > 0
-        small = best_gain <= min_gain * total[:, 0]
+        small = best_gain <= min_gain * tries.total[:, 0]
         stale = torch.where(small, stale + 1, torch.zeros_like(stale))
         if not bool(apply.any()):
             continue
-        pick = best[:, None]
-        b1, b2 = i1.gather(1, pick), i2.gather(1, pick)  # (Q, 1)
-        ins1 = (t1.gather(1, pick) > 0).long()
-        ins2 = (t2.gather(1, pick) < 1).long()
-        # new row: w[0..b1], p1 (if inside a segment), p2 (likewise), w[b2+1..]
-        head = b1 + 1 + ins1 + ins2
-        src = torch.where(pos <= b1, pos, pos - head + b2 + 1).clamp(0, width - 1)
-        new = path.gather(1, src[..., None].expand(q, width, dof))
-        q1, q2 = p1[rows, best], p2[rows, best]
-        new = torch.where((pos == b1 + 1)[..., None] & (ins1 > 0)[..., None], q1[:, None], new)
-        at2 = (pos == b1 + 1 + ins1) & (ins2 > 0)
-        new = torch.where(at2[..., None], q2[:, None], new)
-        new_len = (head + lengths[:, None] - b2 - 1)[:, 0]
-        new = _pad_to(new, new_len, width)
-        path = torch.where(apply[:, None, None], new, path)
-        lengths = torch.where(apply, new_len, lengths)
+        path, lengths = _apply_shortcuts(path, lengths, tries, best, apply)
     l_max = int(lengths.max())
     return path[:, :l_max], lengths
+
+
+class _Shortcuts(NamedTuple):
+    """Shortcut attempts (Q, A): from fraction ``t1`` of segment ``i1`` (state ``p1``) to
+    fraction ``t2`` of segment ``i2`` (``p2``), the length each would save, whether it is worth
+    checking, and each path's ``total`` (Q, 1) length."""
+
+    i1: torch.Tensor
+    i2: torch.Tensor
+    t1: torch.Tensor
+    t2: torch.Tensor
+    p1: torch.Tensor
+    p2: torch.Tensor
+    saving: torch.Tensor
+    useful: torch.Tensor
+    total: torch.Tensor
+
+
+def _draw_shortcuts(space, path, lengths, u, snapped) -> _Shortcuts:
+    """Attempts from uniform numbers u (Q, A, 3): waypoint shortcuts where ``snapped`` (1, A),
+    corner cuts elsewhere."""
+    q, width = path.shape[:2]
+    device, dtype = path.device, path.dtype
+    pos = torch.arange(width, device=device)[None, :]
+    seg = space.distance(path[:, :-1], path[:, 1:])  # (Q, W-1)
+    seg = seg * (pos[:, :-1] < (lengths[:, None] - 1))
+    cum = torch.cat([torch.zeros(q, 1, dtype=dtype, device=device), seg.cumsum(1)], 1)
+    total = cum[:, -1:]
+    n_seg = (lengths - 1).clamp(min=1)[:, None]  # (Q, 1)
+    # waypoint shortcuts: segments a and b - 1 with a + 2 <= b (waypoint indices)
+    a = (u[..., 0] * (n_seg - 1).clamp(min=1)).long().minimum(n_seg - 1)
+    b = a + 2 + (u[..., 1] * (n_seg - a - 1).clamp(min=0)).long()
+    # corner cuts: two arc lengths, their segments and fractions
+    s1 = torch.minimum(u[..., 0], u[..., 2]) * total
+    s2 = torch.maximum(u[..., 0], u[..., 2]) * total
+    top = (lengths - 2).clamp(min=0)[:, None]
+    c1 = (torch.searchsorted(cum, s1, right=True) - 1).clamp(min=0).minimum(top)
+    c2 = (torch.searchsorted(cum, s2, right=True) - 1).clamp(min=0).minimum(top)
+    f1 = ((s1 - cum.gather(1, c1)) / seg.gather(1, c1).clamp(min=1e-12)).clamp(0, 1)
+    f2 = ((s2 - cum.gather(1, c2)) / seg.gather(1, c2).clamp(min=1e-12)).clamp(0, 1)
+    i1 = torch.where(snapped, a, c1)
+    i2 = torch.where(snapped, (b - 1).minimum(top), c2)
+    t1 = torch.where(snapped, torch.zeros_like(f1), f1)
+    t2 = torch.where(snapped, torch.ones_like(f2), f2)
+    p1 = _point_at(space, path, seg, i1, t1)
+    p2 = _point_at(space, path, seg, i2, t2)
+    along = (cum.gather(1, i2) + t2 * seg.gather(1, i2)) - (
+        cum.gather(1, i1) + t1 * seg.gather(1, i1)
+    )
+    saving = along - space.distance(p1, p2)
+    useful = (i2 > i1) & (saving > 1e-6 * total.clamp(min=1e-12))
+    useful &= ~snapped | (b <= n_seg)
+    return _Shortcuts(i1, i2, t1, t2, p1, p2, saving, useful, total)
+
+
+def _best_valid_shortcuts(
+    space, validate, tries: _Shortcuts, cand, resolution, *, problem, coarse, finalists, certify, kw
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Screen the candidate attempts ``cand`` (N, 2) (path, attempt) at ``coarse`` x the
+    resolution, check each path's ``finalists`` best survivors in full; returns per path the
+    best valid saving (-1 if none) and its attempt."""
+    q, attempts = tries.saving.shape
+    p1, p2, saving = tries.p1, tries.p2, tries.saving
+    cq, ca = cand[:, 0], cand[:, 1]
+    ok = check_motions(
+        space,
+        validate,
+        p1[cq, ca],
+        p2[cq, ca],
+        coarse * resolution,
+        problem=None if problem is None else problem[cq],
+        **kw,
+    )
+    gain = torch.full((q, attempts), -1.0, dtype=saving.dtype, device=saving.device)
+    gain[cq[ok], ca[ok]] = saving[cq[ok], ca[ok]]
+    top_gain, top = gain.topk(min(finalists, attempts), dim=1)
+    fq, fj = (top_gain > 0).nonzero(as_tuple=True)
+    fa = top[fq, fj]
+    ok = check_motions(
+        space,
+        validate,
+        p1[fq, fa],
+        p2[fq, fa],
+        resolution,
+        problem=None if problem is None else problem[fq],
+        certify=certify,
+        **kw,
+    )
+    gain = torch.full((q, attempts), -1.0, dtype=saving.dtype, device=saving.device)
+    gain[fq[ok], fa[ok]] = saving[fq[ok], fa[ok]]
+    return gain.max(1)
+
+
+def _apply_shortcuts(path, lengths, tries: _Shortcuts, best, apply):
+    """Paths with attempt ``best`` (Q,) applied where ``apply`` (Q,): waypoints up to the
+    first point, the points themselves (those inside a segment), the waypoints after the
+    second."""
+    q, width, dof = path.shape
+    pos = torch.arange(width, device=path.device)[None, :]
+    rows = torch.arange(q, device=path.device)
+    pick = best[:, None]
+    b1, b2 = tries.i1.gather(1, pick), tries.i2.gather(1, pick)  # (Q, 1)
+    ins1 = (tries.t1.gather(1, pick) > 0).long()
+    ins2 = (tries.t2.gather(1, pick) < 1).long()
+    # new row: w[0..b1], p1 (if inside a segment), p2 (likewise), w[b2+1..]
+    head = b1 + 1 + ins1 + ins2
+    src = torch.where(pos <= b1, pos, pos - head + b2 + 1).clamp(0, width - 1)
+    new = path.gather(1, src[..., None].expand(q, width, dof))
+    q1, q2 = tries.p1[rows, best], tries.p2[rows, best]
+    new = torch.where((pos == b1 + 1)[..., None] & (ins1 > 0)[..., None], q1[:, None], new)
+    at2 = (pos == b1 + 1 + ins1) & (ins2 > 0)
+    new = torch.where(at2[..., None], q2[:, None], new)
+    new_len = (head + lengths[:, None] - b2 - 1)[:, 0]
+    new = _pad_to(new, new_len, width)
+    path = torch.where(apply[:, None, None], new, path)
+    lengths = torch.where(apply, new_len, lengths)
+    return path, lengths
