@@ -47,8 +47,8 @@ from torchplan.planners.space import (
     BoxSpace,
     ConfigSpace,
     SE3Space,
-    _quaternion_angle,
     euler_to_quaternion,
+    quaternion_angle,
 )
 
 __all__ = [
@@ -96,9 +96,7 @@ class MotionBound:
         coeff = self.coeff.to(device=q0.device, dtype=q0.dtype)
         if self.kind == "se3":
             shift = (q1[:, :3] - q0[:, :3]).norm(dim=-1, keepdim=True)
-            theta = _quaternion_angle(
-                euler_to_quaternion(q0[:, 3:]), euler_to_quaternion(q1[:, 3:])
-            )
+            theta = quaternion_angle(euler_to_quaternion(q0[:, 3:]), euler_to_quaternion(q1[:, 3:]))
             return shift * coeff[0] + theta[:, None] * coeff[1]
         delta = space.delta(q0, q1).abs()
         return delta @ coeff
@@ -432,7 +430,7 @@ class _Cover:
 
 
 def world_lipschitz(world) -> float:
-    """A Lipschitz constant of ``world._distance`` in the query point (>= 1).
+    """A Lipschitz constant of the world's signed distance in the query point (>= 1).
 
     Primitives give exact signed distances (1-Lipschitz). A baked distance grid is looked up
     trilinearly: inside it each partial derivative is a blend of the node differences along

@@ -32,6 +32,7 @@ __all__ = [
     "euler_to_matrix",
     "euler_to_quaternion",
     "matrix_to_euler",
+    "quaternion_angle",
     "quaternion_to_matrix",
     "space_from_robot",
 ]
@@ -363,8 +364,9 @@ def _quaternion_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     )
 
 
-def _quaternion_angle(qa: torch.Tensor, qb: torch.Tensor) -> torch.Tensor:
-    """Rotation angle in [0, π] between unit quaternions, by the well-conditioned half-angle form.
+def quaternion_angle(qa: torch.Tensor, qb: torch.Tensor) -> torch.Tensor:
+    """Rotation angle in [0, π] between unit quaternions (..., 4) -> (...,), in the
+    well-conditioned half-angle form.
 
     With s = sign(<qa, qb>), ``|qa - s qb| = 2 sin(θ/4)`` and ``|qa + s qb| = 2 cos(θ/4)``.
     """
@@ -377,7 +379,7 @@ def _slerp(qa: torch.Tensor, qb: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """Shortest-arc spherical interpolation of unit quaternions; t (...,)."""
     dot = (qa * qb).sum(-1, keepdim=True)
     qb = torch.where(dot < 0, -qb, qb)
-    half = 0.5 * _quaternion_angle(qa, qb)[..., None]  # the angle between qa and qb on S³
+    half = 0.5 * quaternion_angle(qa, qb)[..., None]  # the angle between qa and qb on S³
     t = t[..., None]
     sin_half = torch.sin(half)
     small = sin_half < 1e-4
@@ -482,7 +484,7 @@ class SE3Space(ConfigSpace):
 
     def distance(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         dt = ((b[..., :3] - a[..., :3]) * self.translation_weight).square().sum(-1)
-        theta = _quaternion_angle(euler_to_quaternion(a[..., 3:]), euler_to_quaternion(b[..., 3:]))
+        theta = quaternion_angle(euler_to_quaternion(a[..., 3:]), euler_to_quaternion(b[..., 3:]))
         return torch.sqrt(dt + (self.rotation_weight * theta).square())
 
     def interpolate(self, a: torch.Tensor, b: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
