@@ -449,6 +449,8 @@ def test_knn_takes_an_lsh_config_and_the_old_lsh_keyword_warns():
         PRMConfig(knn=lsh, lsh=lsh)
     with pytest.warns(DeprecationWarning), pytest.raises(InputError, match="lsh"):
         PRMConfig(lsh={"num_tables": 2})
+    with pytest.warns(DeprecationWarning), pytest.raises(InputError, match="knn"):
+        PRMConfig(knn="kd", lsh=lsh)  # a bad knn is still named
     # dicts saved before knn took an LSHConfig read back without a warning
     saved = {**cfg.to_dict(), "knn": "auto", "lsh": dataclasses.asdict(lsh)}
     with warnings.catch_warnings():

@@ -257,7 +257,8 @@ def _fold_lsh(knn: object, lsh: object) -> object:
         raise InputError(f"PRMConfig(lsh): expected an LSHConfig or None, got {lsh!r}")
     if isinstance(knn, LSHConfig):
         raise InputError("PRMConfig: pass the LSHConfig as knn only, not also as lsh")
-    return knn if knn == "exact" else lsh  # "exact" never used the LSH settings
+    # "exact" never used the LSH settings; a bad knn is left for the check that names it
+    return lsh if knn in ("auto", "lsh") else knn
 
 
 @dataclass
