@@ -10,23 +10,17 @@ import pytest
 import torch
 
 from torchplan.knn import LSHConfig, LSHIndex, knn_brute
-from torchplan.knn import lsh as lsh_module
+from torchplan.knn import _probes as probes_module
+from torchplan.knn._defaults import estimate_scale, exact_knn
+from torchplan.knn._probes import probe_codes, template, tile_probes
+from torchplan.knn._select import drop_self, smallest_k
+from torchplan.knn._table import expand_windows, prism_axis
 from torchplan.knn.hashing import (
     TableHash,
     cell_hilbert,
     morton_keys,
     orthogonal_directions,
     universal_hash,
-)
-from torchplan.knn.lsh import (
-    _drop_self,
-    _exact_knn,
-    _expand_windows,
-    _prism_axis,
-    _probe_codes,
-    _template,
-    estimate_scale,
-    smallest_k,
 )
 
 
@@ -80,7 +74,7 @@ def test_drop_self_matches_reference(width, k):
         idx.gather(1, own[:, None])[:, 0],
         torch.full((rows,), 99),  # not among the candidates
     )
-    out_i, out_d = _drop_self(idx, d, self_ids, k)
+    out_i, out_d = drop_self(idx, d, self_ids, k)
     for r in range(rows):
         ids, ds = idx[r].tolist(), d[r].tolist()
         s = int(self_ids[r])
@@ -99,11 +93,11 @@ def test_exact_knn_matches_knn_brute(device, n):
     k = min(6, n - 1)
     ids = torch.randperm(n, generator=gen)[: min(n, 50)].to(device)
     ref = knn_brute(x, k + 1, x[ids]).dists[:, 1:]  # the query itself comes first
-    got = _exact_knn(x, x[ids], k, ids)
+    got = exact_knn(x, x[ids], k, ids)
     assert torch.allclose(got, ref, atol=1e-6)
     q = torch.rand(30, 4, generator=gen).to(device)
     kq = min(9, n)
-    assert torch.allclose(_exact_knn(x, q, kq), knn_brute(x, kq, q).dists, atol=1e-6)
+    assert torch.allclose(exact_knn(x, q, kq), knn_brute(x, kq, q).dists, atol=1e-6)
 
 
 def expand_reference(start, length, width, pad_pos):
@@ -121,7 +115,7 @@ def test_expand_windows_matches_reference():
         length[0] = 0  # a row with no windows: all padding
         start = torch.randint(0, n_pts - 8, (nt, u), generator=gen)
         width = int(length.sum(1).max()) + 3
-        out = _expand_windows(start, length, width, n_pts)
+        out = expand_windows(start, length, width, n_pts)
         assert out.tolist() == expand_reference(start, length, width, n_pts)
 
 
@@ -164,10 +158,10 @@ def test_probe_codes_are_the_moved_cells(dim, hashes, probes):
     t = index.tables[0]
     assert (t.layout.num_words > 1) == (hashes == 20)
     q = torch.rand(40, dim, generator=torch.Generator().manual_seed(7)) * 1.2 - 0.1
-    code, key, ok, _, _ = _probe_codes(t, q, probes)
+    code, key, ok, _, _ = probe_codes(t, q, probes)
     g, frac = t.hash.lsh(q)
     m = t.hash.num_pstable
-    sets = _template(m, probes)
+    sets = template(m, probes)
     assert code.shape == (1 + sets.shape[0], 40, t.layout.num_words)
     for r in range(40):
         order = torch.cat([frac[r], 1 - frac[r]]).argsort().tolist()
@@ -203,18 +197,20 @@ def test_tile_cells_are_each_tiles_distinct_probed_buckets(monkeypatch, by_map, 
     t, tile, probes = index.tables[0], 96, 32
     assert t.axis is None and t.layout.num_words == 1 and t.max_count > 6
     assert t.hash.sign_proj.shape[0] == (3 if spherical else 0)
-    assert t.layout.span <= lsh_module._MAP_SPAN * tile * (probes + 1)  # the map would apply
+    assert t.layout.span <= probes_module._MAP_SPAN * tile * (probes + 1)  # the map would apply
     calls = []
-    real = LSHIndex._tile_cells_by_map
-    monkeypatch.setattr(lsh_module, "_MAP_SPAN", lsh_module._MAP_SPAN if by_map else 0)
+    real = probes_module._cells_by_map
+    monkeypatch.setattr(probes_module, "_MAP_SPAN", probes_module._MAP_SPAN if by_map else 0)
     monkeypatch.setattr(
-        LSHIndex, "_tile_cells_by_map", lambda *a, **k: calls.append(1) or real(*a, **k)
+        probes_module, "_cells_by_map", lambda *a, **k: calls.append(1) or real(*a, **k)
     )
     nt = 5
     rows = t.perm[: nt * tile]
-    start, length, home = index._tile_probes(t, index._x[rows], rows, tile, probes)
+    start, length, home = tile_probes(
+        t, index._x[rows], rows, tile, probes, budget=index.bucket_budget, reach=index._reach
+    )
     assert home is None and len(calls) == int(by_map)
-    code, _, ok, _, _ = _probe_codes(t, index._x[rows], probes)
+    code, _, ok, _, _ = probe_codes(t, index._x[rows], probes)
     bucket_of = {c[0]: b for b, c in enumerate(t.code.tolist())}
     for i in range(nt):
         want = {
@@ -267,14 +263,14 @@ def test_draw_keeps_sign_hashed_columns_out_of_the_directions():
 def test_prism_axis_is_orthogonal_to_the_hashes():
     gen = torch.Generator().manual_seed(3)
     th = TableHash.draw(7, 6, 0.5, None, (), 4, gen, torch.float64)
-    axis = _prism_axis(th, ())
+    axis = prism_axis(th, ())
     assert abs(float(axis.norm()) - 1) < 1e-12
     assert float((th.proj @ axis).abs().max()) < 1e-12
-    assert _prism_axis(TableHash.draw(7, 7, 0.5, None, (), 4, gen, torch.float64), ()) is None
-    assert _prism_axis(TableHash.draw(7, 5, 0.5, None, (), 4, gen, torch.float64), ()) is None
+    assert prism_axis(TableHash.draw(7, 7, 0.5, None, (), 4, gen, torch.float64), ()) is None
+    assert prism_axis(TableHash.draw(7, 5, 0.5, None, (), 4, gen, torch.float64), ()) is None
     # unit-vector columns are sign-hashed: the axis lies in the Euclidean ones
     th = TableHash.draw(6, 2, 0.5, None, ((3, 6),), 4, gen, torch.float64)
-    axis = _prism_axis(th, ((3, 6),))
+    axis = prism_axis(th, ((3, 6),))
     assert (axis[3:] == 0).all() and float((th.proj @ axis).abs().max()) < 1e-12
 
 
@@ -297,7 +293,9 @@ def test_prism_windows_hold_every_point_within_reach():
         assert t.below[b].tolist() == ref
     tile = index.tile_size
     rows = t.tile_order[: 8 * tile]
-    start, length, _ = index._tile_probes(t, index._x[rows], rows, tile, 32)
+    start, length, _ = tile_probes(
+        t, index._x[rows], rows, tile, 32, budget=index.bucket_budget, reach=index._reach
+    )
     reach = index._reach
     checked = scanned = cells = 0
     for i in range(8):

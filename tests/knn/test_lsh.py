@@ -85,7 +85,7 @@ def test_default_grows_tables_for_high_dimensions():
 def test_default_probes_are_the_fewest_that_reach_the_target():
     """num_probes=None tries 32, 40, 48 then 64 probes before adding tables: the build estimate
     of the chosen count reaches the target, that of the next smaller one does not."""
-    from torchplan.knn.lsh import _PROBE_STEPS
+    from torchplan.knn._defaults import PROBE_STEPS as _PROBE_STEPS
 
     pts = uniform(20000, 7, seed=5)
     index = LSHIndex(pts)
@@ -372,6 +372,7 @@ def spy_mm(monkeypatch) -> list:
 def test_wide_tiles_in_row_slices_match_one_block(device, dim, monkeypatch):
     """A tile whose distance block overflows the slice budget is reduced in row slices and
     its best groups measured exactly: the same neighbours as one block."""
+    import torchplan.knn._select as select
     import torchplan.knn.lsh as lsh
 
     pts = uniform(6000, dim, seed=11).to(device)
@@ -379,7 +380,7 @@ def test_wide_tiles_in_row_slices_match_one_block(device, dim, monkeypatch):
     monkeypatch.setattr(lsh, "_SLICE_ABOVE", 1 << 60)  # never sliced
     whole = LSHIndex(pts, cfg).all_knn(10)
     monkeypatch.setattr(lsh, "_SLICE_ABOVE", 1 << 14)
-    monkeypatch.setattr(lsh, "_SLICE_BYTES", 1 << 14)  # a few rows per slice
+    monkeypatch.setattr(select, "_SLICE_BYTES", 1 << 14)  # a few rows per slice
     calls = spy_mm(monkeypatch)
     sliced = LSHIndex(pts, cfg).all_knn(10)
     assert calls  # the sliced path ran
@@ -391,6 +392,7 @@ def test_wide_tiles_in_row_slices_match_one_block(device, dim, monkeypatch):
 
 
 def test_paper_mode_in_row_slices_scans_only_the_own_bucket(monkeypatch):
+    import torchplan.knn._select as select
     import torchplan.knn.lsh as lsh
 
     pts = uniform(3000, 4, seed=5)
@@ -398,7 +400,7 @@ def test_paper_mode_in_row_slices_scans_only_the_own_bucket(monkeypatch):
     monkeypatch.setattr(lsh, "_SLICE_ABOVE", 1 << 60)  # never sliced
     whole = index.all_knn(5)
     monkeypatch.setattr(lsh, "_SLICE_ABOVE", 1 << 12)
-    monkeypatch.setattr(lsh, "_SLICE_BYTES", 1 << 12)
+    monkeypatch.setattr(select, "_SLICE_BYTES", 1 << 12)
     calls = spy_mm(monkeypatch)
     res = index.all_knn(5)
     assert calls  # the sliced path ran
@@ -426,15 +428,20 @@ def test_paper_mode_draws_gaussian_directions_the_defaults_orthogonal():
 def test_bf16_scan_matches_float32(device, dtype, monkeypatch):
     """Wide tiles ranked in bfloat16 (forced here, whatever the processor), their best columns
     measured exactly: exact distances, and the neighbours of the float ranking."""
+    import torchplan.knn._bf16 as bf16_module
     import torchplan.knn.lsh as lsh
 
     pts = uniform(6000, 14, seed=12, dtype=dtype).to(device)
     monkeypatch.setattr(lsh, "_SLICE_ABOVE", 1 << 14)  # every tile is wide
     exact = knn_brute(pts, 15)
-    ranked, real = [], lsh._bf16_queries
+    ranked, real = [], bf16_module.bf16_queries
     for bf16 in (False, True):
         calls = []
-        monkeypatch.setattr(lsh, "_bf16_queries", lambda q, calls=calls: calls.append(1) or real(q))
+
+        def spy(q, calls=calls):
+            return calls.append(1) or real(q)
+
+        monkeypatch.setattr(bf16_module, "bf16_queries", spy)
         cfg = LSHConfig(bf16_scan=bf16, reverse_neighbours=False)
         index = LSHIndex(pts, cfg)
         res = index.all_knn(15)
@@ -455,7 +462,7 @@ def test_bf16_scan_matches_float32(device, dtype, monkeypatch):
 def test_bf16_scan_default_follows_processor_and_precision():
     """None ranks in bfloat16 only on a CPU with bfloat16 dot products, and only where its
     rounding is small beside the neighbour distances (not for dense low-dimensional data)."""
-    from torchplan.knn.lsh import bf16_native
+    from torchplan.knn._bf16 import bf16_native
 
     assert not bf16_native(torch.device("meta"))
     caps = torch.cpu.get_capabilities()
@@ -471,7 +478,7 @@ def test_bf16_scan_default_follows_processor_and_precision():
 def test_add_reverse_against_a_dict(device):
     """Each row's k best of its own list and of the rows that list it (a dict oracle), with
     padded rows and rows listed by many."""
-    from torchplan.knn.lsh import add_reverse
+    from torchplan.knn._select import add_reverse
 
     gen = torch.Generator().manual_seed(5)
     n, k = 300, 6
@@ -518,11 +525,11 @@ def test_reverse_neighbours_only_add():
 def test_exact_knn_ranked_in_bf16_is_exact(dim):
     """The build's brute force ranked in bfloat16 (the recall estimate, with bf16_scan) gives
     the same k-th distances as in float32: its 24 extra candidates absorb the rounding."""
-    from torchplan.knn.lsh import _exact_knn
+    from torchplan.knn._defaults import exact_knn
 
     x = uniform(20000, dim, seed=14)
     x = x - x.mean(0)
     ids = torch.randperm(20000, generator=torch.Generator().manual_seed(2))[:500]
-    ref = _exact_knn(x, x[ids], 15, ids)
-    assert torch.equal(_exact_knn(x, x[ids], 15, ids, bf16=True), ref)
-    assert torch.equal(_exact_knn(x, x[ids], 15, bf16=True), _exact_knn(x, x[ids], 15))
+    ref = exact_knn(x, x[ids], 15, ids)
+    assert torch.equal(exact_knn(x, x[ids], 15, ids, bf16=True), ref)
+    assert torch.equal(exact_knn(x, x[ids], 15, bf16=True), exact_knn(x, x[ids], 15))

@@ -54,7 +54,7 @@ _TUNED: dict[tuple[int, int], Any] = {}  # (n, d) -> LSHConfig.auto result, tune
 
 def _lsh_config(name: str, points: torch.Tensor):
     from torchplan.knn import LSHConfig
-    from torchplan.knn.lsh import default_num_hashes
+    from torchplan.knn._defaults import default_num_hashes
 
     n, dim = points.shape
     if name == "lsh":

@@ -24,8 +24,9 @@ from dataclasses import replace
 import torch
 
 from torchplan.errors import InputError, check_positive_int
+from torchplan.knn._defaults import default_num_hashes, estimate_scale
 from torchplan.knn.brute import check_points, check_weights, knn_brute
-from torchplan.knn.lsh import LSHConfig, LSHIndex, default_num_hashes, estimate_scale
+from torchplan.knn.lsh import LSHConfig, LSHIndex
 from torchplan.knn.quality import knn_quality
 
 __all__ = ["auto_config", "window_budget"]
