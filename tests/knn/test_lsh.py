@@ -82,6 +82,32 @@ def test_default_grows_tables_for_high_dimensions():
     assert len(capped.tables) == 1 and capped.estimated_recall < 0.95
 
 
+def test_estimate_recall_reuses_the_sample_of_an_index_over_the_same_points():
+    """The recall sample is drawn once, holds the exact k-th neighbour distances of its points,
+    and an index with more tables over the same points (the same first table, so the same
+    sample) estimates the same with it as with its own, at least as high as with fewer tables.
+    Samples of another k, other objects and indexes of one point are refused."""
+    pts = uniform(6000, 7, seed=3)
+    one = LSHIndex(pts, LSHConfig(num_tables=1, num_probes=8))
+    sample = one.recall_sample()
+    assert one.recall_sample() is sample and sample.k == 15
+    assert sample.ids.shape == sample.kth.shape and sample.ids.unique().numel() >= 2 * 96
+    ref = knn_brute(pts, 16, queries=pts[sample.ids]).dists[:, 15]  # the query itself first
+    torch.testing.assert_close(sample.kth, ref)
+    two = LSHIndex(pts, LSHConfig(num_tables=2, num_probes=8))
+    assert torch.equal(two.recall_sample().ids, sample.ids)
+    estimate = two.estimate_recall(sample)
+    assert estimate == two.estimate_recall() >= one.estimate_recall()
+    assert 0.0 < estimate <= 1.0
+    with pytest.raises(InputError, match="RecallSample"):
+        two.estimate_recall((sample.ids, sample.kth))
+    five = LSHIndex(pts, LSHConfig(num_tables=1, k_hint=5)).recall_sample()
+    with pytest.raises(InputError, match="k=5"):
+        two.estimate_recall(five)
+    with pytest.raises(InputError, match="2 indexed points"):
+        LSHIndex(pts[:1], LSHConfig(num_tables=1)).estimate_recall()
+
+
 def test_default_probes_are_the_fewest_that_reach_the_target():
     """num_probes=None tries 32, 40, 48 then 64 probes before adding tables: the build estimate
     of the chosen count reaches the target, that of the next smaller one does not."""
@@ -93,7 +119,7 @@ def test_default_probes_are_the_fewest_that_reach_the_target():
     step = _PROBE_STEPS.index(index.num_probes)
     if step:
         fewer = LSHIndex(pts, LSHConfig(num_tables=1, num_probes=_PROBE_STEPS[step - 1]))
-        assert fewer._estimate_recall() < 0.95
+        assert fewer.estimate_recall() < 0.95
     q = knn_quality(index.all_knn(15), knn_brute(pts, 15))
     assert q.recall >= 0.95, q.recall
     # explicit counts are kept; with num_tables given there is no estimate and 64 probes
@@ -316,21 +342,21 @@ def test_auto_config_reaches_its_target():
 def test_auto_config_checks_its_choice_at_full_size():
     """A configuration short of the target on all the points gets more probes, then tables,
     until the build-time estimate reaches it (as a subsample-tuned one may need)."""
-    from torchplan.knn.autotune import _meet_at_full_size
+    from torchplan.knn._tune import meet_at_full_size
 
     pts = uniform(8000, 14, seed=4)
     short = LSHConfig(
         num_tables=1, num_probes=8, tile_size=96, bucket_budget=128, num_hashes=10,
         width_factor=2.5,
     )  # fmt: skip
-    assert LSHIndex(pts, short)._estimate_recall() < 0.95
-    met = _meet_at_full_size(pts, short, 0.95, None)
+    assert LSHIndex(pts, short).estimate_recall() < 0.95
+    met = meet_at_full_size(LSHIndex, pts, short, 0.95, None)
     assert (met.num_probes, met.num_tables) > (8, 1) and met.num_probes <= 16
     index = LSHIndex(pts, met)
-    assert index._estimate_recall() >= 0.95 or met.num_tables == met.max_tables
+    assert index.estimate_recall() >= 0.95 or met.num_tables == met.max_tables
     assert knn_quality(index.all_knn(15), knn_brute(pts, 15)).recall >= 0.94
     # a configuration that already reaches the target is returned as it is
-    assert _meet_at_full_size(pts, met, 0.95, None) == met
+    assert meet_at_full_size(LSHIndex, pts, met, 0.95, None) == met
 
 
 def test_auto_config_widens_windows_of_unbounded_cells():

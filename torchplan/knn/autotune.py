@@ -1,47 +1,21 @@
 """Automatic choice of the LSH parameters for a target recall, measured on a sample of the data.
 
-The bucket width is expressed relative to the k-th neighbour distance (``width_factor``), which
-LSHIndex estimates per data set, so parameters tuned on a random subset carry over to the whole
-set: the cells hold about the same number of neighbours. Not quite where M is below the data's
-intrinsic dimension D: a cell is then unbounded along D - M directions and holds
-(N / sample)^((D - M) / D) times more points at full size, so the chosen window budget grows by
-that factor (and candidates whose cells would more than double are skipped). For each
-candidate (hashes, width, probes, tile size) one index with a few tables is built on the subset,
-``all_knn`` is scored against the exact answer after every table, and the fastest configuration
-whose recall clears the target (with a small margin) wins. Recall does not always carry over
-(uniform 14-D points, tuned on 20k of 50k: 0.948 at full size for 0.95 wanted), so the winner is
-then built once on all the points and its recall estimated as ``LSHIndex`` does at build time;
-short of the target, it takes more probes, then more tables, until the estimate reaches it.
+:func:`auto_config` (``LSHConfig.auto``) builds candidate indexes on a random subset, scores
+their all-kNN lists against the exact answer after every table, keeps the fastest that clears
+the target, and checks it once on all the points (more probes, then more tables, where the
+build-time recall estimate falls short). The search itself is ``torchplan.knn._tune``, which
+sits below ``lsh.py`` so that ``LSHConfig.auto`` can reach it.
 """
 
 from __future__ import annotations
 
-import itertools
-import math
-import time
-from dataclasses import replace
-
 import torch
 
-from torchplan.errors import InputError, check_positive_int
-from torchplan.knn._defaults import default_num_hashes, estimate_scale
-from torchplan.knn.brute import check_points, check_weights, knn_brute
+from torchplan.knn._tune import auto_config as _search
+from torchplan.knn._tune import window_budget
 from torchplan.knn.lsh import LSHConfig, LSHIndex
-from torchplan.knn.quality import knn_quality
 
 __all__ = ["auto_config", "window_budget"]
-
-_SAMPLE_BUDGET = 128  # the window budget of every candidate on the tuning subset
-
-
-def window_budget(num_hashes: int, intrinsic_dim: float, scale_up: float) -> int | None:
-    """The bucket budget at full size for a configuration tuned on a sample ``scale_up`` times
-    smaller: the sample's budget times the growth of a cell's occupancy, or None where that
-    growth exceeds 2 (such cells would be scanned in ever smaller parts as N grows)."""
-    grow = scale_up ** max(0.0, (intrinsic_dim - num_hashes) / intrinsic_dim)
-    if grow > 2.0:
-        return None
-    return math.ceil(_SAMPLE_BUDGET * grow / 16) * 16
 
 
 def auto_config(
@@ -69,83 +43,7 @@ def auto_config(
         An LSHConfig with ``k_hint = k`` (if no candidate reaches the target within the budget,
         the one with the highest recall).
     """
-    points = check_points(points, "LSHConfig.auto(points)")
-    k = check_positive_int(k, "LSHConfig.auto(k)", upper=points.shape[0] - 1)
-    if not 0.0 < float(target_recall) < 1.0:
-        raise InputError(f"LSHConfig.auto(target_recall): expected in (0, 1), got {target_recall}")
-    w = check_weights(weights, "LSHConfig.auto(weights)", points)
-    gen = torch.Generator().manual_seed(seed)
-    n, dim = points.shape
-    take = torch.randperm(n, generator=gen)[: min(n, sample)].to(points.device)
-    sub = points[take]
-    exact = knn_brute(sub, k, weights=w)
-    _, intrinsic = estimate_scale(sub if w is None else sub * w, k, seed=seed)
-    scale_up = n / sub.shape[0]
-    m0 = default_num_hashes(dim)
-    hashes = sorted({max(2, m0 - 2), m0, min(12, m0 + 2)})
-    widths = (2.0, 2.5, 3.0, 4.0)
-    # (probes, tile): tiles of 96 were measured faster than 32 at equal probes (uniform, d = 7,
-    # 14); at d = 14 tiles of 384 with 48 probes and fewer hashes were faster still
-    schemes = [(64, 96), (48, 384), (32, 96), (32, 384), (64, 32), (128, 32), (32, 16), (0, 32)]
-    start = time.perf_counter()
-    best: tuple[float, float, LSHConfig] | None = None  # (time, -recall, config)
-    fallback: tuple[float, LSHConfig] | None = None
-    for (probes, tile), m, wf in itertools.product(schemes, hashes, widths):
-        if time.perf_counter() - start > time_budget and best is not None:
-            break
-        full_budget = window_budget(m, intrinsic, scale_up)
-        if full_budget is None:
-            continue
-        max_tables = 4 if probes else 48
-        cfg = LSHConfig(
-            num_tables=max_tables, num_hashes=m, width_factor=wf, num_probes=probes,
-            tile_size=tile, bucket_budget=_SAMPLE_BUDGET, k_hint=k, seed=seed,
-        )  # fmt: skip
-        full = replace(cfg, bucket_budget=full_budget)
-        t0 = time.perf_counter()
-        index = LSHIndex(sub, cfg, weights=w)
-        build_per_table = (time.perf_counter() - t0) / max_tables
-        t0 = time.perf_counter()
-        for tables, res in enumerate(index.all_knn_by_tables(k), start=1):
-            elapsed = time.perf_counter() - t0 + build_per_table * tables
-            recall = knn_quality(res, exact).recall
-            if fallback is None or recall > fallback[0]:
-                fallback = (recall, replace(full, num_tables=tables))
-            if best is not None and elapsed > best[0]:
-                break  # already slower than the best found
-            if recall >= target_recall + margin:
-                best = (elapsed, -recall, replace(full, num_tables=tables))
-                break
-    if best is None:  # nothing reached the target on the subset: the highest recall found
-        assert fallback is not None
-        return fallback[1]
-    return _meet_at_full_size(points, best[2], target_recall, w)
-
-
-_MORE_PROBES = (1.25, 1.5, 2.0)  # probe counts tried at full size, relative to the tuned one
-
-
-def _meet_at_full_size(
-    points: torch.Tensor, cfg: LSHConfig, target_recall: float, weights: torch.Tensor | None
-) -> LSHConfig:
-    """``cfg`` with more probes or tables where, built on all ``points``, its estimated recall
-    falls short of the target (one build; a few host syncs, at tuning time)."""
-    index = LSHIndex(points, cfg, weights=weights)
-    if len(index) < 2:
-        return cfg
-    estimate = index._estimate_recall()
-    more = [math.ceil(cfg.num_probes * f) for f in _MORE_PROBES] if cfg.num_probes else []
-    for count in more:  # the paper's scheme (no probes) only adds tables
-        if estimate >= target_recall:
-            break
-        index.num_probes = count
-        estimate = index._estimate_recall()
-    cfg = replace(cfg, num_probes=index.num_probes)
-    while estimate < target_recall and cfg.num_tables < cfg.max_tables:
-        # rebuilt, so the tables are those an LSHIndex of the returned config draws; its first
-        # table is the same, and so are the estimate's sample and exact answer
-        cfg = replace(cfg, num_tables=cfg.num_tables + 1)
-        grown = LSHIndex(points, cfg, weights=weights)
-        grown._recall_sample = index._recall_sample
-        estimate = grown._estimate_recall()
-    return cfg
+    return _search(
+        LSHConfig, LSHIndex, points, k, target_recall, weights=weights, sample=sample,
+        time_budget=time_budget, margin=margin, seed=seed,
+    )  # fmt: skip

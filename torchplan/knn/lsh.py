@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 
@@ -44,6 +45,7 @@ from torchplan.knn._select import (
     tile_float,
 )
 from torchplan.knn._table import BuildStats, Table, build_table, expand_windows
+from torchplan.knn._tune import auto_config
 from torchplan.knn.brute import (
     KNNResult,
     check_points,
@@ -52,7 +54,7 @@ from torchplan.knn.brute import (
     empty_result,
 )
 
-__all__ = ["LSHConfig", "LSHIndex"]
+__all__ = ["LSHConfig", "LSHIndex", "RecallSample"]
 
 # A tile whose distance block exceeds _SLICE_ABOVE (the wide tiles of high-dimensional data)
 # is computed in row slices, each reduced while in cache (``tile_float``).
@@ -71,7 +73,7 @@ class LSHConfig:
         target_recall: the recall@``k_hint`` in (0, 1] that ``num_tables=None`` builds for,
             estimated on about ``recall_sample`` indexed points (runs of neighbours in the
             first table's order, searched as all-kNN tiles are) against brute force, ties
-            counted as found. Default 0.95.
+            counted as found (see ``LSHIndex.estimate_recall``). Default 0.95.
         max_tables: most tables ``num_tables=None`` builds (>= 1; default 8).
         recall_sample: points of the recall estimate (>= 1; at least two runs of
             ``tile_size``, fewer when N is smaller).
@@ -178,11 +180,10 @@ class LSHConfig:
 
         See :func:`torchplan.knn.autotune.auto_config`.
         """
-        from torchplan.knn.autotune import auto_config
-
         return auto_config(
-            points, k, target_recall, weights=weights, time_budget=time_budget, seed=seed
-        )
+            cls, LSHIndex, points, k, target_recall, weights=weights, time_budget=time_budget,
+            seed=seed,
+        )  # fmt: skip
 
     def validate(self, dim: int) -> None:
         """Raise InputError for out-of-range fields (``dim`` is the point dimension)."""
@@ -247,6 +248,20 @@ class LSHConfig:
             covered |= span
 
 
+class RecallSample(NamedTuple):
+    """The points of an index's recall estimate and their exact answer.
+
+    Attributes:
+        ids: (S,) int64 ids of the indexed points searched.
+        kth: (S,) their exact distances to their k-th nearest other indexed point.
+        k: the k of the estimate (``k_hint``, at most N - 1).
+    """
+
+    ids: torch.Tensor
+    kth: torch.Tensor
+    k: int
+
+
 class LSHIndex:
     """Approximate k-nearest-neighbour index over fixed points, on the points' device.
 
@@ -303,7 +318,7 @@ class LSHIndex:
         gen = torch.Generator().manual_seed(config.seed)
         num_tables = config.num_tables
         self.estimated_recall: float | None = None
-        self._recall_sample: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._recall_sample: RecallSample | None = None
         adaptive = config.num_probes is None and num_tables is None and len(self) > 1
         self.num_probes = PROBE_STEPS[-1] if config.num_probes is None else config.num_probes
         if num_tables is None:
@@ -315,14 +330,14 @@ class LSHIndex:
         if config.num_tables is None and len(self) > 1:
             for probes in PROBE_STEPS if adaptive else (self.num_probes,):
                 self.num_probes = probes  # fewer probes first: one host sync per step
-                self.estimated_recall = self._estimate_recall()
+                self.estimated_recall = self.estimate_recall()
                 if self.estimated_recall >= config.target_recall:
                     break
             while self.estimated_recall < config.target_recall and (
                 len(self.tables) < config.max_tables
             ):  # one host sync per added table (a build-time decision)
                 self._add_table(gen)
-                self.estimated_recall = self._estimate_recall()
+                self.estimated_recall = self.estimate_recall()
 
     def _bf16_wanted(self, device: torch.device) -> bool:
         """Whether wide tiles are ranked in bfloat16 on ``device`` (``LSHConfig.bf16_scan``)."""
@@ -351,21 +366,26 @@ class LSHIndex:
         self.stats.add(t)
         self.tables.append(t)
 
-    def _estimate_recall(self) -> float:
-        """Recall@k_hint of about ``recall_sample`` indexed points, tie-aware.
+    # ------------------------------------------------------------------ recall estimate
+    def recall_sample(self) -> RecallSample:
+        """The points of the recall estimate and their exact k-th neighbour distances.
 
-        The sample is runs of ``tile_size`` points consecutive in the first table's tile order, so
-        they share scans as the tiles of an all-kNN pass do; runs start at evenly spaced places
-        from a random offset, at least two of them, since tiles differ.
+        About ``recall_sample`` indexed points in runs of ``tile_size`` consecutive in the first
+        table's tile order, so that they share scans as the tiles of an all-kNN pass do; the
+        runs are evenly spaced from a random offset (seeded by ``seed``): the order is a
+        space-filling one, so they spread over the data, and there are at least two, tiles
+        differing. Drawn and answered by brute force once per index (a few host syncs).
         """
-        cfg, n = self.config, len(self)
-        k = min(cfg.k_hint, n - 1)
-        if self._recall_sample is None:  # the same sample and exact answer for every estimate
+        if len(self) < 2:
+            raise InputError(
+                f"LSHIndex.recall_sample: needs at least 2 indexed points, got {len(self)}"
+            )
+        if self._recall_sample is None:
+            cfg, n = self.config, len(self)
+            k = min(cfg.k_hint, n - 1)
             tile = self.tile_size
             runs = max(2, round(min(cfg.recall_sample, n) / tile))
             gen = torch.Generator().manual_seed(cfg.seed + 104729)
-            # evenly spaced from a random offset: the table's order is a space-filling order,
-            # so the runs spread over the data (less variance than random starts)
             span = max(1, n - tile + 1)
             offset = float(torch.rand((), generator=gen))
             first = ((torch.arange(runs) + offset) * (span / runs)).long().clamp(max=span - 1)
@@ -373,16 +393,49 @@ class LSHIndex:
             t0 = self.tables[0]
             order = t0.perm if t0.tile_order is None else t0.tile_order
             ids = order[torch.unique(pos).to(self.device)]
-            self._recall_sample = (ids, None)
-        ids, exact = self._recall_sample
+            kth = exact_knn(self._x, self._x[ids], k, ids, self._bf16)[:, -1]  # (S,) k-th
+            self._recall_sample = RecallSample(ids, kth, k)
+        return self._recall_sample
+
+    def estimate_recall(self, sample: RecallSample | None = None) -> float:
+        """Recall@``k_hint`` of the sample's points searched as ``all_knn`` searches them
+        (``num_probes`` probes, every table, no reverse neighbours), ties counted as found.
+
+        Args:
+            sample: the ``recall_sample()`` of an index over the same points and weights with
+                the same ``k_hint`` (one with more tables, say), whose exact answer is then
+                reused; None: this index's own.
+        Returns:
+            The fraction of the sample's k nearest neighbours found, in [0, 1] (a host sync).
+        """
+        if len(self) < 2:
+            raise InputError(
+                f"LSHIndex.estimate_recall: needs at least 2 indexed points, got {len(self)}"
+            )
+        if sample is None:
+            sample = self.recall_sample()
+        elif not isinstance(sample, RecallSample):
+            raise InputError(
+                f"LSHIndex.estimate_recall(sample): expected a RecallSample or None, "
+                f"got {type(sample).__name__}"
+            )
+        k = min(self.config.k_hint, len(self) - 1)
+        if sample.k != k:
+            raise InputError(
+                f"LSHIndex.estimate_recall(sample): expected a sample of k={k} over these "
+                f"{len(self)} points, got k={sample.k}"
+            )
+        ids, kth = sample.ids, sample.kth
+        if ids.device != self.device or kth.shape != ids.shape:
+            raise InputError(
+                f"LSHIndex.estimate_recall(sample): expected ids and kth of one shape on "
+                f"{self.device}, got {tuple(ids.shape)} on {ids.device} and {tuple(kth.shape)}"
+            )
         qx = self._x[ids]
         *_, (d, found) = self._search_tables(qx, k + 1, False, self.num_probes)
         found = torch.where(found == ids[:, None], -1, found)  # the query itself does not count
         d = torch.where(found >= 0, d, float("inf")).sqrt_()
-        if exact is None:
-            exact = exact_knn(self._x, self._x[ids], k, ids, self._bf16)[:, -1]  # (S,) k-th
-            self._recall_sample = (ids, exact)
-        bound = exact[:, None] * (1 + 1e-5) + 1e-12
+        bound = kth[:, None] * (1 + 1e-5) + 1e-12
         hits = ((found >= 0) & (d <= bound)).sum(1).clamp(max=k)
         return float(hits.sum()) / (k * ids.numel())
 
