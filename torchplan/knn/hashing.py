@@ -124,8 +124,7 @@ def orthogonal_directions(count: int, dim: int, generator: torch.Generator) -> t
     A Gaussian row has the same direction distribution and mean squared length, so the family
     stays rotation invariant (collisions depend on distance only), but Gaussian rows of one
     table can be short or nearly parallel, and such a table misses neighbours whatever its
-    probes: 50k uniform 14-D points, 7 hashes, 32 probes, six seeds gave recall 0.82-0.95
-    with Gaussian rows and 0.97-0.98 with these.
+    probes; orthogonal rows of equal length remove those bad draws.
     """
     out = torch.empty(count, dim, dtype=torch.float64)
     for lo in range(0, count, dim):
@@ -233,9 +232,8 @@ def cell_hilbert(cells: torch.Tensor, radix: torch.Tensor) -> torch.Tensor | Non
 
     Cells sorted by this key (ties broken by the exact code) lie along a Hilbert curve: a run of
     consecutive buckets is a compact clump of cells, each a neighbour of the last, so tiles of
-    consecutive queries share many probes. Measured against lexicographic code order, a Z-order
-    curve scanned 3% to 6% fewer candidates per tile and this curve 5% to 6% fewer again
-    (uniform 7-D points, 100k to 1M; 2% in 14-D). The key is Skilling's transposed Hilbert
+    consecutive queries share many probes, and a tile scans fewer candidates than in
+    lexicographic code order or along a Z-order curve. The key is Skilling's transposed Hilbert
     index (AIP Conf. Proc. 707, 2004) with its bits interleaved. Where the bits of all
     coordinates do not fit in 62, only their leading bits are used.
     """
