@@ -82,10 +82,36 @@ def test_default_grows_tables_for_high_dimensions():
     assert len(capped.tables) == 1 and capped.estimated_recall < 0.95
 
 
+def test_estimate_recall_reuses_the_sample_of_an_index_over_the_same_points():
+    """The recall sample is drawn once, holds the exact k-th neighbour distances of its points,
+    and an index with more tables over the same points (the same first table, so the same
+    sample) estimates the same with it as with its own, at least as high as with fewer tables.
+    Samples of another k, other objects and indexes of one point are refused."""
+    pts = uniform(6000, 7, seed=3)
+    one = LSHIndex(pts, LSHConfig(num_tables=1, num_probes=8))
+    sample = one.recall_sample()
+    assert one.recall_sample() is sample and sample.k == 15
+    assert sample.ids.shape == sample.kth.shape and sample.ids.unique().numel() >= 2 * 96
+    ref = knn_brute(pts, 16, queries=pts[sample.ids]).dists[:, 15]  # the query itself first
+    torch.testing.assert_close(sample.kth, ref)
+    two = LSHIndex(pts, LSHConfig(num_tables=2, num_probes=8))
+    assert torch.equal(two.recall_sample().ids, sample.ids)
+    estimate = two.estimate_recall(sample)
+    assert estimate == two.estimate_recall() >= one.estimate_recall()
+    assert 0.0 < estimate <= 1.0
+    with pytest.raises(InputError, match="RecallSample"):
+        two.estimate_recall((sample.ids, sample.kth))
+    five = LSHIndex(pts, LSHConfig(num_tables=1, k_hint=5)).recall_sample()
+    with pytest.raises(InputError, match="k=5"):
+        two.estimate_recall(five)
+    with pytest.raises(InputError, match="2 indexed points"):
+        LSHIndex(pts[:1], LSHConfig(num_tables=1)).estimate_recall()
+
+
 def test_default_probes_are_the_fewest_that_reach_the_target():
     """num_probes=None tries 32, 40, 48 then 64 probes before adding tables: the build estimate
     of the chosen count reaches the target, that of the next smaller one does not."""
-    from torchplan.knn.lsh import _PROBE_STEPS
+    from torchplan.knn._defaults import PROBE_STEPS as _PROBE_STEPS
 
     pts = uniform(20000, 7, seed=5)
     index = LSHIndex(pts)
@@ -93,7 +119,7 @@ def test_default_probes_are_the_fewest_that_reach_the_target():
     step = _PROBE_STEPS.index(index.num_probes)
     if step:
         fewer = LSHIndex(pts, LSHConfig(num_tables=1, num_probes=_PROBE_STEPS[step - 1]))
-        assert fewer._estimate_recall() < 0.95
+        assert fewer.estimate_recall() < 0.95
     q = knn_quality(index.all_knn(15), knn_brute(pts, 15))
     assert q.recall >= 0.95, q.recall
     # explicit counts are kept; with num_tables given there is no estimate and 64 probes
@@ -316,21 +342,21 @@ def test_auto_config_reaches_its_target():
 def test_auto_config_checks_its_choice_at_full_size():
     """A configuration short of the target on all the points gets more probes, then tables,
     until the build-time estimate reaches it (as a subsample-tuned one may need)."""
-    from torchplan.knn.autotune import _meet_at_full_size
+    from torchplan.knn._tune import meet_at_full_size
 
     pts = uniform(8000, 14, seed=4)
     short = LSHConfig(
         num_tables=1, num_probes=8, tile_size=96, bucket_budget=128, num_hashes=10,
         width_factor=2.5,
     )  # fmt: skip
-    assert LSHIndex(pts, short)._estimate_recall() < 0.95
-    met = _meet_at_full_size(pts, short, 0.95, None)
+    assert LSHIndex(pts, short).estimate_recall() < 0.95
+    met = meet_at_full_size(LSHIndex, pts, short, 0.95, None)
     assert (met.num_probes, met.num_tables) > (8, 1) and met.num_probes <= 16
     index = LSHIndex(pts, met)
-    assert index._estimate_recall() >= 0.95 or met.num_tables == met.max_tables
+    assert index.estimate_recall() >= 0.95 or met.num_tables == met.max_tables
     assert knn_quality(index.all_knn(15), knn_brute(pts, 15)).recall >= 0.94
     # a configuration that already reaches the target is returned as it is
-    assert _meet_at_full_size(pts, met, 0.95, None) == met
+    assert meet_at_full_size(LSHIndex, pts, met, 0.95, None) == met
 
 
 def test_auto_config_widens_windows_of_unbounded_cells():
@@ -372,6 +398,7 @@ def spy_mm(monkeypatch) -> list:
 def test_wide_tiles_in_row_slices_match_one_block(device, dim, monkeypatch):
     """A tile whose distance block overflows the slice budget is reduced in row slices and
     its best groups measured exactly: the same neighbours as one block."""
+    import torchplan.knn._select as select
     import torchplan.knn.lsh as lsh
 
     pts = uniform(6000, dim, seed=11).to(device)
@@ -379,7 +406,7 @@ def test_wide_tiles_in_row_slices_match_one_block(device, dim, monkeypatch):
     monkeypatch.setattr(lsh, "_SLICE_ABOVE", 1 << 60)  # never sliced
     whole = LSHIndex(pts, cfg).all_knn(10)
     monkeypatch.setattr(lsh, "_SLICE_ABOVE", 1 << 14)
-    monkeypatch.setattr(lsh, "_SLICE_BYTES", 1 << 14)  # a few rows per slice
+    monkeypatch.setattr(select, "_SLICE_BYTES", 1 << 14)  # a few rows per slice
     calls = spy_mm(monkeypatch)
     sliced = LSHIndex(pts, cfg).all_knn(10)
     assert calls  # the sliced path ran
@@ -391,6 +418,7 @@ def test_wide_tiles_in_row_slices_match_one_block(device, dim, monkeypatch):
 
 
 def test_paper_mode_in_row_slices_scans_only_the_own_bucket(monkeypatch):
+    import torchplan.knn._select as select
     import torchplan.knn.lsh as lsh
 
     pts = uniform(3000, 4, seed=5)
@@ -398,7 +426,7 @@ def test_paper_mode_in_row_slices_scans_only_the_own_bucket(monkeypatch):
     monkeypatch.setattr(lsh, "_SLICE_ABOVE", 1 << 60)  # never sliced
     whole = index.all_knn(5)
     monkeypatch.setattr(lsh, "_SLICE_ABOVE", 1 << 12)
-    monkeypatch.setattr(lsh, "_SLICE_BYTES", 1 << 12)
+    monkeypatch.setattr(select, "_SLICE_BYTES", 1 << 12)
     calls = spy_mm(monkeypatch)
     res = index.all_knn(5)
     assert calls  # the sliced path ran
@@ -426,15 +454,20 @@ def test_paper_mode_draws_gaussian_directions_the_defaults_orthogonal():
 def test_bf16_scan_matches_float32(device, dtype, monkeypatch):
     """Wide tiles ranked in bfloat16 (forced here, whatever the processor), their best columns
     measured exactly: exact distances, and the neighbours of the float ranking."""
+    import torchplan.knn._bf16 as bf16_module
     import torchplan.knn.lsh as lsh
 
     pts = uniform(6000, 14, seed=12, dtype=dtype).to(device)
     monkeypatch.setattr(lsh, "_SLICE_ABOVE", 1 << 14)  # every tile is wide
     exact = knn_brute(pts, 15)
-    ranked, real = [], lsh._bf16_queries
+    ranked, real = [], bf16_module.bf16_queries
     for bf16 in (False, True):
         calls = []
-        monkeypatch.setattr(lsh, "_bf16_queries", lambda q, calls=calls: calls.append(1) or real(q))
+
+        def spy(q, calls=calls):
+            return calls.append(1) or real(q)
+
+        monkeypatch.setattr(bf16_module, "bf16_queries", spy)
         cfg = LSHConfig(bf16_scan=bf16, reverse_neighbours=False)
         index = LSHIndex(pts, cfg)
         res = index.all_knn(15)
@@ -455,7 +488,7 @@ def test_bf16_scan_matches_float32(device, dtype, monkeypatch):
 def test_bf16_scan_default_follows_processor_and_precision():
     """None ranks in bfloat16 only on a CPU with bfloat16 dot products, and only where its
     rounding is small beside the neighbour distances (not for dense low-dimensional data)."""
-    from torchplan.knn.lsh import bf16_native
+    from torchplan.knn._bf16 import bf16_native
 
     assert not bf16_native(torch.device("meta"))
     caps = torch.cpu.get_capabilities()
@@ -471,7 +504,7 @@ def test_bf16_scan_default_follows_processor_and_precision():
 def test_add_reverse_against_a_dict(device):
     """Each row's k best of its own list and of the rows that list it (a dict oracle), with
     padded rows and rows listed by many."""
-    from torchplan.knn.lsh import add_reverse
+    from torchplan.knn._select import add_reverse
 
     gen = torch.Generator().manual_seed(5)
     n, k = 300, 6
@@ -518,11 +551,11 @@ def test_reverse_neighbours_only_add():
 def test_exact_knn_ranked_in_bf16_is_exact(dim):
     """The build's brute force ranked in bfloat16 (the recall estimate, with bf16_scan) gives
     the same k-th distances as in float32: its 24 extra candidates absorb the rounding."""
-    from torchplan.knn.lsh import _exact_knn
+    from torchplan.knn._defaults import exact_knn
 
     x = uniform(20000, dim, seed=14)
     x = x - x.mean(0)
     ids = torch.randperm(20000, generator=torch.Generator().manual_seed(2))[:500]
-    ref = _exact_knn(x, x[ids], 15, ids)
-    assert torch.equal(_exact_knn(x, x[ids], 15, ids, bf16=True), ref)
-    assert torch.equal(_exact_knn(x, x[ids], 15, bf16=True), _exact_knn(x, x[ids], 15))
+    ref = exact_knn(x, x[ids], 15, ids)
+    assert torch.equal(exact_knn(x, x[ids], 15, ids, bf16=True), ref)
+    assert torch.equal(exact_knn(x, x[ids], 15, bf16=True), exact_knn(x, x[ids], 15))
