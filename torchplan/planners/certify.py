@@ -424,29 +424,10 @@ class _Cover:
 
 
 def world_lipschitz(world) -> float:
-    """A Lipschitz constant of the world's signed distance in the query point (>= 1).
-
-    Primitives give exact signed distances (1-Lipschitz). A baked distance grid is looked up
-    trilinearly: inside it each partial derivative is a blend of the node differences along
-    that axis, so the gradient is at most ``g = (Σ_a (max |Δ_a v| / h)²)^½``; outside, the
-    fallback ``d(c) - e`` moves at most ``g`` along the grid face and 1 across it, so
-    ``(g² + 1)^½`` bounds both (and the minimum with the primitives).
-    """
-    field = getattr(world, "_field", None)
-    if field is None:
-        return 1.0
-    values = field["values"].detach().to("cpu", torch.float64)
-    dims = field["dims"].detach().cpu().tolist()
-    spacing = field["spacing"].detach().to("cpu", torch.float64).tolist()
-    worst = 0.0
-    for p, (dx, dy, dz) in enumerate(dims):  # setup only: one pass per stacked world
-        v = values[p, :dx, :dy, :dz]
-        g = [
-            float(v.diff(dim=a).abs().max()) / spacing[p] if v.shape[a] > 1 else 0.0
-            for a in range(3)
-        ]
-        worst = max(worst, math.sqrt(sum(x * x for x in g)))
-    return max(1.0, math.sqrt(worst * worst + 1.0))
+    """A Lipschitz constant (>= 1) of the world's signed distance in the query point:
+    ``world.distance_lipschitz()`` for a :class:`~torchplan.World`, 1 for exact distances."""
+    bound = getattr(world, "distance_lipschitz", None)
+    return 1.0 if bound is None else float(bound())
 
 
 class MotionCertifier:

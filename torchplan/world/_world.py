@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -491,6 +492,32 @@ class World:
         flat = points.reshape(num_worlds, -1, 3) if self._batched else points.reshape(1, -1, 3)
         out = self._distance(flat)
         return out.reshape(lead)
+
+    def distance_lipschitz(self) -> float:
+        """A Lipschitz constant (>= 1) of :meth:`distance` in the query point.
+
+        Primitives give exact signed distances (1-Lipschitz). A baked distance grid is looked
+        up trilinearly: inside it each partial derivative is a blend of the node differences
+        along that axis, so the gradient is at most ``g = (Σ_a (max |Δ_a v| / h)²)^½``;
+        outside, the fallback ``d(c) - e`` moves at most ``g`` along the grid face and 1 across
+        it, so ``(g² + 1)^½`` bounds both (and the minimum with the primitives). Motion
+        certification scales its clearance rates by it.
+        """
+        field = self._field
+        if field is None:
+            return 1.0
+        values = field["values"].detach().to("cpu", torch.float64)
+        dims = field["dims"].detach().cpu().tolist()
+        spacing = field["spacing"].detach().to("cpu", torch.float64).tolist()
+        worst = 0.0
+        for p, (dx, dy, dz) in enumerate(dims):  # setup only: one pass per stacked world
+            v = values[p, :dx, :dy, :dz]
+            g = [
+                float(v.diff(dim=a).abs().max()) / spacing[p] if v.shape[a] > 1 else 0.0
+                for a in range(3)
+            ]
+            worst = max(worst, math.sqrt(sum(x * x for x in g)))
+        return max(1.0, math.sqrt(worst * worst + 1.0))
 
     def packed_distance(self, points: torch.Tensor) -> torch.Tensor:
         """Signed distances of points packed per world: (P, M, 3) -> (P, M), row p against
