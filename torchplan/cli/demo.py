@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None, prog: str = "torchplan demo") -> int:
     args = _parser(prog).parse_args(argv)
     import torchplan as tp
     from torchplan._report import format_table, machine_info
-    from torchplan.cli.plan import PHASES, ms, run_prm, warm_checker
+    from torchplan.cli.plan import warm_checker
     from torchplan.errors import InputError
 
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None, prog: str = "torchplan demo") -> int:
     samples = 3000 if args.quick else args.samples
     try:
         t0 = time.perf_counter()
-        problem = tp.scenes.piano(device=args.device)
+        problem = tp.scenes.load("piano", device=args.device)
         configs = {
             m: tp.PRMConfig(
                 num_samples=samples,
@@ -96,26 +96,7 @@ def main(argv: list[str] | None = None, prog: str = "torchplan demo") -> int:
         f"scene built in {setup:.2f} s, checker and its world grid in {grid:.2f} s (not timed "
         "below)"
     )
-    rows, results = [], {}
-    for mode in modes:
-        result, checked, wall = run_prm(
-            problem,
-            configs[mode],
-            progress=not args.no_progress,
-            desc=f"{mode} PRM, {samples} samples",
-        )
-        ok = bool(result.success.reshape(-1)[0])
-        path = result.paths()[0]
-        valid = problem.path_is_valid(path) if ok else False
-        results[mode] = (result, path, ok, valid, wall, checked)
-        row = {"mode": mode, "solved": "yes" if ok else "no"}
-        for key in PHASES:
-            row[key.replace("local_planning", "local plan") + " ms"] = ms(result.timings[key])
-        row["total ms"] = ms(result.timings["total"])
-        row["milestones"] = result.info.get("milestones", 0)
-        row["edges"] = result.info.get("edges", 0)
-        row["states checked"] = checked
-        rows.append(row)
+    rows, results = _run_modes(problem, configs, modes, samples, not args.no_progress)
     print()
     print(
         "Time split (the paper's Table I columns: sampling, collision, knn, local planning, "
@@ -123,19 +104,7 @@ def main(argv: list[str] | None = None, prog: str = "torchplan demo") -> int:
     )
     print(format_table(rows))
     print()
-    for mode in modes:
-        result, path, ok, valid, wall, _ = results[mode]
-        if ok:
-            print(
-                f"{mode:>8}: solved, {path.shape[0]} waypoints, cost {float(result.cost):.3f}, "
-                f"valid at a finer resolution: {'yes' if valid else 'NO'}"
-            )
-        else:
-            print(f"{mode:>8}: {result.messages[0]}")
-    print(
-        "   paper: LSH GPU PRM on a GTX 285, piano 50,000 samples: "
-        + ", ".join(f"{m} {t} ms (knn {k} ms)" for m, (k, t) in PAPER_PIANO.items())
-    )
+    _print_outcomes(results, modes)
 
     shown = next((results[m] for m in modes if results[m][2]), None)
     out = Path(args.out)
@@ -165,6 +134,46 @@ def main(argv: list[str] | None = None, prog: str = "torchplan demo") -> int:
         print(f"{prog}: a returned path failed the finer check", file=sys.stderr)
         return 1
     return 0
+
+
+def _run_modes(problem, configs, modes, samples, progress):
+    """Plan with each mode; a table row per mode and (result, path, ok, valid, wall, checked)."""
+    from torchplan.cli.plan import PHASES, ms, run_prm
+
+    rows, results = [], {}
+    for mode in modes:
+        result, checked, wall = run_prm(
+            problem, configs[mode], progress=progress, desc=f"{mode} PRM, {samples} samples"
+        )
+        ok = bool(result.success.reshape(-1)[0])
+        path = result.paths()[0]
+        valid = problem.path_is_valid(path) if ok else False
+        results[mode] = (result, path, ok, valid, wall, checked)
+        row = {"mode": mode, "solved": "yes" if ok else "no"}
+        for key in PHASES:
+            row[key.replace("local_planning", "local plan") + " ms"] = ms(result.timings[key])
+        row["total ms"] = ms(result.timings["total"])
+        row["milestones"] = result.info.get("milestones", 0)
+        row["edges"] = result.info.get("edges", 0)
+        row["states checked"] = checked
+        rows.append(row)
+    return rows, results
+
+
+def _print_outcomes(results, modes) -> None:
+    for mode in modes:
+        result, path, ok, valid, _, _ = results[mode]
+        if ok:
+            print(
+                f"{mode:>8}: solved, {path.shape[0]} waypoints, cost {float(result.cost):.3f}, "
+                f"valid at a finer resolution: {'yes' if valid else 'NO'}"
+            )
+        else:
+            print(f"{mode:>8}: {result.messages[0]}")
+    print(
+        "   paper: LSH GPU PRM on a GTX 285, piano 50,000 samples: "
+        + ", ".join(f"{m} {t} ms (knn {k} ms)" for m, (k, t) in PAPER_PIANO.items())
+    )
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -16,10 +16,11 @@ from pathlib import Path
 
 import torch
 
+from torchplan.planners.prm_config import TIMING_KEYS
+
 __all__ = ["PHASES", "CountingValidity", "main", "ms", "phase_table", "run_prm", "warm_checker"]
 
-# PlanResult.timings keys, in the order of the paper's Table I (then ours)
-PHASES = ("sampling", "collision", "knn", "local_planning", "search", "graph", "smoothing")
+PHASES = TIMING_KEYS[:-1]  # every timed phase, without the total
 
 
 class CountingValidity:
@@ -228,6 +229,30 @@ def main(argv: list[str] | None = None, prog: str = "torchplan plan") -> int:
     success = result.success.reshape(-1)
     paths = result.paths()
     valid = [problem.path_is_valid(p) if ok else False for p, ok in zip(paths, success.tolist())]
+    _print_result(problem, result, paths, valid, checked, wall, mode)
+    out = None
+    if not args.no_plot:
+        out = Path(args.out or f"{_safe_name(problem.name)}_path.png")
+        shown = [p for p, ok in zip(paths, success.tolist()) if ok]
+        solved = int(success.sum())
+        title = (
+            f"{problem.name}: {mode}, {samples} samples, k={args.k}: solved {solved}/"
+            f"{success.numel()}"
+        )
+        tp.scenes.plot_path(problem, shown, out, title=title)
+        print(f"\npicture  {out}")
+    if args.json:
+        _write_json(args, problem, config, result, paths, valid, checked, wall, out)
+    invalid = sum(1 for ok, v in zip(success.tolist(), valid) if ok and not v)
+    if invalid:
+        print(f"{prog}: {invalid} returned paths failed the finer check", file=sys.stderr)
+        return 1
+    return 0 if bool(success.any()) else 3
+
+
+def _print_result(problem, result, paths, valid, checked, wall, mode) -> None:
+    """The summary line, one line per query (up to 10), the phase table and a 6-DOF path."""
+    success = result.success.reshape(-1)
     solved = int(success.sum())
     print(
         f"result   solved {solved}/{success.numel()} in {wall:.3f} s; "
@@ -256,42 +281,29 @@ def main(argv: list[str] | None = None, prog: str = "torchplan plan") -> int:
         print("\npath (x, y, z, yaw, pitch, roll):")
         for q in paths[0].tolist():
             print("  " + "  ".join(f"{v:8.3f}" for v in q))
-    out = None
-    if not args.no_plot:
-        out = Path(args.out or f"{_safe_name(problem.name)}_path.png")
-        shown = [p for p, ok in zip(paths, success.tolist()) if ok]
-        title = (
-            f"{problem.name}: {mode}, {samples} samples, k={args.k}: solved {solved}/"
-            f"{success.numel()}"
-        )
-        tp.scenes.plot_path(problem, shown, out, title=title)
-        print(f"\npicture  {out}")
-    if args.json:
-        from torchplan._report import write_json
 
-        write_json(
-            args.json,
-            {
-                "problem": problem.name,
-                "config": config.to_dict(),
-                "margin": args.margin,
-                "success": success.tolist(),
-                "valid": valid,
-                "status": result.messages,
-                "cost": [float(c) for c in costs],
-                "timings": result.timings,
-                "info": result.info,
-                "states_checked": checked,
-                "wall_s": wall,
-                "paths": [p.tolist() for p in paths],
-                "picture": str(out) if out else None,
-            },
-        )
-    invalid = sum(1 for ok, v in zip(success.tolist(), valid) if ok and not v)
-    if invalid:
-        print(f"{prog}: {invalid} returned paths failed the finer check", file=sys.stderr)
-        return 1
-    return 0 if solved else 3
+
+def _write_json(args, problem, config, result, paths, valid, checked, wall, out) -> None:
+    from torchplan._report import write_json
+
+    write_json(
+        args.json,
+        {
+            "problem": problem.name,
+            "config": config.to_dict(),
+            "margin": args.margin,
+            "success": result.success.reshape(-1).tolist(),
+            "valid": valid,
+            "status": result.messages,
+            "cost": [float(c) for c in result.cost.reshape(-1)],
+            "timings": result.timings,
+            "info": result.info,
+            "states_checked": checked,
+            "wall_s": wall,
+            "paths": [p.tolist() for p in paths],
+            "picture": str(out) if out else None,
+        },
+    )
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -21,13 +21,14 @@ from torchplan.knn import LSHConfig
 
 __all__ = ["TIMING_KEYS", "PRMConfig", "PhaseTimer", "PlanResult", "PlanStatus", "new_timings"]
 
+# PlanResult.timings keys: the paper's Table I phases in its order, then ours, then the total
 TIMING_KEYS = (
     "sampling",
     "collision",
     "knn",
-    "graph",
     "local_planning",
     "search",
+    "graph",
     "smoothing",
     "total",
 )
