@@ -114,7 +114,9 @@ def make_core(task_name: str, num_envs: int, device: Any, kwargs: dict, owner: s
     except (TypeError, RuntimeError):
         raise InputError(f"{owner}(device): expected a torch device, got {device!r}") from None
     if device.type == "cuda" and not torch.cuda.is_available():
-        raise InputError(f"{owner}(device): CUDA is not available (torch.cuda.is_available() is False)")
+        raise InputError(
+            f"{owner}(device): CUDA is not available (torch.cuda.is_available() is False)"
+        )
     if device.type == "cuda" and device.index is None:  # tensors report cuda:N
         device = torch.device("cuda", torch.cuda.current_device())
     task_cls = TASKS[task_name]
