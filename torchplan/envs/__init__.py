@@ -16,7 +16,8 @@ Registered when ``torchplan`` is imported::
 
 :class:`PlanningEnv` is the single environment (numpy), :class:`PlanningVectorEnv` the native
 batch (torch, same-step autoreset, partial reset); :class:`NumpyVectorEnv` and :func:`to_sb3`
-adapt the batch; :func:`success_rate` scores a policy over one episode per environment;
+adapt the batch (:class:`TorchRLEnv` to TorchRL, with the ``torchrl`` extra);
+:func:`success_rate` scores a policy over one episode per environment;
 ``expert_action`` follows the PRM's path; :class:`PlannerActionWrapper` lets the planner carry
 out large actions.
 """
@@ -27,6 +28,7 @@ import importlib
 
 _EXPORTS = {
     "EnvConfig": "torchplan.envs._core",
+    "PATH_REJECTED": "torchplan.envs._core",
     "PlanningEnv": "torchplan.envs._single",
     "PandaReachEnv": "torchplan.envs._single",
     "Maze2DEnv": "torchplan.envs._single",
@@ -39,6 +41,7 @@ _EXPORTS = {
     "to_sb3": "torchplan.envs._vector",
     "success_rate": "torchplan.envs._vector",
     "PlannerActionWrapper": "torchplan.envs._wrappers",
+    "TorchRLEnv": "torchplan.envs._torchrl",
     "BoxScenes": "torchplan.envs._kernels",
     "DiscScenes": "torchplan.envs._kernels",
     "SphereRobotClearance": "torchplan.envs._kernels",

@@ -32,9 +32,11 @@ from torchplan.errors import (
     describe,
 )
 
-__all__ = ["MAX_SEED", "EnvConfig", "EnvCore", "make_core"]
+__all__ = ["MAX_SEED", "PATH_REJECTED", "EnvConfig", "EnvCore", "make_core"]
 
 MAX_SEED = 2**32 - 1
+# plan status of a path the planner returned but the environment's own densified check refused
+PATH_REJECTED = -2
 _HASH_SEED = 0x746F7263  # fixed: the per-environment seed goes into the counter
 _MAX_EPISODES = 2**31
 _SCENE_ATTEMPTS = 8
@@ -163,6 +165,10 @@ class EnvCore:
         self.has_path = torch.zeros(n, dtype=torch.bool, device=device)
         self.planned = torch.zeros(n, dtype=torch.bool, device=device)
         self.progress = torch.zeros(n, dtype=torch.long, device=device)
+        # PlanStatus code of each episode's plan (-1: not planned yet, PATH_REJECTED), and the
+        # planner's seconds by phase in the last planning call
+        self.plan_status = torch.full((n,), -1, dtype=torch.long, device=device)
+        self.plan_timings: dict[str, float] = {}
         self._space = None
         self.obs_size = int(self.bounds()[0].shape[0])
 
@@ -204,6 +210,7 @@ class EnvCore:
         self._draw_episodes(ids)
         for t in (self.steps, self.progress, self.path_len):
             t[ids] = 0
+        self.plan_status[ids] = -1
         for t in (self.success, self.collision, self.planned, self.has_path):
             t[ids] = False
         if self.config.planner_hint:
@@ -360,7 +367,9 @@ class EnvCore:
         if ids.numel() == 0:
             return
         scenes = self.scenes.index(ids)
-        path, length, ok = self.plan_paths(self.q[ids], self.goal[ids], scenes)
+        path, length, ok, status = self.plan_paths(
+            self.q[ids], self.goal[ids], scenes, with_status=True
+        )
         width = max(self.path.shape[1], path.shape[1])
         if width > self.path.shape[1]:
             pad = self.path[:, -1:].expand(-1, width - self.path.shape[1], -1)
@@ -370,18 +379,23 @@ class EnvCore:
         self.path[ids] = path
         self.path_len[ids] = length
         self.has_path[ids] = ok
+        self.plan_status[ids] = status
         self.progress[ids] = 0
         self.planned[ids] = True
 
-    def plan_paths(self, starts: torch.Tensor, goals: torch.Tensor, scenes):
+    def plan_paths(self, starts: torch.Tensor, goals: torch.Tensor, scenes, with_status=False):
         """Paths (P, L, dof) padded with the goal, lengths (P,), success (P,) for P problems,
         densified so that consecutive states are one action step apart at most and checked by
-        the environment's own clearance. The straight line is tried first, a PRM for the rest."""
+        the environment's own clearance. The straight line is tried first, a PRM for the rest.
+        ``with_status``: also (P,) int64 PlanStatus codes (or PATH_REJECTED), and the PRM's
+        timings go to ``plan_timings``."""
         p = starts.shape[0]
         ends = torch.stack([starts, goals], 1)
         path, length = self._densify(ends, torch.full((p,), 2, device=self.device))
         ok = self._path_free(path, scenes)
+        status = torch.zeros(p, dtype=torch.long, device=self.device)
         rest = torch.nonzero(~ok).flatten()
+        self.plan_timings = {}
         if rest.numel():
             result = self._prm(starts[rest], goals[rest], scenes.index(rest))
             dense, dense_len = self._densify(result.path.to(torch.float32), result.lengths)
@@ -392,7 +406,10 @@ class EnvCore:
             path[rest] = torch.where(keep, dense, path[rest])
             length[rest] = torch.where(good, dense_len, length[rest])
             ok[rest] = good
-        return path, length, ok
+            planned = result.status.to(self.device)
+            status[rest] = torch.where(good, 0, torch.where(planned == 0, PATH_REJECTED, planned))
+            self.plan_timings = dict(result.timings)
+        return (path, length, ok, status) if with_status else (path, length, ok)
 
     def _prm(self, starts, goals, scenes):
         from torchplan.planners import PRMConfig, plan_batch
