@@ -1,4 +1,4 @@
-"""The ``torchplan`` command: ``torchplan demo | plan | bench NAME | spherize``.
+"""The ``torchplan`` command: ``torchplan demo | plan | bench NAME | spherize | data ...``.
 
 Each command lives in its own module with a ``main(argv) -> int``; this file only dispatches, so
 a command's imports are paid only when it runs.
@@ -18,6 +18,8 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("bench", "collision"): ("torchplan.bench.collision", "sphere collision fidelity, throughput"),
     ("bench", "prm"): ("torchplan.bench.prm", "PRM on MotionBenchMaker and the paper's scenes"),
     ("bench", "env"): ("torchplan.bench.env", "steps per second of the batched environments"),
+    ("data", "generate"): ("torchplan.data._cli", "expert episodes as a Minari dataset (on Ray)"),
+    ("data", "bench"): ("torchplan.data._bench", "dataset generation speed, one process and Ray"),
 }
 
 
