@@ -203,7 +203,8 @@ def run_shard(config: GenerateConfig, root: str, shard: int, progress=None) -> d
             progress(shard, stop - lo)
     for venv in envs.values():
         venv.close()
-    summary = {"shard": shard, "range": [lo, hi], "device": str(device), "status": counts}
+    summary = {"shard": shard, "range": [lo, hi], "device": str(device), "pid": os.getpid()}
+    summary["status"] = counts
     summary.update(totals)
     (tmp / "shard.json").write_text(json.dumps(summary))
     try:
