@@ -11,12 +11,12 @@ import torch
 pytest.importorskip("torchrl")
 pytest.importorskip("tensordict")
 
-from tensordict import TensorDict  # noqa: E402
-from torchrl.envs.utils import check_env_specs  # noqa: E402
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs
 
-import torchplan  # noqa: E402, F401  (registers the environments)
-from torchplan.envs import ENV_IDS, TorchRLEnv  # noqa: E402
-from torchplan.errors import InputError  # noqa: E402
+import torchplan  # noqa: F401  (registers the environments)
+from torchplan.envs import ENV_IDS, TorchRLEnv
+from torchplan.errors import InputError
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
