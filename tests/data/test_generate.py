@@ -69,15 +69,15 @@ def test_minari_round_trip(reference, monkeypatch):
         np.testing.assert_array_equal(meta["start"], ep.observations["achieved_goal"][0])
         np.testing.assert_array_equal(meta["goal"], ep.observations["desired_goal"][0])
         assert meta["scene"]["discs"].shape[1] == 3
-        assert meta["steps"] == len(ep.actions)
-        assert meta["plan"]["solved"] == (meta["plan"]["status"] == 0)
-        if meta["plan"]["solved"]:
+        assert meta["total_steps"] == len(ep.actions)
+        assert (meta["plan"]["status"] == 0) == (meta["plan"]["status_name"] == "SOLVED")
+        if meta["plan"]["status"] == 0:
             path = meta["plan"]["path"]
-            assert path.shape == (meta["plan"]["length"], 2)
+            assert path.ndim == 2 and path.shape[0] >= 2 and path.shape[1] == 2
             np.testing.assert_allclose(path[0], meta["start"], atol=1e-6)
             np.testing.assert_allclose(path[-1], meta["goal"], atol=1e-6)
         assert meta["success"] == bool(ep.infos["is_success"][-1])
-        assert meta["timing"]["plan_batch"] >= meta["timing"]["plan"] > 0
+        assert meta["timing"]["plan"] > 0 and meta["timing"]["rollout"] > 0
     summary = dataset.storage.metadata["torchplan"]["summary"]
     assert sum(summary["status"].values()) == config.episodes
     assert summary["success_rate"] == pytest.approx(np.mean([m["success"] for m in metas]))
@@ -107,11 +107,11 @@ def test_failed_plans_are_kept(tmp_path):
     dataset = load_dataset(tmp_path, "t/f-v0")
     metas = episode_metadata(dataset, range(dataset.total_episodes))
     assert report.episodes == len(metas) == 8
-    failed = [m for m in metas if not m["plan"]["solved"]]
+    failed = [m for m in metas if m["plan"]["status"] != 0]
     assert failed, "expected some failed plans with a 2-sample roadmap"
     for m in failed:
         assert m["plan"]["status_name"] in ("NOT_CONNECTED", "TIME_LIMIT", "PATH_REJECTED")
-        assert m["plan"]["length"] == 0
+        np.testing.assert_array_equal(m["plan"]["path"], m["start"][None])
     assert report.summary["status"].get("SOLVED", 0) == 8 - len(failed)
 
 

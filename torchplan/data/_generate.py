@@ -180,6 +180,7 @@ def run_shard(config: GenerateConfig, root: str, shard: int, progress=None) -> d
     envs: dict[int, Any] = {}
     counts: dict[str, int] = {}
     totals = dict(episodes=0, steps=0, successes=0, plan_s=0.0, rollout_s=0.0, write_s=0.0)
+    prm: dict[str, float] = {}
     for start in range(lo, hi, config.batch_size):
         stop = min(start + config.batch_size, hi)
         n = stop - start
@@ -194,8 +195,11 @@ def run_shard(config: GenerateConfig, root: str, shard: int, progress=None) -> d
             totals["steps"] += record.steps
             totals["successes"] += int(record.metadata["success"])
         totals["episodes"] += n
-        totals["plan_s"] += records[0].metadata["timing/plan_batch"]
-        totals["rollout_s"] += records[0].metadata["timing/rollout_batch"]
+        totals["plan_s"] += records[0].batch["plan"]
+        totals["rollout_s"] += records[0].batch["rollout"]
+        for key, value in records[0].batch.items():
+            if key.startswith("prm_"):
+                prm[key[4:]] = prm.get(key[4:], 0.0) + value
         t0 = time.perf_counter()
         write_episodes(storage, records, start - lo)
         totals["write_s"] += time.perf_counter() - t0
@@ -205,6 +209,7 @@ def run_shard(config: GenerateConfig, root: str, shard: int, progress=None) -> d
         venv.close()
     summary = {"shard": shard, "range": [lo, hi], "device": str(device), "pid": os.getpid()}
     summary["status"] = counts
+    summary["prm_s"] = prm
     summary.update(totals)
     (tmp / "shard.json").write_text(json.dumps(summary))
     try:
@@ -292,10 +297,15 @@ def _merge_summaries(summaries: list[dict]) -> dict:
             status[k] = status.get(k, 0) + v
     keys = ("episodes", "steps", "successes", "plan_s", "rollout_s", "write_s")
     totals = {k: sum(s[k] for s in summaries) for k in keys}
+    prm: dict[str, float] = {}
+    for s in summaries:
+        for k, v in s["prm_s"].items():
+            prm[k] = prm.get(k, 0.0) + v
     n = max(totals["episodes"], 1)
     return {
         **totals,
         "status": status,
+        "prm_s": prm,
         "success_rate": totals["successes"] / n,
         "plan_s_per_episode": totals["plan_s"] / n,
         "write_s_per_episode": totals["write_s"] / n,

@@ -45,6 +45,8 @@ class EpisodeRecord:
         infos: ``is_success``, ``collision``: (T + 1,) bool (the reset's info first).
         metadata: flat ``"group/name"`` keys to numbers, strings and arrays (see
             :func:`expert_episodes`).
+        batch: seconds of the batch the episode was made in: ``plan`` (the batched planning
+            call), ``rollout``, ``size`` (episodes), ``prm_<phase>`` (the PRM's phases).
     """
 
     seed: int
@@ -55,6 +57,7 @@ class EpisodeRecord:
     truncations: np.ndarray
     infos: dict[str, np.ndarray]
     metadata: dict = field(default_factory=dict)
+    batch: dict = field(default_factory=dict)
 
     @property
     def steps(self) -> int:
@@ -75,14 +78,14 @@ def expert_episodes(venv, seeds: list[int]) -> list[EpisodeRecord]:
     """Run one expert episode in each environment of ``venv`` (a PlanningVectorEnv, N
     environments) reset with ``seeds`` (N ints); returns N records in seed order.
 
-    Metadata keys: ``scene/<field>`` (the scene's tensors: ``yaw`` and ``boxes`` (K, 6) as
-    (cx, cy, cz, hx, hy, hz) for box scenes, ``discs`` (K, 3) as (x, y, r) for disc scenes),
-    ``start``, ``goal`` (dof,), ``plan/path`` (L, dof) (the densified path the expert follows;
-    the start alone on failure), ``plan/length``, ``plan/status`` (code), ``plan/status_name``,
-    ``plan/solved``, ``timing/plan_batch`` (seconds of the batched planning call),
-    ``timing/plan`` (its share per episode), ``timing/rollout_batch``, ``timing/rollout``,
-    ``timing/batch_size``, ``timing/prm_<phase>`` (the PRM's seconds by phase in the batched
-    call, when it ran), ``success`` (the episode reached its goal), ``steps``.
+    Metadata keys (few, since each is an HDF5 attribute to write): ``scene/<field>`` (the
+    scene's tensors: ``yaw`` and ``boxes`` (K, 6) as (cx, cy, cz, hx, hy, hz) for box scenes,
+    ``discs`` (K, 3) as (x, y, r) for disc scenes), ``start``, ``goal`` (dof,), ``plan/path``
+    (L, dof) (the densified path the expert follows; the start alone on failure),
+    ``plan/status`` (code; 0 = solved), ``plan/status_name``, ``timing/plan`` and
+    ``timing/rollout`` (the episode's share of the batched planning call and of the batch's
+    rollout, seconds), ``success`` (the episode reached its goal). The batch's own timings
+    (whole calls, the PRM's phases) are in :attr:`EpisodeRecord.batch` of every record.
     """
     base = venv.unwrapped
     core, device, n = base.core, base.device, base.num_envs
@@ -126,32 +129,22 @@ def expert_episodes(venv, seeds: list[int]) -> list[EpisodeRecord]:
     actions_np = _numpy(torch.stack(actions, 1))
     rewards_np, terms_np = _numpy(torch.stack(rewards, 1)), _numpy(torch.stack(terms, 1))
     truncs_np = _numpy(torch.stack(truncs, 1))
-    timing = {
-        "timing/plan_batch": plan_s,
-        "timing/plan": plan_s / n,
-        "timing/rollout_batch": rollout_s,
-        "timing/rollout": rollout_s / n,
-        "timing/batch_size": n,
-        **{f"timing/prm_{k}": float(v) for k, v in prm_timings.items()},
-    }
+    batch = {"plan": plan_s, "rollout": rollout_s, "size": n}
+    batch.update({f"prm_{k}": float(v) for k, v in prm_timings.items()})
     records = []
     for i in range(n):  # the per-episode split: episodes have their own lengths
-        t = int(steps[i])
-        length = int(path_len[i])
-        code = int(status[i])
+        t, code = int(steps[i]), int(status[i])
         meta = {f"scene/{k}": v[i] for k, v in scene.items()}
         meta.update(
             {
                 "start": start[i],
                 "goal": goal[i],
-                "plan/path": path[i, : max(length, 1)] if code == 0 else start[i][None],
-                "plan/length": length if code == 0 else 0,
+                "plan/path": path[i, : int(path_len[i])] if code == 0 else start[i][None],
                 "plan/status": code,
                 "plan/status_name": status_name(code),
-                "plan/solved": code == 0,
+                "timing/plan": plan_s / n,
+                "timing/rollout": rollout_s / n,
                 "success": bool(success_np[i, t]),
-                "steps": t,
-                **timing,
             }
         )
         records.append(
@@ -164,6 +157,7 @@ def expert_episodes(venv, seeds: list[int]) -> list[EpisodeRecord]:
                 truncations=truncs_np[i, :t],
                 infos={"is_success": success_np[i, : t + 1], "collision": collision_np[i, : t + 1]},
                 metadata=meta,
+                batch=batch,
             )
         )
     return records
