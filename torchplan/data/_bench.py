@@ -3,10 +3,10 @@
 Sections:
 
 * ``speed``: expert trajectories per second for PandaReach and Maze2D, the same settings run
-  in one process (``use_ray=False``; torch's default threads) and as Ray tasks on a local
-  cluster of ``--workers`` CPUs (started before the clock; one thread per task), each timed
-  from ``generate`` to the merged dataset. Runs alternate (one process, Ray, ...) ``--repeat``
-  times; medians are reported.
+  in one process (``use_ray=False``) with torch's default threads and with one thread, and as
+  Ray tasks on a local cluster of ``--workers`` CPUs (started before the clock; one thread per
+  task, Ray's default), each timed from ``generate`` to the merged dataset. The modes
+  alternate ``--repeat`` times; medians are reported.
 * ``write``: from the one-process runs' shard summaries, seconds per episode spent writing
   (Minari HDF5) against seconds spent in the batched planning call and in the rollout.
 * ``resume``: ``--resume-episodes`` Maze2D episodes by ``torchplan data generate`` in a child
@@ -43,6 +43,7 @@ def _load() -> float:
 
 def _speed(args) -> dict:
     import ray
+    import torch
 
     from torchplan.data._generate import GenerateConfig, generate
 
@@ -54,14 +55,20 @@ def _speed(args) -> dict:
                 env_id, episodes=args.episodes, shards=args.shards, seed=args.seed,
                 dataset_id="bench/speed-v0",
             )  # fmt: skip
-            runs: dict[str, list] = {"one_process": [], "ray": []}
+            runs: dict[str, list] = {"one_process": [], "one_process_1_thread": [], "ray": []}
             summaries = []
             load_before = _load()
             for _ in range(args.repeat):
-                for mode in ("one_process", "ray"):
+                for mode in runs:
                     root = Path(tempfile.mkdtemp(prefix="torchplan-bench-"))
+                    threads = torch.get_num_threads()
+                    if mode == "one_process_1_thread":
+                        torch.set_num_threads(1)  # as each Ray task runs
                     t0 = time.perf_counter()
-                    report = generate(root, config, use_ray=mode == "ray", progress=False)
+                    try:
+                        report = generate(root, config, use_ray=mode == "ray", progress=False)
+                    finally:
+                        torch.set_num_threads(threads)
                     seconds = time.perf_counter() - t0
                     assert report.episodes == args.episodes
                     runs[mode].append(seconds)
@@ -78,6 +85,7 @@ def _speed(args) -> dict:
                 "seconds": runs,
                 "trajectories_per_s": {k: args.episodes / v for k, v in med.items()},
                 "ray_speedup": med["one_process"] / med["ray"],
+                "ray_speedup_over_1_thread": med["one_process_1_thread"] / med["ray"],
                 "write_s_per_episode": s["write_s"] / n,
                 "plan_s_per_episode": s["plan_s"] / n,
                 "rollout_s_per_episode": s["rollout_s"] / n,
@@ -86,17 +94,11 @@ def _speed(args) -> dict:
                 "plan_status": s["status"],
                 "expert_success": s["success_rate"],
                 "load_1min": [load_before, _load()],
-                "torch_threads_one_process": _threads(),
+                "torch_threads_one_process": torch.get_num_threads(),
             }
     finally:
         ray.shutdown()
     return out
-
-
-def _threads() -> int:
-    import torch
-
-    return torch.get_num_threads()
 
 
 def _resume(args) -> dict:
@@ -189,8 +191,10 @@ def main(argv: list[str] | None = None, prog: str = "torchplan data bench") -> i
     for env_id, r in results.get("speed", {}).items():
         t = r["trajectories_per_s"]
         print(
-            f"{env_id}: one process {t['one_process']:.1f}/s, Ray x{args.workers} "
-            f"{t['ray']:.1f}/s (x{r['ray_speedup']:.2f}); write/plan {r['write_over_plan']:.3f}"
+            f"{env_id}: one process {t['one_process']:.1f}/s (1 thread "
+            f"{t['one_process_1_thread']:.1f}/s), Ray x{args.workers} {t['ray']:.1f}/s "
+            f"(x{r['ray_speedup']:.2f}, x{r['ray_speedup_over_1_thread']:.2f} over 1 thread); "
+            f"write/plan {r['write_over_plan']:.3f}"
         )
     if "resume" in results:
         r = results["resume"]

@@ -76,6 +76,9 @@ def main(argv: list[str] | None = None, prog: str = "torchplan data generate") -
     except InputError as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
+    except ConnectionError as exc:  # no Ray cluster at --address
+        print(f"{prog}: could not join the Ray cluster at {args.address!r}: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(
             f"\n{prog}: interrupted; the shards written are kept: rerun the same command to resume",
