@@ -5,8 +5,9 @@ Sections:
 * ``speed``: expert trajectories per second for PandaReach and Maze2D, the same settings run
   in one process (``use_ray=False``) with torch's default threads and with one thread, and as
   Ray tasks on a local cluster of ``--workers`` CPUs (started before the clock; one thread per
-  task, Ray's default), each timed from ``generate`` to the merged dataset. The modes
-  alternate ``--repeat`` times; medians are reported.
+  task, Ray's default), each timed from ``generate`` to the merged dataset, after a small
+  untimed run of each (imports, robot models, Ray's worker processes). The modes alternate
+  ``--repeat`` times; medians are reported.
 * ``write``: from the one-process runs' shard summaries, seconds per episode spent writing
   (Minari HDF5) against seconds spent in the batched planning call and in the rollout.
 * ``resume``: ``--resume-episodes`` Maze2D episodes by ``torchplan data generate`` in a child
@@ -56,6 +57,13 @@ def _speed(args) -> dict:
                 dataset_id="bench/speed-v0",
             )  # fmt: skip
             runs: dict[str, list] = {"one_process": [], "one_process_1_thread": [], "ray": []}
+            warm = GenerateConfig(
+                env_id, episodes=2 * args.workers, shards=args.workers, dataset_id="bench/warm-v0"
+            )
+            for use_ray in (False, True):  # imports, robot models and Ray workers made once
+                root = Path(tempfile.mkdtemp(prefix="torchplan-warm-"))
+                generate(root, warm, use_ray=use_ray, progress=False)
+                shutil.rmtree(root, ignore_errors=True)
             summaries = []
             load_before = _load()
             for _ in range(args.repeat):

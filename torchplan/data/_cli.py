@@ -33,6 +33,7 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--no-ray", action="store_true", help="run the shards in this process")
     p.add_argument("--retries", type=int, default=3, help="retries of a failed shard task")
     p.add_argument("--keep-shards", action="store_true", help="keep shard files after merging")
+    p.add_argument("--threads", type=int, default=0, help="torch threads here (0: keep)")
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -50,6 +51,10 @@ def main(argv: list[str] | None = None, prog: str = "torchplan data generate") -
         return 2
     if args.level is not None:
         kwargs["level"] = args.level
+    if args.threads > 0:  # this process's shards; a Ray task runs one thread
+        import torch
+
+        torch.set_num_threads(args.threads)
     use_ray = not args.no_ray and has("ray")
     if not args.no_ray and not use_ray:
         print(f"{prog}: ray is not installed; running in one process", file=sys.stderr)
