@@ -383,12 +383,15 @@ class EnvCore:
         self.progress[ids] = 0
         self.planned[ids] = True
 
-    def plan_paths(self, starts: torch.Tensor, goals: torch.Tensor, scenes, with_status=False):
+    def plan_paths(
+        self, starts: torch.Tensor, goals: torch.Tensor, scenes, with_status: bool = False
+    ):
         """Paths (P, L, dof) padded with the goal, lengths (P,), success (P,) for P problems,
         densified so that consecutive states are one action step apart at most and checked by
         the environment's own clearance. The straight line is tried first, a PRM for the rest.
-        ``with_status``: also (P,) int64 PlanStatus codes (or PATH_REJECTED), and the PRM's
-        timings go to ``plan_timings``."""
+        With ``with_status``, also (P,) int64 PlanStatus codes (0 for a free straight line;
+        PATH_REJECTED). The PRM's seconds by phase (empty when it did not run) go to
+        ``plan_timings``."""
         p = starts.shape[0]
         ends = torch.stack([starts, goals], 1)
         path, length = self._densify(ends, torch.full((p,), 2, device=self.device))
