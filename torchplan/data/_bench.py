@@ -8,8 +8,9 @@ Sections:
   task, Ray's default), each timed from ``generate`` to the merged dataset, after a small
   untimed run of each (imports, robot models, Ray's worker processes). The modes alternate
   ``--repeat`` times; medians are reported.
-* ``write``: from the one-process runs' shard summaries, seconds per episode spent writing
-  (Minari HDF5) against seconds spent in the batched planning call and in the rollout.
+* writing: from the one-process runs' shard summaries, seconds per episode spent writing
+  (Minari HDF5) against seconds spent in the batched planning call and in the rollout (the
+  ratios from the one-thread run, whose planning is not slowed by idle threads).
 * ``resume``: ``--resume-episodes`` Maze2D episodes by ``torchplan data generate`` in a child
   process, interrupted (SIGINT) once about half the shards are written, then the same command
   again; checks that every episode index and seed is in the dataset exactly once.
@@ -42,6 +43,12 @@ def _load() -> float:
     return os.getloadavg()[0]
 
 
+def _costs(summary: dict) -> dict:
+    """Seconds per episode in the batched planning call, the rollout and the writing."""
+    n = summary["episodes"]
+    return {k: summary[f"{k}_s"] / n for k in ("plan", "rollout", "write")}
+
+
 def _speed(args) -> dict:
     import ray
     import torch
@@ -64,7 +71,7 @@ def _speed(args) -> dict:
                 root = Path(tempfile.mkdtemp(prefix="torchplan-warm-"))
                 generate(root, warm, use_ray=use_ray, progress=False)
                 shutil.rmtree(root, ignore_errors=True)
-            summaries = []
+            summaries: dict[str, list] = {"one_process": [], "one_process_1_thread": []}
             load_before = _load()
             for _ in range(args.repeat):
                 for mode in runs:
@@ -80,13 +87,12 @@ def _speed(args) -> dict:
                     seconds = time.perf_counter() - t0
                     assert report.episodes == args.episodes
                     runs[mode].append(seconds)
-                    if mode == "one_process":
-                        summaries.append(report.summary)
+                    if mode in summaries:
+                        summaries[mode].append(report.summary)
                     shutil.rmtree(root, ignore_errors=True)
                     print(f"{env_id} {mode}: {args.episodes / seconds:.1f} trajectories/s")
             med = {k: statistics.median(v) for k, v in runs.items()}
-            s = summaries[-1]
-            n = s["episodes"]
+            s = summaries["one_process_1_thread"][-1]
             out[env_id] = {
                 "episodes": args.episodes,
                 "shards": args.shards,
@@ -94,9 +100,7 @@ def _speed(args) -> dict:
                 "trajectories_per_s": {k: args.episodes / v for k, v in med.items()},
                 "ray_speedup": med["one_process"] / med["ray"],
                 "ray_speedup_over_1_thread": med["one_process_1_thread"] / med["ray"],
-                "write_s_per_episode": s["write_s"] / n,
-                "plan_s_per_episode": s["plan_s"] / n,
-                "rollout_s_per_episode": s["rollout_s"] / n,
+                "per_episode_s": {mode: _costs(v[-1]) for mode, v in summaries.items()},
                 "write_over_plan": s["write_s"] / s["plan_s"],
                 "write_over_plan_and_rollout": s["write_s"] / (s["plan_s"] + s["rollout_s"]),
                 "plan_status": s["status"],
