@@ -327,7 +327,9 @@ def generate(
 
     use_ray: True runs the shards as Ray tasks (connecting to ``address``, or to the Ray
     already initialised in this process, or starting a local one); False in this process;
-    None: on Ray when ray is installed. keep_shards: keep the shard storages after the merge.
+    None: on Ray when ray is installed. On a cluster of several machines ``root`` must be a
+    folder they all see (a shared file system): the workers write their shards there.
+    keep_shards: keep the shard storages after the merge.
     A dataset already complete with the same settings is left as it is; one with other
     settings is an error (choose another dataset id).
     """
