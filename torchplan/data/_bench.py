@@ -58,20 +58,22 @@ def _speed(args) -> dict:
     out: dict = {}
     ray.init(num_cpus=args.workers, include_dashboard=False, log_to_driver=False)
     try:
-        for env_id in ENVS:
+        for env_id in args.envs.split(","):
             config = GenerateConfig(
                 env_id, episodes=args.episodes, shards=args.shards, seed=args.seed,
-                dataset_id="bench/speed-v0",
+                env_kwargs={"level": args.level}, dataset_id="bench/speed-v0",
             )  # fmt: skip
             runs: dict[str, list] = {"one_process": [], "one_process_1_thread": [], "ray": []}
             warm = GenerateConfig(
-                env_id, episodes=2 * args.workers, shards=args.workers, dataset_id="bench/warm-v0"
-            )
+                env_id, episodes=2 * args.workers, shards=args.workers,
+                env_kwargs={"level": args.level}, dataset_id="bench/warm-v0",
+            )  # fmt: skip
             for use_ray in (False, True):  # imports, robot models and Ray workers made once
                 root = Path(tempfile.mkdtemp(prefix="torchplan-warm-"))
                 generate(root, warm, use_ray=use_ray, progress=False)
                 shutil.rmtree(root, ignore_errors=True)
             summaries: dict[str, list] = {"one_process": [], "one_process_1_thread": []}
+            merges: dict[str, list] = {mode: [] for mode in runs}
             load_before = _load()
             for _ in range(args.repeat):
                 for mode in runs:
@@ -87,6 +89,7 @@ def _speed(args) -> dict:
                     seconds = time.perf_counter() - t0
                     assert report.episodes == args.episodes
                     runs[mode].append(seconds)
+                    merges[mode].append(report.summary["merge_s"])
                     if mode in summaries:
                         summaries[mode].append(report.summary)
                     shutil.rmtree(root, ignore_errors=True)
@@ -96,7 +99,9 @@ def _speed(args) -> dict:
             out[env_id] = {
                 "episodes": args.episodes,
                 "shards": args.shards,
+                "level": args.level,
                 "seconds": runs,
+                "merge_seconds": merges,
                 "trajectories_per_s": {k: args.episodes / v for k, v in med.items()},
                 "ray_speedup": med["one_process"] / med["ray"],
                 "ray_speedup_over_1_thread": med["one_process_1_thread"] / med["ray"],
@@ -171,6 +176,8 @@ def _resume(args) -> dict:
 def main(argv: list[str] | None = None, prog: str = "torchplan data bench") -> int:
     p = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
     p.add_argument("--sections", default="speed,resume", help="comma-separated: speed, resume")
+    p.add_argument("--envs", default=",".join(ENVS), help="comma-separated environment ids")
+    p.add_argument("--level", type=int, default=0, help="the task level of the speed section")
     p.add_argument("--episodes", type=int, default=1000)
     p.add_argument("--shards", type=int, default=8)
     p.add_argument("--workers", type=int, default=2, help="CPUs of the local Ray cluster")
