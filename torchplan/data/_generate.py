@@ -392,9 +392,10 @@ def generate(
         "requirements": ["torchplan"],
         "torchplan": {"config": content, "summary": summary},
     }
-    episodes, steps = merge_shards(
-        paths, data, env_spec(config.env_id, config.env_kwargs), metadata
-    )
+    t_merge = time.perf_counter()
+    spec = env_spec(config.env_id, config.env_kwargs)
+    episodes, steps = merge_shards(paths, data, spec, metadata)
+    summary["merge_s"] = time.perf_counter() - t_merge
     if not keep_shards:
         shutil.rmtree(shards_dir, ignore_errors=True)
     return GenerateReport(
