@@ -24,7 +24,7 @@ import gymnasium as gym
 import torch
 from torch import nn
 
-import torchplan  # noqa: F401  (registers the environments)
+import torchplan.envs  # noqa: F401  (registers the environments)
 from torchplan.data import GenerateConfig, episode_metadata, generate, load_dataset
 from torchplan.envs import success_rate
 

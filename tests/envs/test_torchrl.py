@@ -14,7 +14,7 @@ pytest.importorskip("tensordict")
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
-import torchplan  # noqa: F401  (registers the environments)
+import torchplan.envs  # noqa: F401  (registers the environments)
 from torchplan.envs import ENV_IDS, TorchRLEnv
 from torchplan.errors import InputError
 

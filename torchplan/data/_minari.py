@@ -43,7 +43,7 @@ def dataset_dir(root: str | os.PathLike, dataset_id: str) -> Path:
 def env_spec(env_id: str, env_kwargs: dict) -> gym.envs.registration.EnvSpec:
     """The registered spec of ``env_id`` with ``env_kwargs``: what ``recover_environment``
     makes (the single, numpy environment on the CPU)."""
-    import torchplan  # noqa: F401  (registers the environments)
+    import torchplan.envs  # noqa: F401  (registers the environments)
 
     spec = gym.spec(env_id)
     return dataclasses.replace(spec, kwargs={**spec.kwargs, **env_kwargs})
