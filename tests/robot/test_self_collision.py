@@ -7,7 +7,7 @@ import itertools
 import pytest
 import torch
 
-from torchplan.robot import Robot, UnknownLinkError, URDFError
+from torchplan.robot import Robot, URDFError
 from torchplan.robot._urdf import parse_srdf_disabled
 
 ARM_URDF = """<robot name="arm">
@@ -103,9 +103,6 @@ def test_srdf_pairs(panda_dir, panda_published):
 
 def test_bad_srdf(tmp_path, arm):
     srdf = tmp_path / "arm.srdf"
-    srdf.write_text('<robot name="arm"><disable_collisions link1="base" link2="elbow"/></robot>')
-    with pytest.raises(UnknownLinkError, match="elbow"):
-        Robot.from_urdf(arm, spheres=ARM_SPHERES, srdf=srdf)
     srdf.write_text("<robot")
     with pytest.raises(URDFError, match="does not parse"):
         Robot.from_urdf(arm, spheres=ARM_SPHERES, srdf=srdf)

@@ -14,6 +14,7 @@ Configurations are ``q: (B, dof)`` in ``robot.joint_names`` order, radians and m
 from __future__ import annotations
 
 import copy
+import math
 import os
 from collections.abc import Mapping
 from functools import cached_property
@@ -22,10 +23,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from torchplan._rotations import wrap_angle
 from torchplan.errors import (
     DeviceError,
     DTypeError,
     InputError,
+    ShapeError,
     SphereSpecError,
     check_finite,
     check_positive_int,
@@ -76,6 +79,7 @@ class Robot:
         sphere_model: Mapping[str, np.ndarray],
         *,
         end_link: str | None = None,
+        frozen: Mapping[str, float] | None = None,
         srdf_disabled: list[tuple[str, str]] | None = None,
         self_collision_samples: int = 10_000,
         seed: int = 0,
@@ -83,64 +87,29 @@ class Robot:
         collision_meshes: dict | None = None,
     ):
         desc = description
+        self._build_args = {
+            "description": desc,
+            "sphere_model": sphere_model,
+            "end_link": end_link,
+            "srdf_disabled": srdf_disabled,
+            "self_collision_samples": self_collision_samples,
+            "seed": seed,
+            "is_free_flyer": is_free_flyer,
+            "collision_meshes": collision_meshes,
+        }
         self.name = desc.name
         self.is_free_flyer = is_free_flyer
         self._desc = desc
         self._given_meshes = collision_meshes
         self.link_names = list(desc.link_names)
-        L = len(self.link_names)
 
-        # --- which joints are independent DOFs -------------------------------------------------
-        on_path = set(range(L))
-        if end_link is not None:
-            end = desc.link_index(end_link, "Robot.from_urdf(end_link)")
-            on_path = set()
-            k = end
-            while k >= 0:
-                on_path.add(k)
-                k = desc.parents[k]
-        joint_index = {j.name: i for i, j in enumerate(desc.joints) if j.name}
-        dof_links = [
-            i
-            for i, j in enumerate(desc.joints)
-            if j.kind != "fixed" and j.mimic is None and i in on_path
-        ]
+        dof_links = _dof_links(desc, end_link)
         self.joint_names = [desc.joints[i].name for i in dof_links]
         self.dof = len(self.joint_names)
-        dof_of_link = {link: k for k, link in enumerate(dof_links)}
-
-        def frozen_value(j: JointInfo) -> float:
-            return min(max(0.0, j.lower), j.upper)
-
-        drives: list[LinkDrive] = []
-        for i, j in enumerate(desc.joints):
-            if j.kind == "fixed":
-                drives.append(LinkDrive("fixed", -1))
-            elif j.mimic is not None:
-                leader_link = joint_index[j.mimic[0]]
-                _, mult, off = j.mimic
-                if leader_link in dof_of_link:
-                    drives.append(LinkDrive(j.kind, dof_of_link[leader_link], mult, off))
-                else:
-                    value = mult * frozen_value(desc.joints[leader_link]) + off
-                    drives.append(LinkDrive(j.kind, -1, 1.0, value))
-            elif i in dof_of_link:
-                drives.append(LinkDrive(j.kind, dof_of_link[i]))
-            else:
-                drives.append(LinkDrive(j.kind, -1, 1.0, frozen_value(j)))
+        self._frozen = _frozen_values(desc, dof_links, frozen)
+        drives = _link_drives(desc, dof_links, self._frozen)
         self._drives = drives
-
-        # q (B, dof) -> pytorch-kinematics' joint vector (B, n_pk) = q @ M.T + c
-        link_of_joint = {j.name: i for i, j in enumerate(desc.joints) if j.name}
-        M = np.zeros((len(desc.pk_joint_names), self.dof))
-        c = np.zeros(len(desc.pk_joint_names))
-        for r, name in enumerate(desc.pk_joint_names):
-            d = drives[link_of_joint[name]]
-            if d.dof >= 0:
-                M[r, d.dof] = d.mult
-                c[r] = d.offset
-            else:
-                c[r] = d.offset
+        M, c = _pk_joint_map(desc, drives, self.dof)
         self._f64: dict[str, np.ndarray] = {
             "pk_M": M,
             "pk_c": c,
@@ -149,43 +118,15 @@ class Robot:
         }
         self._continuous = [desc.joints[i].continuous for i in dof_links]
 
-        # --- spheres ---------------------------------------------------------------------------
-        links, rows = [], []
-        for link, spheres in sphere_model.items():
-            k = desc.link_index(link, "Robot(spheres)")
-            spheres = np.asarray(spheres, dtype=np.float64).reshape(-1, 4)
-            links.extend([k] * len(spheres))
-            rows.append(spheres)
-        sphere_links = np.asarray(links, dtype=np.int64)
-        rows_all = np.concatenate(rows) if rows else np.zeros((0, 4))
-        probe = KinematicModel(
-            desc.parents,
-            [j.axis for j in desc.joints],
-            [j.origin for j in desc.joints],
-            drives,
-            np.zeros(0, dtype=np.int64),
-            np.zeros((0, 3)),
-            np.zeros(0),
-        )
-        order = probe.sphere_order(sphere_links)
-        sphere_links, rows_all = sphere_links[order], rows_all[order]
+        sphere_links, rows_all = _sphere_table(desc, sphere_model, drives)
         self._f64["spheres_local"] = rows_all
         self._sphere_links_np = sphere_links
-        self._kin = KinematicModel(
-            desc.parents,
-            [j.axis for j in desc.joints],
-            [j.origin for j in desc.joints],
-            drives,
-            sphere_links,
-            rows_all[:, :3],
-            rows_all[:, 3],
-        )
+        self._kin = _kinematic_model(desc, drives, sphere_links, rows_all)
         self.device = torch.device("cpu")
         self.dtype = torch.float32
         self.chain = desc.chain
         self._materialise()
 
-        # --- self-collision --------------------------------------------------------------------
         work = self._kin.to("cpu", torch.float32)
         self._self_collision = compute_self_collision_pairs(
             link_names=self.link_names,
@@ -222,6 +163,8 @@ class Robot:
         end_link: str | None = None,
         *,
         package_dirs: Mapping[str, str | os.PathLike] | None = None,
+        mesh_roots: list[str | os.PathLike] | None = None,
+        frozen: Mapping[str, float] | None = None,
         fit_config: Any = None,
         self_collision_samples: int = 10_000,
         seed: int = 0,
@@ -240,10 +183,18 @@ class Robot:
                 ``None``: no spheres (kinematics only).
             srdf: a MoveIt SRDF whose ``<disable_collisions>`` pairs are not self-checked;
                 without one, adjacent links and pairs that never touch over
-                ``self_collision_samples`` random configurations are skipped.
+                ``self_collision_samples`` random configurations are skipped. With or without
+                one, pairs that touch in nearly every sample are skipped with a warning (see
+                ``robot.self_collision``). Entries naming links the URDF lacks are ignored
+                with a warning.
             end_link: plan for the joints from the root to this link only; other movable joints
-                are frozen at 0 (clamped into their limits). All links keep their spheres.
+                are frozen (see ``frozen``). All links keep their spheres.
             package_dirs: ``{package name: folder}`` for ``package://`` mesh paths.
+            mesh_roots: folders the collision meshes must lie in. When given, a mesh path that
+                resolves (symbolic links followed) outside all of them is refused without
+                being looked at, so a URDF cannot probe the file system beyond them.
+            frozen: ``{joint name: value}`` for joints outside ``end_link``'s chain (default
+                0, clamped into the limits); see :meth:`with_frozen`.
             fit_config: a ``SphereFitConfig`` for ``"auto"``.
             self_collision_samples, seed: the sampling of the self-collision rule.
 
@@ -253,7 +204,7 @@ class Robot:
             UnknownLinkError: ``spheres``, ``srdf`` or ``end_link`` names an unknown link.
             SphereSpecError: a malformed sphere file.
         """
-        desc = parse_urdf(path, package_dirs=package_dirs)
+        desc = parse_urdf(path, package_dirs=package_dirs, mesh_roots=mesh_roots)
         model = cls._resolve_spheres(desc, spheres, fit_config)
         disabled = parse_srdf_disabled(srdf, desc.link_names) if srdf is not None else None
         if isinstance(self_collision_samples, bool) or not isinstance(self_collision_samples, int):
@@ -270,6 +221,7 @@ class Robot:
             desc,
             model,
             end_link=end_link,
+            frozen=frozen,
             srdf_disabled=disabled,
             self_collision_samples=self_collision_samples,
             seed=seed,
@@ -358,6 +310,37 @@ class Robot:
     def num_spheres(self) -> int:
         """S, the number of spheres."""
         return int(self._kin.num_spheres)
+
+    @property
+    def frozen_joints(self) -> dict[str, float]:
+        """joint name -> the value (rad or m) at which each movable joint that is not a DOF is
+        held (the joints outside ``end_link``'s chain; mimic joints follow their leaders)."""
+        return dict(self._frozen)
+
+    def with_frozen(self, values: Mapping[str, float]) -> Robot:
+        """This robot with its frozen joints held at ``values`` (``{joint name: value}``; joints
+        not named keep their current value), e.g. a request's start state, as MoveIt holds the
+        joints outside the planning group. Continuous values are wrapped, values within float32
+        rounding of a limit clamped. Returns a new robot on the same device and dtype (its
+        self-collision pairs recomputed for the new pose), or this one if nothing changes.
+
+        Raises InputError for a name that is not a frozen joint or a value outside its limits.
+        """
+        if not isinstance(values, Mapping):
+            raise InputError(
+                f"Robot.with_frozen(values): expected a mapping joint name -> value, got "
+                f"{describe(values)}"
+            )
+        merged = {**self._frozen, **values}
+        snapped = _frozen_values(self._desc, _dof_links(self._desc, self._end_link), merged)
+        if snapped == self._frozen:
+            return self
+        new = type(self)(**{**self._build_args, "frozen": snapped})
+        return new.to(device=self.device, dtype=self.dtype)
+
+    @property
+    def _end_link(self) -> str | None:
+        return self._build_args["end_link"]
 
     @property
     def self_collision(self) -> SelfCollisionPairs:
@@ -469,6 +452,39 @@ class Robot:
         inside = (q >= self.lower) & (q <= self.upper)
         return (inside | self.continuous).all(dim=-1)
 
+    def normalize(self, q: torch.Tensor) -> torch.Tensor:
+        """Configurations brought into the robot's range: continuous joints wrapped into
+        [-pi, pi), other joints within float32 rounding of a limit (``limit_tolerance``: a few
+        float32 ulps of the limit) clamped onto it; values further out are returned as they
+        are (and stay invalid).
+
+        ``q: (..., dof)``, any floating dtype, on the robot's device; returns the same shape,
+        dtype and device (the limits are compared in q's dtype). Use it on configurations read
+        from files (start states, goals) before planning.
+        """
+        check_tensor(q, "Robot.normalize(q)", floating=True)
+        assert isinstance(q, torch.Tensor)
+        if q.dim() == 0 or q.shape[-1] != self.dof:
+            raise ShapeError(
+                f"Robot.normalize(q): expected a floating tensor of shape (..., {self.dof}), "
+                f"got {describe(q)}"
+            )
+        if q.device != self.device:
+            raise DeviceError(
+                f"Robot.normalize(q): expected a tensor on {self.device} like the robot, got "
+                f"{describe(q)}"
+            )
+        check_finite(q, "Robot.normalize(q)")
+        kw = {"dtype": q.dtype, "device": q.device}
+        lo64, hi64 = self._f64["lower"], self._f64["upper"]
+        lower, upper = torch.as_tensor(lo64, **kw), torch.as_tensor(hi64, **kw)
+        tol_lo = torch.as_tensor(limit_tolerance(lo64), **kw)
+        tol_hi = torch.as_tensor(limit_tolerance(hi64), **kw)
+        low = (q < lower) & (q >= lower - tol_lo)
+        high = (q > upper) & (q <= upper + tol_hi)
+        out = torch.where(low, lower, torch.where(high, upper, q))
+        return torch.where(self.continuous, wrap_angle(q), out)
+
     def _sample_f64(self, num: int, generator: torch.Generator | None) -> torch.Tensor:
         lo = torch.as_tensor(self._f64["lower"])
         hi = torch.as_tensor(self._f64["upper"])
@@ -500,6 +516,145 @@ class Robot:
             new.__dict__["collision_meshes"] = self.__dict__["collision_meshes"]
         new._materialise()
         return new
+
+
+def limit_tolerance(limit: np.ndarray | float) -> np.ndarray:
+    """How far (rad or m) a value may lie outside a joint limit and still count as on it: a few
+    float32 roundings of the limit, so a value stored at the limit in float64 and read back in
+    float32 (or the reverse) is clamped onto it rather than rejected."""
+    return _LIMIT_ULPS * np.finfo(np.float32).eps * np.maximum(1.0, np.abs(limit))
+
+
+_LIMIT_ULPS = 4.0
+
+
+def _snap_joint_value(j: JointInfo, value: float, what: str) -> float:
+    """A joint value brought into the joint's range: continuous joints wrapped into [-pi, pi),
+    values within :func:`limit_tolerance` of a limit clamped; others raise InputError."""
+    if not isinstance(value, (int, float, np.floating, np.integer)) or isinstance(value, bool):
+        raise InputError(f"{what}: expected a number for joint {j.name!r}, got {describe(value)}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise InputError(f"{what}: joint {j.name!r} has value {value}; expected a finite number")
+    if j.continuous:
+        return (value + math.pi) % (2 * math.pi) - math.pi
+    lo, hi = j.lower, j.upper
+    if lo - limit_tolerance(lo) <= value <= hi + limit_tolerance(hi):
+        return min(max(value, lo), hi)
+    raise InputError(f"{what}: joint {j.name!r} has value {value}, outside its limits [{lo}, {hi}]")
+
+
+def _dof_links(desc: RobotDescription, end_link: str | None) -> list[int]:
+    """The links whose joints are independent DOFs: movable, not mimics, and (with
+    ``end_link``) on the path from the root to that link."""
+    on_path = set(range(len(desc.link_names)))
+    if end_link is not None:
+        on_path = set()
+        k = desc.link_index(end_link, "Robot.from_urdf(end_link)")
+        while k >= 0:
+            on_path.add(k)
+            k = desc.parents[k]
+    return [
+        i
+        for i, j in enumerate(desc.joints)
+        if j.kind != "fixed" and j.mimic is None and i in on_path
+    ]
+
+
+def _frozen_values(
+    desc: RobotDescription, dof_links: list[int], given: Mapping[str, float] | None
+) -> dict[str, float]:
+    """joint name -> value for every movable, non-mimic joint that is not a DOF: ``given[name]``
+    (wrapped or clamped into range), else 0 clamped into the joint's limits."""
+    what = "Robot(frozen)"
+    dofs = set(dof_links)
+    frozen_joints = {
+        j.name: j
+        for i, j in enumerate(desc.joints)
+        if j.kind != "fixed" and j.mimic is None and i not in dofs
+    }
+    given = dict(given or {})
+    unknown = sorted(set(given) - set(frozen_joints))
+    if unknown:
+        raise InputError(
+            f"{what}: {', '.join(map(repr, unknown))} are not frozen joints of {desc.name!r}; "
+            f"its frozen joints are {', '.join(frozen_joints) or 'none'}"
+        )
+    out = {}
+    for name, j in frozen_joints.items():
+        if name in given:
+            out[name] = _snap_joint_value(j, given[name], what)
+        else:
+            out[name] = 0.0 if j.continuous else min(max(0.0, j.lower), j.upper)
+    return out
+
+
+def _link_drives(
+    desc: RobotDescription, dof_links: list[int], frozen: dict[str, float]
+) -> list[LinkDrive]:
+    """How the joint into each link moves: a DOF, a mimic of one, or a constant."""
+    joint_index = {j.name: i for i, j in enumerate(desc.joints) if j.name}
+    dof_of_link = {link: k for k, link in enumerate(dof_links)}
+    drives: list[LinkDrive] = []
+    for i, j in enumerate(desc.joints):
+        if j.kind == "fixed":
+            drives.append(LinkDrive("fixed", -1))
+        elif j.mimic is not None:
+            leader, mult, off = j.mimic
+            leader_link = joint_index[leader]
+            if leader_link in dof_of_link:
+                drives.append(LinkDrive(j.kind, dof_of_link[leader_link], mult, off))
+            else:
+                drives.append(LinkDrive(j.kind, -1, 1.0, mult * frozen[leader] + off))
+        elif i in dof_of_link:
+            drives.append(LinkDrive(j.kind, dof_of_link[i]))
+        else:
+            drives.append(LinkDrive(j.kind, -1, 1.0, frozen[j.name]))
+    return drives
+
+
+def _pk_joint_map(
+    desc: RobotDescription, drives: list[LinkDrive], dof: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(M, c) with pytorch-kinematics' joint vector ``(B, n_pk) = q @ M.T + c``."""
+    link_of_joint = {j.name: i for i, j in enumerate(desc.joints) if j.name}
+    M = np.zeros((len(desc.pk_joint_names), dof))
+    c = np.zeros(len(desc.pk_joint_names))
+    for r, name in enumerate(desc.pk_joint_names):
+        d = drives[link_of_joint[name]]
+        if d.dof >= 0:
+            M[r, d.dof] = d.mult
+        c[r] = d.offset
+    return M, c
+
+
+def _kinematic_model(desc, drives, sphere_links, rows) -> KinematicModel:
+    return KinematicModel(
+        desc.parents,
+        [j.axis for j in desc.joints],
+        [j.origin for j in desc.joints],
+        drives,
+        sphere_links,
+        rows[:, :3],
+        rows[:, 3],
+    )
+
+
+def _sphere_table(
+    desc: RobotDescription, sphere_model: Mapping[str, np.ndarray], drives: list[LinkDrive]
+) -> tuple[np.ndarray, np.ndarray]:
+    """(S,) link of each sphere and (S, 4) rows, in the order the kinematic model needs."""
+    links, rows = [], []
+    for link, spheres in sphere_model.items():
+        k = desc.link_index(link, "Robot(spheres)")
+        spheres = np.asarray(spheres, dtype=np.float64).reshape(-1, 4)
+        links.extend([k] * len(spheres))
+        rows.append(spheres)
+    sphere_links = np.asarray(links, dtype=np.int64)
+    rows_all = np.concatenate(rows) if rows else np.zeros((0, 4))
+    probe = _kinematic_model(desc, drives, np.zeros(0, dtype=np.int64), np.zeros((0, 4)))
+    order = probe.sphere_order(sphere_links)
+    return sphere_links[order], rows_all[order]
 
 
 def _auto_spheres(desc: RobotDescription, fit_config: Any) -> dict[str, np.ndarray]:

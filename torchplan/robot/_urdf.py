@@ -16,7 +16,7 @@ import logging
 import math
 import os
 import xml.etree.ElementTree as ET
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from torchplan.errors import MAX_COORDINATE, MeshError, UnknownLinkError, URDFError
+from torchplan.robot._warn import warn_user
 
 _LOG = logging.getLogger("torchplan")
 
@@ -118,6 +119,7 @@ class Geometry:
         filename: the mesh filename as written in the URDF ("" for primitives).
         path: the resolved mesh file, or None when it was not found.
         tried: the paths looked at when resolving a mesh (for the error message).
+        mesh_roots: the folders the mesh had to lie in (None: not confined).
     """
 
     kind: str
@@ -126,6 +128,7 @@ class Geometry:
     filename: str = ""
     path: Path | None = None
     tried: tuple[str, ...] = ()
+    mesh_roots: tuple[Path, ...] | None = None
 
 
 @dataclass
@@ -225,14 +228,45 @@ def _read_bytes(path_or_xml: str | os.PathLike) -> tuple[bytes, str, Path | None
     return path.read_bytes(), str(path), path.resolve().parent
 
 
+def mesh_root_list(
+    mesh_roots: Iterable[str | os.PathLike] | None, what: str
+) -> tuple[Path, ...] | None:
+    """The allowed mesh folders, resolved (symbolic links followed); None when not confined."""
+    if mesh_roots is None:
+        return None
+    if isinstance(mesh_roots, (str, os.PathLike)):
+        mesh_roots = [mesh_roots]
+    try:
+        roots = tuple(Path(os.fspath(r)).expanduser().resolve() for r in mesh_roots)
+    except TypeError:
+        raise URDFError(
+            f"{what}(mesh_roots): expected a list of folders, got {mesh_roots!r}"
+        ) from None
+    if not roots:
+        raise URDFError(f"{what}(mesh_roots): expected at least one folder, got an empty list")
+    return roots
+
+
+def _within(path: Path, roots: tuple[Path, ...]) -> bool:
+    """Whether ``path``, resolved, lies inside one of ``roots`` (resolved already)."""
+    resolved = path.resolve()
+    return any(resolved == root or root in resolved.parents for root in roots)
+
+
 def resolve_mesh_path(
-    filename: str, base_dir: Path | None, package_dirs: Mapping[str, str | os.PathLike] | None
+    filename: str,
+    base_dir: Path | None,
+    package_dirs: Mapping[str, str | os.PathLike] | None,
+    mesh_roots: tuple[Path, ...] | None = None,
 ) -> tuple[Path | None, tuple[str, ...]]:
     """Find a mesh named in a URDF: ``package://PKG/REST``, ``file://``, absolute or relative.
 
     ``package://PKG/REST`` is looked up in ``package_dirs[PKG]``, then ``A/PKG/REST`` and (if ``A``
     is named PKG) ``A/REST`` for the URDF's folder and each folder above it, then every folder
-    of ``$ROS_PACKAGE_PATH``, then ``REST`` beside the URDF. Returns (path or None, tried).
+    of ``$ROS_PACKAGE_PATH``, then ``REST`` beside the URDF. With ``mesh_roots`` (resolved
+    folders, see :func:`mesh_root_list`), candidates that resolve outside them are dropped
+    before the file system is asked about them, and the path returned is the resolved one.
+    Returns (path or None, the candidates looked at).
     """
     candidates: list[Path] = []
     if filename.startswith("package://"):
@@ -254,13 +288,15 @@ def resolve_mesh_path(
         if not path.is_absolute() and base_dir is not None:
             path = base_dir / path
         candidates.append(path)
+    if mesh_roots is not None:
+        candidates = [c.resolve() for c in candidates if _within(c, mesh_roots)]
     for path in candidates:
         if path.is_file():
             return path, tuple(str(c) for c in candidates)
     return None, tuple(str(c) for c in candidates)
 
 
-def _collision_geometry(link, base_dir, package_dirs, what: str) -> list[Geometry]:
+def _collision_geometry(link, base_dir, package_dirs, mesh_roots, what: str) -> list[Geometry]:
     from pytorch_kinematics.urdf_parser_py.urdf import Box, Cylinder, Mesh, Sphere
 
     out = []
@@ -276,9 +312,9 @@ def _collision_geometry(link, base_dir, package_dirs, what: str) -> list[Geometr
                     f"{what}: link {link.name!r} has a mesh scale {list(scale)}: expected three "
                     "finite non-zero factors"
                 )
-            path, tried = resolve_mesh_path(geom.filename, base_dir, package_dirs)
+            path, tried = resolve_mesh_path(geom.filename, base_dir, package_dirs, mesh_roots)
             scale = tuple(map(float, scale))
-            out.append(Geometry("mesh", origin, scale, geom.filename, path, tried))
+            out.append(Geometry("mesh", origin, scale, geom.filename, path, tried, mesh_roots))
         elif isinstance(geom, Box):
             out.append(Geometry("box", origin, tuple(map(float, geom.size))))
         elif isinstance(geom, Cylinder):
@@ -302,22 +338,9 @@ def _collision_geometry(link, base_dir, package_dirs, what: str) -> list[Geometr
     return out
 
 
-def parse_urdf(
-    path_or_xml: str | os.PathLike,
-    *,
-    package_dirs: Mapping[str, str | os.PathLike] | None = None,
-    what: str = "Robot.from_urdf",
-) -> RobotDescription:
-    """Parse a URDF file (or an XML string) into a :class:`RobotDescription`.
-
-    Raises :class:`URDFError` for a missing file, XML that does not parse, a joint type
-    torchplan cannot model (floating, planar), a revolute or prismatic joint without limits,
-    a mimic of an unknown joint, or links that are not one connected tree.
-    """
-    import pytorch_kinematics as pk
-
-    data, source, base_dir = _read_bytes(path_or_xml)
-    refuse_dtd(data, source, what)
+def _read_urdf(data: bytes, source: str, what: str):
+    """The URDF parsed by pytorch-kinematics' bundled parser, its joints checked: supported
+    types, limits where needed, known links and mimic leaders."""
     from pytorch_kinematics.urdf_parser_py.urdf import URDF
 
     try:
@@ -327,6 +350,8 @@ def parse_urdf(
         raise URDFError(f"{what}: {source} does not parse as URDF: {exc}") from exc
     if not robot.links:
         raise URDFError(f"{what}: {source} has no <link>")
+    links = {link.name for link in robot.links}
+    names = {j.name for j in robot.joints}
     for j in robot.joints:
         if j.type not in _JOINT_TYPES:
             raise URDFError(
@@ -337,31 +362,93 @@ def parse_urdf(
             j.limit is None or j.limit.lower is None or j.limit.upper is None
         ):
             raise URDFError(f"{what}: {j.type} joint {j.name!r} in {source} has no <limit>")
-    joint_by_child = {j.child: j for j in robot.joints}
-    joint_by_name = {j.name: j for j in robot.joints}
-    links = {link.name: link for link in robot.links}
-    for j in robot.joints:
         if j.parent not in links or j.child not in links:
             raise URDFError(f"{what}: joint {j.name!r} in {source} connects an unknown link")
-        if j.mimic is not None and j.mimic.joint not in joint_by_name:
+        if j.mimic is not None and j.mimic.joint not in names:
             raise URDFError(
                 f"{what}: joint {j.name!r} in {source} mimics unknown joint {j.mimic.joint!r}"
             )
+    return robot
 
-    if robot.joints:
-        # The URDF default axis is x; pytorch-kinematics assumes z: write the default out.
-        missing_axis = {j.name for j in robot.joints if j.axis is None and j.type != "fixed"}
-        try:
-            with quiet_urdf_parser():
-                chain = pk.build_chain_from_urdf(_with_axes(data, missing_axis))
-        except Exception as exc:
-            raise URDFError(f"{what}: pytorch-kinematics cannot build {source}: {exc}") from exc
-    else:  # a single rigid link: pytorch-kinematics needs a joint to find the root
+
+def _build_chain(robot, data: bytes, source: str, what: str):
+    """The pytorch-kinematics chain (the FK oracle) of a parsed URDF."""
+    import pytorch_kinematics as pk
+
+    if not robot.joints:  # a single rigid link: pytorch-kinematics needs a joint to find the root
         from pytorch_kinematics.frame import Frame, Joint, Link
 
         root = Frame(robot.links[0].name, link=Link(robot.links[0].name), joint=Joint())
-        chain = pk.Chain(root)
+        return pk.Chain(root)
+    # The URDF default axis is x; pytorch-kinematics assumes z: write the default out.
+    missing_axis = {j.name for j in robot.joints if j.axis is None and j.type != "fixed"}
+    try:
+        with quiet_urdf_parser():
+            return pk.build_chain_from_urdf(_with_axes(data, missing_axis))
+    except Exception as exc:
+        raise URDFError(f"{what}: pytorch-kinematics cannot build {source}: {exc}") from exc
 
+
+def _joint_limits(j, kind: str, where: str) -> tuple[float, float]:
+    if j.type == "continuous":
+        return -math.pi, math.pi
+    if kind == "fixed":
+        return 0.0, 0.0
+    lower, upper = float(j.limit.lower), float(j.limit.upper)
+    finite = math.isfinite(lower) and math.isfinite(upper)
+    if not finite or lower > upper or max(abs(lower), abs(upper)) > MAX_COORDINATE:
+        raise URDFError(f"{where} has limits [{lower}, {upper}]")
+    return lower, upper
+
+
+def _joint_info(j, link, source: str, what: str) -> JointInfo:
+    """The :class:`JointInfo` of URDF joint ``j`` into ``link``, values checked."""
+    where = f"{what}: joint {j.name!r} in {source}"
+    axis = np.asarray(j.axis if j.axis is not None else (1.0, 0.0, 0.0), dtype=np.float64)
+    if j.type != "fixed":
+        norm = np.linalg.norm(axis)
+        if not np.isfinite(norm) or norm == 0:
+            raise URDFError(f"{where} has a zero axis")
+        axis = axis / norm
+    kind = "revolute" if j.type == "continuous" else j.type
+    lower, upper = _joint_limits(j, kind, where)
+    mimic = None
+    if j.mimic is not None and kind != "fixed":
+        mult = 1.0 if j.mimic.multiplier is None else float(j.mimic.multiplier)
+        off = 0.0 if j.mimic.offset is None else float(j.mimic.offset)
+        if not (math.isfinite(mult) and math.isfinite(off)):
+            raise URDFError(
+                f"{where} has a mimic with multiplier {mult} and offset {off}: expected finite "
+                "values"
+            )
+        mimic = (j.mimic.joint, mult, off)
+    link_offset = _origin_matrix(
+        getattr(link, "origin", None), f"{what}: link {link.name!r} in {source}"
+    )
+    origin = link_offset @ _origin_matrix(j.origin, where)
+    return JointInfo(j.name, kind, axis, origin, lower, upper, j.type == "continuous", mimic)
+
+
+def parse_urdf(
+    path_or_xml: str | os.PathLike,
+    *,
+    package_dirs: Mapping[str, str | os.PathLike] | None = None,
+    mesh_roots: Iterable[str | os.PathLike] | None = None,
+    what: str = "Robot.from_urdf",
+) -> RobotDescription:
+    """Parse a URDF file (or an XML string) into a :class:`RobotDescription`.
+
+    Raises :class:`URDFError` for a missing file, XML that does not parse, a joint type
+    torchplan cannot model (floating, planar), a revolute or prismatic joint without limits,
+    a mimic of an unknown joint, or links that are not one connected tree. ``mesh_roots``
+    confines collision mesh paths (see :func:`resolve_mesh_path`).
+    """
+    roots = mesh_root_list(mesh_roots, what)
+    data, source, base_dir = _read_bytes(path_or_xml)
+    refuse_dtd(data, source, what)
+    robot = _read_urdf(data, source, what)
+    chain = _build_chain(robot, data, source, what)
+    links = {link.name: link for link in robot.links}
     link_names = [chain.idx_to_frame[i] for i in range(len(chain.idx_to_frame))]
     if len(link_names) != len(robot.links):
         dropped = sorted(set(links) - set(link_names))
@@ -369,6 +456,8 @@ def parse_urdf(
             f"{what}: the links of {source} are not one tree: {', '.join(dropped)} not "
             f"connected to the root {link_names[0]!r}"
         )
+    joint_by_child = {j.child: j for j in robot.joints}
+    joint_by_name = {j.name: j for j in robot.joints}
     index = {name: i for i, name in enumerate(link_names)}
     parents, joints = [], []
     for name in link_names:
@@ -376,52 +465,9 @@ def parse_urdf(
         if j is None:
             parents.append(-1)
             joints.append(JointInfo("", "fixed", np.array([0.0, 0.0, 1.0]), np.eye(4)))
-            continue
-        parents.append(index[j.parent])
-        axis = np.asarray(j.axis if j.axis is not None else (1.0, 0.0, 0.0), dtype=np.float64)
-        if j.type != "fixed":
-            norm = np.linalg.norm(axis)
-            if not np.isfinite(norm) or norm == 0:
-                raise URDFError(f"{what}: joint {j.name!r} in {source} has a zero axis")
-            axis = axis / norm
-        kind = "revolute" if j.type == "continuous" else j.type
-        continuous = j.type == "continuous"
-        if continuous:
-            lower, upper = -math.pi, math.pi
-        elif kind == "fixed":
-            lower = upper = 0.0
         else:
-            lower, upper = float(j.limit.lower), float(j.limit.upper)
-            finite = math.isfinite(lower) and math.isfinite(upper)
-            if not finite or lower > upper or max(abs(lower), abs(upper)) > MAX_COORDINATE:
-                raise URDFError(
-                    f"{what}: joint {j.name!r} in {source} has limits [{lower}, {upper}]"
-                )
-        mimic = None
-        if j.mimic is not None and kind != "fixed":
-            mult = 1.0 if j.mimic.multiplier is None else float(j.mimic.multiplier)
-            off = 0.0 if j.mimic.offset is None else float(j.mimic.offset)
-            if not (math.isfinite(mult) and math.isfinite(off)):
-                raise URDFError(
-                    f"{what}: joint {j.name!r} in {source} has a mimic with multiplier {mult} "
-                    f"and offset {off}: expected finite values"
-                )
-            mimic = (j.mimic.joint, mult, off)
-        link_offset = _origin_matrix(
-            getattr(links[name], "origin", None), f"{what}: link {name!r} in {source}"
-        )
-        joints.append(
-            JointInfo(
-                j.name,
-                kind,
-                axis,
-                link_offset @ _origin_matrix(j.origin, f"{what}: joint {j.name!r} in {source}"),
-                lower,
-                upper,
-                continuous,
-                mimic,
-            )
-        )
+            parents.append(index[j.parent])
+            joints.append(_joint_info(j, links[name], source, what))
     for j in joints:
         if j.mimic is not None:
             leader = joint_by_name[j.mimic[0]]
@@ -430,10 +476,9 @@ def parse_urdf(
                     f"{what}: joint {j.name!r} mimics {leader.name!r}, which is fixed or itself "
                     "a mimic; torchplan needs a mimic's leader to be an independent joint"
                 )
-
     collisions = {}
     for name in link_names:
-        geoms = _collision_geometry(links[name], base_dir, package_dirs, what)
+        geoms = _collision_geometry(links[name], base_dir, package_dirs, roots, what)
         if geoms:
             collisions[name] = geoms
     return RobotDescription(
@@ -470,6 +515,13 @@ def geometry_mesh(geom: Geometry, link_name: str, what: str = "Robot.collision_m
     import trimesh
 
     if geom.kind == "mesh":
+        if geom.path is None and geom.mesh_roots is not None and not geom.tried:
+            # nothing outside the roots was looked at, so this says nothing of what is there
+            roots = ", ".join(repr(str(r)) for r in geom.mesh_roots)
+            raise MeshError(
+                f"{what}: collision mesh {geom.filename!r} of link {link_name!r} resolves "
+                f"outside the allowed mesh roots ({roots}); refused"
+            )
         if geom.path is None:
             raise MeshError(
                 f"{what}: collision mesh {geom.filename!r} of link {link_name!r} not found "
@@ -518,24 +570,35 @@ def load_collision_mesh(geoms: list[Geometry], link_name: str, what: str = "Robo
 
 
 def parse_srdf_disabled(path: str | os.PathLike, link_names: list[str]) -> list[tuple[str, str]]:
-    """The ``<disable_collisions link1 link2>`` pairs of an SRDF file.
+    """The ``<disable_collisions link1 link2>`` pairs of an SRDF file whose links the robot has.
 
-    Raises :class:`URDFError` if the file is missing or does not parse, and
-    :class:`UnknownLinkError` if a pair names a link the robot does not have.
+    Pairs naming a link the URDF lacks are dropped with a warning naming those links (as MoveIt
+    does: SRDFs are often shared between variants of a robot). Raises :class:`URDFError` if the
+    file is missing or does not parse, or an entry lacks ``link1``/``link2``.
     """
     path = Path(path).expanduser()
     if not path.is_file():
         raise URDFError(f"Robot.from_urdf(srdf): no such file {str(path)!r}")
     root = parse_xml(path, "Robot.from_urdf(srdf)")
     known = set(link_names)
-    pairs = []
+    pairs, unknown = [], set()
     for el in root.iter("disable_collisions"):
         a, b = el.get("link1"), el.get("link2")
-        for name in (a, b):
-            if name not in known:
-                raise UnknownLinkError(
-                    f"Robot.from_urdf(srdf): {str(path)!r} disables collisions of unknown link "
-                    f"{name!r}; the robot has links {', '.join(link_names)}"
-                )
+        if not a or not b:
+            raise URDFError(
+                f"Robot.from_urdf(srdf): {str(path)!r} has a <disable_collisions> without "
+                "link1 and link2"
+            )
+        missing = {name for name in (a, b) if name not in known}
+        if missing:
+            unknown |= missing
+            continue
         pairs.append((a, b))
+    if unknown:
+        message = (
+            f"Robot.from_urdf(srdf): {str(path)!r} disables collisions of link(s) "
+            f"{', '.join(sorted(unknown))}, which the URDF does not have; those entries are "
+            "ignored"
+        )
+        warn_user(message)
     return pairs

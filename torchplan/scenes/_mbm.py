@@ -35,9 +35,16 @@ def load_mbm(
     """A MotionBenchMaker problem: ``World.from_moveit_scene(scene_yaml)`` and the request's
     start state and joint goal, for ``robot`` (default: ``tp.Robot.builtin("panda")``).
 
+    Joints of ``robot`` outside its planning chain (``robot.frozen_joints``) are held at the
+    request's start state, as MoveIt holds the joints outside the planning group: the problem's
+    robot is ``robot.with_frozen(...)`` when the start state names any of them. Start and goal
+    go through ``robot.normalize`` (continuous joints wrapped, values within float32 rounding
+    of a limit clamped onto it).
+
     Returns a :class:`Problem` with ``start``/``goal`` (dof,) in ``robot.joint_names`` order.
     Raises :class:`ProblemError` (a ValueError) for missing or malformed files.
     """
+    from torchplan.errors import InputError
     from torchplan.world import SceneError, World, read_motion_plan_request
 
     dtype = dtype or torch.get_default_dtype()
@@ -50,22 +57,29 @@ def load_mbm(
     try:
         world = World.from_moveit_scene(scene_yaml, dtype=dtype, device=device)
         request = read_motion_plan_request(request_yaml)
+        held = {n: v for n, v in request.start.items() if n in robot.frozen_joints}
+        robot = robot.with_frozen(held) if held else robot
         start = request.start_for(robot.joint_names)
         goal = request.goal_for(robot.joint_names)
-    except SceneError as exc:
+    except (SceneError, InputError) as exc:
         raise ProblemError(f"load_mbm: {exc}") from exc
     scene_yaml, request_yaml = Path(scene_yaml), Path(request_yaml)
     if name is None:
         name = f"{scene_yaml.parent.name}/{scene_yaml.stem.removeprefix('scene')}"
     return Problem(
         name=name,
-        start=torch.tensor(start, dtype=dtype, device=device),
-        goal=torch.tensor(goal, dtype=dtype, device=device),
+        start=_normalized(robot, start, dtype, device),
+        goal=_normalized(robot, goal, dtype, device),
         robot=robot,
         world=world,
         description=f"MotionBenchMaker {name} ({request.group_name or 'panda'})",
         info={"scene": str(scene_yaml), "request": str(request_yaml)},
     )
+
+
+def _normalized(robot, values: list[float], dtype: torch.dtype, device: torch.device):
+    q = torch.tensor(values, dtype=dtype, device=robot.device)
+    return robot.normalize(q).to(device)
 
 
 class MBMEntry(NamedTuple):
