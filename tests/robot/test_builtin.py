@@ -12,7 +12,7 @@ import trimesh
 from torchplan.errors import InputError
 from torchplan.robot import Robot, SphereSpecError
 from torchplan.robot._builtin import builtin_sphere_file
-from torchplan.robot._fit import SphereFitConfig, evaluate_spheres
+from torchplan.robot._fit import SphereFitConfig, evaluate_spheres, fit_lengths
 
 
 def test_builtin_panda_without_shared(builtin_panda, monkeypatch):
@@ -43,8 +43,9 @@ def test_builtin_panda_spheres_are_conservative_for_shared_meshes(builtin_panda,
     meshes = Robot.from_urdf(panda_dir / "panda.urdf", spheres=None).collision_meshes
     model = builtin_panda.sphere_model()
     assert set(model) == set(meshes)
-    tolerance = SphereFitConfig().tolerance
     for link, mesh in meshes.items():
+        tolerance = fit_lengths(mesh).tolerance  # the default: 1 mm, these meshes are metres
+        assert tolerance == 0.001
         report = evaluate_spheres(mesh, model[link], volume_samples=0)
         assert report.protrusion_bound <= tolerance + 1e-6, link
 
@@ -101,7 +102,7 @@ def test_free_flyer_poses_match_hand_built_rotation():
 
 def test_free_flyer_from_mesh():
     mesh = trimesh.creation.box(extents=(0.4, 0.1, 0.1))
-    config = SphereFitConfig(spacing=0.01, refine_steps=20)
+    config = SphereFitConfig(tolerance=0.001, spacing=0.01, refine_steps=20)
     robot = Robot.free_flyer(mesh, [[0, 0, 0], [1, 1, 1]], fit_config=config)
     assert robot.num_spheres >= 2
     assert robot.collision_meshes["body"] is mesh

@@ -49,7 +49,7 @@ def test_fit_is_conservative(mesh):
     lo, hi = mesh.bounds
     reach = np.maximum(lo - (fit.spheres[:, :3] - fit.spheres[:, 3:]), 0).max()
     reach = max(reach, np.maximum((fit.spheres[:, :3] + fit.spheres[:, 3:]) - hi, 0).max())
-    assert reach <= config.offset + 0.01
+    assert reach <= fit.report.offset + 0.01
     assert fit.report.uncovered_volume <= 0.01 * fit.report.mesh_volume
 
 

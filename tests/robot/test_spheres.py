@@ -12,7 +12,7 @@ from torchplan.robot import Robot, SphereSpecError, UnknownLinkError
 from torchplan.robot._fit import SphereFitConfig
 from torchplan.robot._spheres import read_sphere_file, write_sphere_yaml
 
-FAST_FIT = SphereFitConfig(spacing=0.008, refine_steps=20)
+FAST_FIT = SphereFitConfig(tolerance=0.001, spacing=0.008, refine_steps=20)
 
 
 def test_spherized_urdf_source(panda_dir, panda_published):
