@@ -55,7 +55,8 @@ def _link_pairs(robot: Robot) -> set[tuple[str, str]]:
 
 
 def test_sampling_rule(arm):
-    robot = Robot.from_urdf(arm, spheres=ARM_SPHERES)
+    with pytest.warns(UserWarning, match="mid-twin2"):  # an always-colliding pair is reported
+        robot = Robot.from_urdf(arm, spheres=ARM_SPHERES)
     skipped = {tuple(sorted(k)): v for k, v in robot.self_collision.skipped.items()}
     assert skipped[("plate", "tip")] == "rigid"
     assert skipped[("base", "mid")] == "adjacent"
@@ -73,8 +74,10 @@ def test_sampling_rule(arm):
 
 
 def test_sampling_rule_is_deterministic(arm):
-    a = Robot.from_urdf(arm, spheres=ARM_SPHERES, seed=3)
-    b = Robot.from_urdf(arm, spheres=ARM_SPHERES, seed=3)
+    with pytest.warns(UserWarning, match="mid-twin2"):
+        a = Robot.from_urdf(arm, spheres=ARM_SPHERES, seed=3)
+    with pytest.warns(UserWarning, match="mid-twin2"):
+        b = Robot.from_urdf(arm, spheres=ARM_SPHERES, seed=3)
     assert torch.equal(a.self_collision_pairs, b.self_collision_pairs)
     none = Robot.from_urdf(arm, spheres=ARM_SPHERES, self_collision_samples=0)
     # without sampling only rigid and adjacent pairs are skipped

@@ -67,3 +67,32 @@ def test_spherize_link_offset_bad_input(tmp_path, capsys):
     assert "hand" in err and "base" in err
     assert cli_main(["spherize", str(urdf), "--link-offset", "base=-1"]) == 2
     assert "offset" in capsys.readouterr().err
+
+
+def test_spherize_shows_progress_link_by_link(tmp_path, capsys):
+    urdf = tmp_path / "small.urdf"
+    urdf.write_text(SMALL_URDF)
+    assert cli_main(["spherize", str(urdf), "--spacing", "0.01"]) == 0
+    captured = capsys.readouterr()
+    assert "fitting links" in captured.err
+    assert "tolerance 1 mm" in captured.out  # the lengths used, stated
+    assert cli_main(["spherize", str(urdf), "--spacing", "0.01", "--no-progress"]) == 0
+    assert "fitting links" not in capsys.readouterr().err
+
+
+def test_spherize_mesh_root_refuses_meshes_outside(tmp_path, capsys):
+    import trimesh
+
+    robot_dir, outside = tmp_path / "robot", tmp_path / "elsewhere"
+    robot_dir.mkdir()
+    outside.mkdir()
+    trimesh.creation.box(extents=(0.1, 0.1, 0.1)).export(outside / "body.stl")
+    urdf = robot_dir / "r.urdf"
+    urdf.write_text(
+        '<robot name="r"><link name="body"><collision><geometry>'
+        '<mesh filename="../elsewhere/body.stl"/></geometry></collision></link></robot>'
+    )
+    argv = ["spherize", str(urdf), "--spacing", "0.01", "--no-progress"]
+    assert cli_main([*argv, "--mesh-root", str(robot_dir)]) == 2
+    assert "outside the allowed mesh roots" in capsys.readouterr().err
+    assert cli_main(argv) == 0

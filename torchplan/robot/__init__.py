@@ -17,27 +17,33 @@ of a link's collision surface up to a stated tolerance.
 
 from torchplan.errors import MeshError, SphereSpecError, UnknownLinkError, URDFError
 from torchplan.robot._fit import (
+    FitLengths,
     SphereFit,
     SphereFitConfig,
     SphereReport,
     evaluate_spheres,
+    fit_lengths,
     fit_spheres,
 )
+from torchplan.robot._lever_arms import SphereLeverArms
 from torchplan.robot._robot import Robot
 from torchplan.robot._self_collision import SelfCollisionPairs
 from torchplan.robot._spheres import read_sphere_file, write_sphere_yaml
 
 __all__ = [
+    "FitLengths",
     "MeshError",
     "Robot",
     "SelfCollisionPairs",
     "SphereFit",
     "SphereFitConfig",
+    "SphereLeverArms",
     "SphereReport",
     "SphereSpecError",
     "URDFError",
     "UnknownLinkError",
     "evaluate_spheres",
+    "fit_lengths",
     "fit_spheres",
     "read_sphere_file",
     "write_sphere_yaml",

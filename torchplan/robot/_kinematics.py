@@ -87,6 +87,80 @@ def _compose_matrix(A: np.ndarray) -> np.ndarray:
     return C
 
 
+def _rigid_bodies(parents, axes, origins, drives):
+    """Merge links joined by joints that do not move into rigid bodies.
+
+    Returns (link_body (L,), link_local (L,) T_body_link, body_parent, body_A, body_drive): a
+    body frame is ``F = F_parent @ A @ M(theta)`` with the joint axis rotated onto z.
+    """
+    L = len(parents)
+    link_body = [0] * L
+    link_local = [np.eye(4) for _ in range(L)]  # T_body_link
+    body_parent: list[int] = []
+    body_A: list[np.ndarray] = []
+    body_drive: list[LinkDrive] = []
+    for i in range(L):
+        p, drive = parents[i], drives[i]
+        if p < 0:
+            link_body[i] = len(body_parent)
+            body_parent.append(-1)
+            body_A.append(origins[i])
+            body_drive.append(LinkDrive("fixed", -1))
+        elif drive.dof < 0:  # rigidly attached to the parent's body
+            link_body[i] = link_body[p]
+            link_local[i] = link_local[p] @ origins[i] @ _motion(drive.kind, axes[i], drive.offset)
+        else:
+            P = np.eye(4)
+            P[:3, :3] = _z_to_axis(axes[i])
+            link_body[i] = len(body_parent)
+            body_parent.append(link_body[p])
+            body_A.append(link_local[p] @ origins[i] @ P)
+            body_drive.append(drive)
+            link_local[i] = P.T.copy()
+    if body_parent.count(-1) != 1 or body_parent[0] != -1:
+        raise AssertionError("expected a single root link first")
+    return link_body, link_local, body_parent, body_A, body_drive
+
+
+def _sphere_gemm(sphere_bodies, link_body, link_local, T_root, sphere_links, centres, radii):
+    """(W, bias) of the sphere GEMM: out (B, 4S) = X^T (B, 12 n) @ W (12 n, 4S) + bias."""
+    S = len(sphere_links)
+    slot = {b: n for n, b in enumerate(sphere_bodies)}
+    W = np.zeros((12 * len(sphere_bodies), 4 * S))
+    bias = np.zeros(4 * S)
+    for s in range(S):
+        T = link_local[sphere_links[s]]
+        c = T[:3, :3] @ centres[s] + T[:3, 3]  # centre in the body frame
+        b = link_body[sphere_links[s]]
+        bias[4 * s + 3] = radii[s]
+        if b == 0:
+            bias[4 * s : 4 * s + 3] = T_root[:3, :3] @ c + T_root[:3, 3]
+            continue
+        row = 12 * slot[b]
+        for i in range(3):
+            for j in range(3):
+                W[row + 3 * j + i, 4 * s + i] = c[j]
+            W[row + 9 + i, 4 * s + i] = 1.0
+    return W, bias
+
+
+def _link_gemm(all_bodies, link_body, link_local, T_root):
+    """(W_link, bias_link) of the link GEMM: (B, 12 L) = X_all^T @ W_link + bias_link."""
+    L = len(link_body)
+    root_vec = _as_vec(T_root)
+    all_slot = {b: n for n, b in enumerate(all_bodies)}
+    W_link = np.zeros((12 * len(all_bodies), 12 * L))
+    bias_link = np.zeros(12 * L)
+    for k in range(L):
+        C = _compose_matrix(link_local[k])
+        b = link_body[k]
+        if b == 0:
+            bias_link[12 * k : 12 * k + 12] = C @ root_vec
+        else:
+            W_link[12 * all_slot[b] : 12 * all_slot[b] + 12, 12 * k : 12 * k + 12] = C.T
+    return W_link, bias_link
+
+
 class KinematicModel:
     """Precomputed rigid bodies and the sphere GEMM of a robot (see the module docstring).
 
@@ -110,33 +184,9 @@ class KinematicModel:
         sphere_radii: np.ndarray,
     ):
         L = len(parents)
-        link_body = [0] * L
-        link_local = [np.eye(4) for _ in range(L)]  # T_body_link
-        body_parent: list[int] = []
-        body_A: list[np.ndarray] = []
-        body_drive: list[LinkDrive] = []
-        for i in range(L):
-            p, drive = parents[i], drives[i]
-            if p < 0:
-                link_body[i] = len(body_parent)
-                body_parent.append(-1)
-                body_A.append(origins[i])
-                body_drive.append(LinkDrive("fixed", -1))
-            elif drive.dof < 0:  # rigidly attached to the parent's body
-                link_body[i] = link_body[p]
-                link_local[i] = (
-                    link_local[p] @ origins[i] @ _motion(drive.kind, axes[i], drive.offset)
-                )
-            else:
-                P = np.eye(4)
-                P[:3, :3] = _z_to_axis(axes[i])
-                link_body[i] = len(body_parent)
-                body_parent.append(link_body[p])
-                body_A.append(link_local[p] @ origins[i] @ P)
-                body_drive.append(drive)
-                link_local[i] = P.T.copy()
-        if body_parent.count(-1) != 1 or body_parent[0] != -1:
-            raise AssertionError("expected a single root link first")
+        link_body, link_local, body_parent, body_A, body_drive = _rigid_bodies(
+            parents, axes, origins, drives
+        )
         self.num_links = L
         self.link_body = link_body
         self.num_bodies = len(body_parent)
@@ -161,42 +211,13 @@ class KinematicModel:
         self.body_drive = body_drive
         self.sphere_bodies = sorted(needed)  # moving bodies, in order (parents first)
         self.all_bodies = list(range(1, self.num_bodies))
-        root_vec = _as_vec(body_A[0])
-
-        # sphere GEMM: out (B, 4S) = X^T (B, 12 n) @ W (12 n, 4S) + bias
-        slot = {b: n for n, b in enumerate(self.sphere_bodies)}
-        W = np.zeros((12 * len(self.sphere_bodies), 4 * S))
-        bias = np.zeros(4 * S)
-        T_root = body_A[0]
-        for s in range(S):
-            T = link_local[sphere_links[s]]
-            c = T[:3, :3] @ centres[s] + T[:3, 3]  # centre in the body frame
-            b = link_body[sphere_links[s]]
-            bias[4 * s + 3] = radii[s]
-            if b == 0:
-                bias[4 * s : 4 * s + 3] = T_root[:3, :3] @ c + T_root[:3, 3]
-                continue
-            row = 12 * slot[b]
-            for i in range(3):
-                for j in range(3):
-                    W[row + 3 * j + i, 4 * s + i] = c[j]
-                W[row + 9 + i, 4 * s + i] = 1.0
-
-        # link GEMM: (B, 12 L) = X_all^T @ W_link + bias_link
-        all_slot = {b: n for n, b in enumerate(self.all_bodies)}
-        W_link = np.zeros((12 * len(self.all_bodies), 12 * L))
-        bias_link = np.zeros(12 * L)
-        for k in range(L):
-            C = _compose_matrix(link_local[k])
-            b = link_body[k]
-            if b == 0:
-                bias_link[12 * k : 12 * k + 12] = C @ root_vec
-            else:
-                W_link[12 * all_slot[b] : 12 * all_slot[b] + 12, 12 * k : 12 * k + 12] = C.T
-
+        W, bias = _sphere_gemm(
+            self.sphere_bodies, link_body, link_local, body_A[0], sphere_links, centres, radii
+        )
+        W_link, bias_link = _link_gemm(self.all_bodies, link_body, link_local, body_A[0])
         self._f64 = {
             "compose": np.stack([_compose_matrix(A) for A in body_A]),  # (nb, 12, 12)
-            "root": root_vec,
+            "root": _as_vec(body_A[0]),
             "W": W,
             "bias": bias,
             "W_link": W_link,

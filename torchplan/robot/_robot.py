@@ -63,8 +63,11 @@ class Robot:
         name: the robot's name.
         dof: number of independent joints (fixed, mimic and frozen joints excluded).
         joint_names: (dof,) names, the column order of ``q``.
-        lower, upper: (dof,) limits (rad or m); ``-pi, pi`` for continuous joints.
+        lower, upper: (dof,) limits (rad or m); ``-pi, pi`` for continuous joints, which take
+            any angle (see :meth:`normalize` for values read from files).
         continuous: (dof,) bool, True for wrap-around joints (no limits).
+        frozen_joints: {name: value} of the movable joints that are not DOFs (see
+            :meth:`with_frozen`).
         link_names: (L,) every link, in the order of ``forward_kinematics``.
         sphere_links: (S,) int64, the link (index into ``link_names``) carrying each sphere.
         sphere_radii: (S,) radii.
