@@ -241,3 +241,19 @@ def test_load_mbm_holds_joints_outside_the_group_at_the_start_state(mobile, tmp_
         atol=1e-5,
         rtol=0,
     )
+
+
+def test_load_mbm_clamps_a_frozen_start_value_outside_its_limits(mobile, tmp_path, caplog):
+    start = {name: 0.0 for name in mobile.joint_names}
+    start.update(torso_lift=0.2, head_tilt=2.5)  # head_tilt's limits are [-0.8, 1.4]
+    goal = dict(start)
+    del goal["head_tilt"]
+    scene, request = tmp_path / "scene0001.yaml", tmp_path / "request0001.yaml"
+    scene.write_text(SCENE_YAML)
+    request.write_text(mobile_request_yaml(start, goal))
+    with caplog.at_level(logging.WARNING, logger="torchplan"):
+        problem = load_mbm(scene, request, robot=mobile)
+    assert problem.robot.frozen_joints["head_tilt"] == 1.4
+    assert any("head_tilt" in r.getMessage() for r in caplog.records)
+    with pytest.raises(InputError, match="head_tilt"):
+        mobile.with_frozen({"head_tilt": 2.5})

@@ -14,6 +14,7 @@ Configurations are ``q: (B, dof)`` in ``robot.joint_names`` order, radians and m
 from __future__ import annotations
 
 import copy
+import logging
 import math
 import os
 from collections.abc import Mapping
@@ -49,7 +50,9 @@ from torchplan.robot._urdf import (
     parse_urdf,
 )
 
-__all__ = ["Robot"]
+__all__ = ["Robot", "limit_tolerance"]
+
+_LOG = logging.getLogger("torchplan")
 
 SphereSource = str | os.PathLike | Mapping[str, Any] | None
 
@@ -320,14 +323,16 @@ class Robot:
         held (the joints outside ``end_link``'s chain; mimic joints follow their leaders)."""
         return dict(self._frozen)
 
-    def with_frozen(self, values: Mapping[str, float]) -> Robot:
+    def with_frozen(self, values: Mapping[str, float], *, clamp: bool = False) -> Robot:
         """This robot with its frozen joints held at ``values`` (``{joint name: value}``; joints
         not named keep their current value), e.g. a request's start state, as MoveIt holds the
         joints outside the planning group. Continuous values are wrapped, values within float32
         rounding of a limit clamped. Returns a new robot on the same device and dtype (its
         self-collision pairs recomputed for the new pose), or this one if nothing changes.
 
-        Raises InputError for a name that is not a frozen joint or a value outside its limits.
+        Raises InputError for a name that is not a frozen joint, or a value outside its limits
+        unless ``clamp`` (then it is clamped into them, with a ``torchplan`` log warning, as
+        MoveIt fixes a start state out of bounds).
         """
         if not isinstance(values, Mapping):
             raise InputError(
@@ -335,7 +340,8 @@ class Robot:
                 f"{describe(values)}"
             )
         merged = {**self._frozen, **values}
-        snapped = _frozen_values(self._desc, _dof_links(self._desc, self._end_link), merged)
+        dofs = _dof_links(self._desc, self._end_link)
+        snapped = _frozen_values(self._desc, dofs, merged, clamp=clamp)
         if snapped == self._frozen:
             return self
         new = type(self)(**{**self._build_args, "frozen": snapped})
@@ -531,9 +537,10 @@ def limit_tolerance(limit: np.ndarray | float) -> np.ndarray:
 _LIMIT_ULPS = 4.0
 
 
-def _snap_joint_value(j: JointInfo, value: float, what: str) -> float:
+def _snap_joint_value(j: JointInfo, value: float, what: str, clamp: bool = False) -> float:
     """A joint value brought into the joint's range: continuous joints wrapped into [-pi, pi),
-    values within :func:`limit_tolerance` of a limit clamped; others raise InputError."""
+    values within :func:`limit_tolerance` of a limit clamped; others raise InputError, or with
+    ``clamp`` are clamped too (logged)."""
     if not isinstance(value, (int, float, np.floating, np.integer)) or isinstance(value, bool):
         raise InputError(f"{what}: expected a number for joint {j.name!r}, got {describe(value)}")
     value = float(value)
@@ -544,6 +551,18 @@ def _snap_joint_value(j: JointInfo, value: float, what: str) -> float:
     lo, hi = j.lower, j.upper
     if lo - limit_tolerance(lo) <= value <= hi + limit_tolerance(hi):
         return min(max(value, lo), hi)
+    if clamp:
+        held = min(max(value, lo), hi)
+        _LOG.warning(
+            "%s: joint %r value %s is outside its limits [%s, %s]; held at %s",
+            what,
+            j.name,
+            value,
+            lo,
+            hi,
+            held,
+        )
+        return held
     raise InputError(f"{what}: joint {j.name!r} has value {value}, outside its limits [{lo}, {hi}]")
 
 
@@ -565,7 +584,10 @@ def _dof_links(desc: RobotDescription, end_link: str | None) -> list[int]:
 
 
 def _frozen_values(
-    desc: RobotDescription, dof_links: list[int], given: Mapping[str, float] | None
+    desc: RobotDescription,
+    dof_links: list[int],
+    given: Mapping[str, float] | None,
+    clamp: bool = False,
 ) -> dict[str, float]:
     """joint name -> value for every movable, non-mimic joint that is not a DOF: ``given[name]``
     (wrapped or clamped into range), else 0 clamped into the joint's limits."""
@@ -586,7 +608,7 @@ def _frozen_values(
     out = {}
     for name, j in frozen_joints.items():
         if name in given:
-            out[name] = _snap_joint_value(j, given[name], what)
+            out[name] = _snap_joint_value(j, given[name], what, clamp)
         else:
             out[name] = 0.0 if j.continuous else min(max(0.0, j.lower), j.upper)
     return out

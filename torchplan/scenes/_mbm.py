@@ -37,7 +37,8 @@ def load_mbm(
 
     Joints of ``robot`` outside its planning chain (``robot.frozen_joints``) are held at the
     request's start state, as MoveIt holds the joints outside the planning group: the problem's
-    robot is ``robot.with_frozen(...)`` when the start state names any of them. Start and goal
+    robot is ``robot.with_frozen(..., clamp=True)`` when the start state names any of them
+    (values outside a joint's limits are clamped into them, logged). Start and goal
     go through ``robot.normalize`` (continuous joints wrapped, values within float32 rounding
     of a limit clamped onto it).
 
@@ -58,7 +59,7 @@ def load_mbm(
         world = World.from_moveit_scene(scene_yaml, dtype=dtype, device=device)
         request = read_motion_plan_request(request_yaml)
         held = {n: v for n, v in request.start.items() if n in robot.frozen_joints}
-        robot = robot.with_frozen(held) if held else robot
+        robot = robot.with_frozen(held, clamp=True) if held else robot
         start = request.start_for(robot.joint_names)
         goal = request.goal_for(robot.joint_names)
     except (SceneError, InputError) as exc:
