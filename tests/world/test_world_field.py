@@ -27,20 +27,45 @@ def mesh_world():
     return world, trimesh.util.concatenate([box, ball]), [box, ball]
 
 
-def test_mesh_grid_matches_exact_signed_distance(mesh_world):
+def _unsigned(parts, points):
+    return np.min([trimesh.proximity.closest_point(m, points)[1] for m in parts], axis=0)
+
+
+def test_mesh_grid_is_a_close_lower_bound(mesh_world):
+    """The lookup never exceeds the distance to the surface (the interpolation error is
+    bounded and subtracted), and stays within the stated slack of it: node values at most
+    h sqrt(3) below (exact near the surface), the interpolation of a 1-Lipschitz function at
+    most h sqrt(3) / 2 below, and h sqrt(3) / 2 subtracted: 2 h sqrt(3) in all, h = 1 cm."""
     world, _, parts = mesh_world
     rng = np.random.default_rng(0)
     lo, hi = world.bounds()[0].numpy()  # inside the grid (outside: the fallback, below)
     pts = rng.uniform(lo, hi, size=(2000, 3))
     ref = np.min([_signed_reference(m, pts) for m in parts], axis=0)
     ours = world.distance(torch.tensor(pts)).numpy()
-    err = np.abs(ours - ref)
-    # trilinear interpolation of a grid with 1 cm cells: well under a cell everywhere, far
-    # under it on average
-    assert err.max() < 0.01
-    assert err.mean() < 0.002
-    assert ((ours < 0) == (ref < 0)).mean() > 0.99
-    assert (ref < 0).sum() > 100
+    assert (ours <= _unsigned(parts, pts)).all()
+    outside = ref > 0
+    err = ref[outside] - ours[outside]
+    h = 0.01
+    assert err.max() <= 2 * h * np.sqrt(3) + 1e-5
+    near = ref[outside] < h * np.sqrt(3) / 2  # exact nodes all round: only interpolation
+    assert err[near].max() <= h * np.sqrt(3) + 1e-6
+    # deep inside is negative, and the signs agree away from the surface
+    deep = np.abs(ref) > 2 * h * np.sqrt(3) + 1e-3
+    assert ((ours[deep] < 0) == (ref[deep] < 0)).all()
+    assert (ref[deep] < 0).sum() > 20
+
+
+def test_mesh_grid_exact_band_and_lipschitz(mesh_world):
+    """Grid nodes near the surface hold exact distances (less the interpolation slack), and
+    the Lipschitz bound covers the lookup's measured slopes."""
+    world = mesh_world[0]
+    rng = np.random.default_rng(3)
+    a = torch.tensor(rng.uniform(*world.bounds()[0].numpy(), size=(3000, 3)))
+    b = a + torch.tensor(rng.normal(scale=0.004, size=a.shape))
+    slope = (world.distance(a) - world.distance(b)).abs() / (a - b).norm(dim=1)
+    kappa = world.distance_lipschitz()
+    assert slope.max() <= kappa + 1e-6
+    assert 1.0 <= kappa <= 3.0
 
 
 def test_mesh_grid_fallback_outside_is_a_continuous_lower_bound(mesh_world):
@@ -65,9 +90,10 @@ def test_open_mesh_has_no_inside():
     )
     world = tp.World(meshes=[plane], grid_resolution=0.02, dtype=torch.float64)
     pts = torch.tensor([[0.5, 0.5, 0.2], [0.5, 0.5, -0.2], [0.3, 0.6, 0.05]], dtype=torch.float64)
-    torch.testing.assert_close(
-        world.distance(pts), torch.tensor([0.2, 0.2, 0.05]).double(), atol=2e-3, rtol=0
-    )
+    ref = torch.tensor([0.2, 0.2, 0.05]).double()
+    d = world.distance(pts)
+    assert (d <= ref).all() and (d >= ref - 2 * 0.02 * 3**0.5).all()
+    assert (d[:2] > 0).all()  # both sides of the plane are outside
 
 
 def test_point_cloud_matches_brute_force():
@@ -78,8 +104,9 @@ def test_point_cloud_matches_brute_force():
     pts = rng.uniform(lo, hi, size=(1000, 3))
     ref = np.linalg.norm(pts[:, None] - cloud[None], axis=-1).min(1) - 0.01
     ours = world.distance(torch.tensor(pts)).numpy()
-    assert np.abs(ours - ref).max() < 0.01
-    assert np.abs(ours - ref).mean() < 0.003
+    # exact at the nodes, less the interpolation bound h sqrt(3) / 2: never above, never far
+    assert (ours <= ref + 1e-9).all()
+    assert (ref - ours).max() < 0.01 * 3**0.5
 
 
 def test_field_and_primitives_combine_and_stack():
@@ -108,4 +135,15 @@ def test_bad_mesh_input():
     with pytest.raises(tp.errors.InputError, match="meshes"):
         tp.World(meshes=["not a mesh"])
     with pytest.raises(tp.errors.InputError, match="exceeds"):
-        tp.World(meshes=[trimesh.creation.box(extents=[5, 5, 5])], grid_resolution=0.005)
+        tp.World(
+            meshes=[trimesh.creation.box(extents=[5, 5, 5])],
+            grid_resolution=0.005,
+            mesh_mode="grid",
+        )
+    box = trimesh.creation.box()
+    with pytest.raises(tp.errors.InputError, match="mesh_mode"):
+        tp.World(meshes=[box], mesh_mode="fast")
+    with pytest.raises(tp.errors.InputError, match="mesh_backend"):
+        tp.World(meshes=[box], mesh_backend="embree")
+    with pytest.raises(tp.errors.InputError, match="grid_max_nodes"):
+        tp.World(meshes=[box], grid_max_nodes=2.5)

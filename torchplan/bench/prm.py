@@ -10,6 +10,8 @@ Sections (each prints a table; everything goes to one JSON file):
   k = 15, lazy and non-lazy: the time split and success over seeds; OMPL's PRM on the same
   scene and checker grown to the same number of milestones.
 - **scaling**: roadmap build time for 10k, 50k and 200k milestones of the piano.
+- **meshes** (not in the default set): mesh worlds at real scale against FCL, and the mesh
+  piano mover's problem from an OMPL.app ``.cfg`` (see :mod:`torchplan.bench.meshes`).
 
 Every returned path (torchplan's and OMPL's) is checked again by ``Problem.path_is_valid``
 (densified at a quarter of the planner's resolution, then ``checker.is_motion_valid`` between
@@ -469,7 +471,7 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument(
         "--sections",
         default="mbm,table1,scaling",
-        help="comma-separated: mbm, table1, scaling (default all)",
+        help="comma-separated: mbm, table1, scaling, meshes (default mbm,table1,scaling)",
     )
     p.add_argument("--device", default="all", help="cpu, cuda, or all available (default)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
@@ -533,6 +535,17 @@ def _parser(prog: str) -> argparse.ArgumentParser:
         default=None,
         help="also time non-lazy builds (all edges checked) up to this size (50000; quick 10000)",
     )
+    p.add_argument(
+        "--mesh-sizes",
+        default=None,
+        help="meshes: scene triangle counts (default 10000,50000,100000; quick 10000)",
+    )
+    p.add_argument("--mesh-resolution", type=float, default=0.02, help="meshes: grid spacing m")
+    p.add_argument("--mesh-batch", type=int, default=100_000, help="meshes: configs per call")
+    p.add_argument("--mesh-reps", type=int, default=5, help="meshes: timed calls (median)")
+    p.add_argument("--mesh-fcl", type=int, default=10_000, help="meshes: configs checked by FCL")
+    p.add_argument("--omplapp", default=None, help="meshes: an OMPL.app resources/3D folder")
+    p.add_argument("--omplapp-scale", type=float, default=0.0254, help="metres per unit")
     p.add_argument("--out", default=None, help="JSON path (default bench_out/prm[_quick].json)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
@@ -558,11 +571,18 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench prm") -> in
         print(f"{prog}: --scaling: expected comma-separated ints, got {scaling!r}", file=sys.stderr)
         return 2
     sections = [s.strip() for s in args.sections.split(",") if s.strip()]
-    unknown = [s for s in sections if s not in ("mbm", "table1", "scaling")]
+    unknown = [s for s in sections if s not in ("mbm", "table1", "scaling", "meshes")]
     if unknown:
         print(
-            f"{prog}: --sections: unknown {unknown}; expected mbm, table1, scaling", file=sys.stderr
+            f"{prog}: --sections: unknown {unknown}; expected mbm, table1, scaling, meshes",
+            file=sys.stderr,
         )
+        return 2
+    sizes = args.mesh_sizes or ("10000" if q else "10000,50000,100000")
+    try:
+        args.mesh_sizes = [int(v) for v in sizes.split(",") if v.strip()]
+    except ValueError:
+        print(f"{prog}: --mesh-sizes: expected ints, got {sizes!r}", file=sys.stderr)
         return 2
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -600,6 +620,10 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench prm") -> in
                     out = run_mbm(args, device, log)
                 elif section == "table1":
                     out = run_table1(args, device, log)
+                elif section == "meshes":
+                    from torchplan.bench.meshes import run_meshes
+
+                    out = run_meshes(args, device, log)
                 else:
                     out = run_scaling(args, device, log)
             except ProblemError as exc:

@@ -3,8 +3,9 @@ time split, and draw the path into a PNG.
 
 PROBLEM is a built-in name (``piano``, ``helicopter``, ``disc2d``), ``ompl2d`` or a shared
 MotionBenchMaker problem (``box/1``; these need the shared data, ``$TORCHPLAN_SHARED``), a
-MoveIt ``sceneNNNN.yaml`` (with ``requestNNNN.yaml`` beside it or ``--request``), or an OMPL
-disc obstacle ``.txt`` file. See ``tp.scenes.load``.
+MoveIt ``sceneNNNN.yaml`` (with ``requestNNNN.yaml`` beside it or ``--request``), an OMPL
+disc obstacle ``.txt`` file, or an OMPL.app ``.cfg`` problem (``--scale`` for its units). See
+``tp.scenes.load``.
 """
 
 from __future__ import annotations
@@ -113,7 +114,7 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument(
         "problem",
         help="piano | helicopter | disc2d | ompl2d | box/1 | "
-        "path/to/sceneNNNN.yaml | path/to/circle_obstacles.txt",
+        "path/to/sceneNNNN.yaml | path/to/circle_obstacles.txt | path/to/problem.cfg",
     )
     p.add_argument(
         "--request",
@@ -166,6 +167,19 @@ def _parser(prog: str) -> argparse.ArgumentParser:
         default=None,
         help="disc worlds: the disc robot's radius (default 0, a point)",
     )
+    p.add_argument(
+        "--scale",
+        type=float,
+        default=None,
+        help="OMPL.app .cfg problems: metres per file unit (default 1; 0.0254 for inches)",
+    )
+    p.add_argument(
+        "--grid-resolution",
+        type=float,
+        default=None,
+        help="OMPL.app .cfg problems: the world's distance grid spacing in metres (default: "
+        "the world's longest side / 600)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -188,6 +202,11 @@ def main(argv: list[str] | None = None, prog: str = "torchplan plan") -> int:
     kwargs = {"device": args.device}
     if args.robot_radius is not None:
         kwargs["robot_radius"] = args.robot_radius
+    if str(args.problem).lower().endswith(".cfg"):
+        if args.scale is not None:
+            kwargs["scale"] = args.scale
+        if args.grid_resolution is not None:
+            kwargs["grid_resolution"] = args.grid_resolution
     try:
         problem = tp.scenes.load(args.problem, args.request, **kwargs)
         samples = args.samples or _DEFAULT_SAMPLES.get(problem.name, 4096)

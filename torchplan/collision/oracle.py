@@ -1,8 +1,9 @@
 """Exact mesh collision by FCL (python-fcl): the oracle the sphere checker is measured against.
 
-Needs python-fcl (the ``test`` and ``bench`` extras). Link meshes become BVH models, boxes and
-cylinders exact FCL primitives; one configuration is checked at a time, so it is slow and meant
-for tests and benchmarks, not planning.
+Needs python-fcl (the ``test`` and ``bench`` extras). Link meshes and world meshes become BVH
+models, boxes and cylinders exact FCL primitives; one configuration is checked at a time, so it
+is slow and meant for tests and benchmarks, not planning. FCL reports contact of surfaces: a
+link mesh wholly inside a world mesh (or the reverse) does not collide for it.
 """
 
 from __future__ import annotations
@@ -14,27 +15,33 @@ __all__ = ["MeshOracle"]
 
 
 class MeshOracle:
-    """Exact mesh collision of a robot with box/cylinder worlds and with itself, by FCL.
+    """Exact mesh collision of a robot with worlds of boxes, cylinders and meshes, and with
+    itself, by FCL.
 
     robot: a ``torchplan.Robot`` with ``collision_meshes`` and ``forward_kinematics``; the link
     pairs checked for self-collision are those of ``robot.self_collision_pairs``.
+    link_meshes: ``{link name: trimesh.Trimesh in the link frame}`` replacing the robot's own
+    collision meshes (e.g. the body mesh of a free flyer made from spheres).
     """
 
-    def __init__(self, robot) -> None:
+    def __init__(self, robot, link_meshes: dict | None = None) -> None:
         import fcl
 
         self._fcl = fcl
         self.robot = robot.to(dtype=torch.float64)
-        meshes = self.robot.collision_meshes
+        meshes = dict(self.robot.collision_meshes if link_meshes is None else link_meshes)
         names = self.robot.link_names
+        unknown = [n for n in meshes if n not in names]
+        if unknown:
+            from torchplan.errors import InputError
+
+            raise InputError(
+                f"MeshOracle(link_meshes): unknown links {unknown}; the robot has {names}"
+            )
         self.link_index = [names.index(n) for n in meshes]
-        self.objects = []
-        for mesh in meshes.values():
-            model = fcl.BVHModel()
-            model.beginModel(len(mesh.vertices), len(mesh.faces))
-            model.addSubModel(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int32))
-            model.endModel()
-            self.objects.append(fcl.CollisionObject(model, fcl.Transform()))
+        self.objects = [
+            fcl.CollisionObject(_bvh(fcl, mesh), fcl.Transform()) for mesh in meshes.values()
+        ]
         self.manager = fcl.DynamicAABBTreeCollisionManager()
         self.manager.registerObjects(self.objects)
         self.manager.setup()
@@ -47,10 +54,20 @@ class MeshOracle:
         )
         self.world = None
 
-    def set_world(self, cuboids: np.ndarray, cylinders: np.ndarray, shrink: float = 0.0) -> None:
-        """Obstacles as packed rows (see ``World``), each shrunk by ``shrink`` m per face."""
+    def set_world(
+        self,
+        cuboids: np.ndarray | None = None,
+        cylinders: np.ndarray | None = None,
+        shrink: float = 0.0,
+        meshes=None,
+    ) -> None:
+        """Obstacles as packed rows (see ``World``), each shrunk by ``shrink`` m per face, and
+        triangle meshes (``trimesh.Trimesh`` in the world frame, as ``World.meshes[0]``; not
+        shrunk)."""
         fcl = self._fcl
-        objects = []
+        objects = [fcl.CollisionObject(_bvh(fcl, m), fcl.Transform()) for m in meshes or []]
+        cuboids = np.zeros((0, 10)) if cuboids is None else cuboids
+        cylinders = np.zeros((0, 9)) if cylinders is None else cylinders
         for row in np.asarray(cuboids, float).reshape(-1, 10):
             size = np.maximum(row[7:10] - 2 * shrink, 1e-9)
             objects.append(fcl.CollisionObject(fcl.Box(*size), _transform(fcl, row)))
@@ -86,6 +103,15 @@ class MeshOracle:
                         self_hit[i] = True
                         break
         return world_hit, self_hit
+
+
+def _bvh(fcl, mesh):
+    """An FCL BVH model (OBB-RSS) of a triangle mesh."""
+    model = fcl.BVHModel()
+    model.beginModel(len(mesh.vertices), len(mesh.faces))
+    model.addSubModel(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int32))
+    model.endModel()
+    return model
 
 
 def _transform(fcl, row: np.ndarray):

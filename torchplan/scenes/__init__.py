@@ -7,6 +7,7 @@
     problem = tp.scenes.load("piano")            # built-in: piano, helicopter, disc2d
     problem = tp.scenes.load("box_panda/0001")   # a shared MotionBenchMaker problem
     problem = tp.scenes.load("scene0001.yaml")   # a problem file (MoveIt scene, disc file)
+    problem = tp.scenes.load("Apartment.cfg", scale=0.0254)   # an OMPL.app problem
     problem = tp.scenes.load("disc2d", num_queries=4, seed=1)   # kwargs go to the constructor
 
     prm = problem.prm(tp.PRMConfig(num_samples=50_000, k=15))
@@ -32,6 +33,13 @@ from torchplan.scenes._discs import (
     read_disc_queries,
 )
 from torchplan.scenes._mbm import MBMEntry, load_mbm, mbm_problems, mbm_root
+from torchplan.scenes._omplapp import (
+    OMPLAppProblem,
+    load_omplapp,
+    read_omplapp_cfg,
+    read_omplapp_mesh,
+    read_omplapp_path,
+)
 from torchplan.scenes._plot import plot_path
 from torchplan.scenes._problem import Problem, ProblemError
 from torchplan.scenes._rigid import helicopter, piano
@@ -40,6 +48,7 @@ __all__ = [
     "BUILTIN_PROBLEMS",
     "DiscValidity",
     "MBMEntry",
+    "OMPLAppProblem",
     "Problem",
     "ProblemError",
     "disc_world",
@@ -47,6 +56,7 @@ __all__ = [
     "helicopter",
     "load",
     "load_mbm",
+    "load_omplapp",
     "mbm_problems",
     "mbm_root",
     "piano",
@@ -54,6 +64,9 @@ __all__ = [
     "random_disc_world",
     "read_disc_obstacles",
     "read_disc_queries",
+    "read_omplapp_cfg",
+    "read_omplapp_mesh",
+    "read_omplapp_path",
 ]
 
 # name -> constructor of a problem that needs no files
@@ -98,7 +111,8 @@ def load(spec: str | Path, request: str | Path | None = None, **kwargs) -> Probl
     - a shared MotionBenchMaker problem ``SCENARIO/N`` (``box/1``, ``box_panda/0001``);
     - a MoveIt scene file ``.../sceneNNNN.yaml`` (its request is ``request`` or
       ``requestNNNN.yaml`` beside it);
-    - a disc obstacle file ``*.txt`` (``circle_obstacles.txt``; queries beside it if present).
+    - a disc obstacle file ``*.txt`` (``circle_obstacles.txt``; queries beside it if present);
+    - an OMPL.app problem ``*.cfg`` (:func:`load_omplapp`; ``scale=`` for its units).
 
     ``kwargs`` go to the constructor (e.g. ``robot_radius`` for disc worlds). Raises
     :class:`ProblemError` (a ValueError) for unknown names and missing or malformed files.
@@ -131,6 +145,8 @@ def load(spec: str | Path, request: str | Path | None = None, **kwargs) -> Probl
             if not request.is_file():
                 raise ProblemError(f"problem {text!r}: its request {str(request)!r} is missing")
         return load_mbm(path, request, **kwargs)
+    if path.suffix.lower() == ".cfg":
+        return load_omplapp(path, **kwargs)
     if path.suffix.lower() == ".txt":
         if not path.is_file():
             raise ProblemError(f"problem {text!r}: no such file")
@@ -144,6 +160,6 @@ def load(spec: str | Path, request: str | Path | None = None, **kwargs) -> Probl
         raise ProblemError(f"problem {text!r}: no problem {index} in scenario {scenario!r}")
     raise ProblemError(
         f"unknown problem {text!r}: expected a built-in name ({', '.join(sorted(BUILTIN_PROBLEMS))}"
-        ", ompl2d), a MotionBenchMaker problem like 'box/1', a sceneNNNN.yaml file, or a disc "
-        "obstacle .txt file"
+        ", ompl2d), a MotionBenchMaker problem like 'box/1', a sceneNNNN.yaml file, a disc "
+        "obstacle .txt file, or an OMPL.app .cfg problem"
     )

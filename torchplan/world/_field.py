@@ -1,17 +1,36 @@
 """Distance fields on regular grids: triangle meshes and point clouds as trilinear lookups.
 
-A world's meshes and point clouds are baked once, on the host, into one grid of signed distances
-(meshes: negative inside; point clouds: distance to the nearest point minus the point radius),
-then looked up on the device by trilinear interpolation. How the grid is built:
+A world's meshes and point clouds can be baked once into one grid of signed distances (meshes:
+negative inside; point clouds: distance to the nearest point minus the point radius), then looked
+up on the device by trilinear interpolation. Every node holds a **lower bound** of the true
+distance, and the lookup stays a lower bound everywhere:
 
-* The grid covers the geometry's bounding box grown by ``padding`` (at least two cells).
-* Mesh distances: exact point-to-triangle distances from trimesh in a band about two cells wide
-  around the surface; farther out, the distance to the exact closest surface point of the nearest
-  band node (found by scipy's Euclidean distance transform): an upper bound, close to exact.
-* Mesh signs: the nodes within half a cell of the surface form a shell that no 6-connected path
-  of nodes can cross; nodes the grid boundary cannot reach through it are inside (holes smaller
-  than a cell are sealed). Shell nodes take the sign of their closest triangle's normal.
-* Point clouds: exact nearest-point distances (scipy's cKDTree).
+* Trilinear interpolation of node values ``v_i <= d(c_i)`` of a 1-Lipschitz ``d`` exceeds
+  ``d(x)`` by at most ``sum_i w_i |c_i - x| <= h sqrt(3) / 2`` (``h`` the spacing), so that much
+  is subtracted from every node: the lookup never exceeds the true (unsigned) distance.
+* Mesh distances near the surface are exact closest-point queries on a bounding-volume
+  hierarchy (:class:`~torchplan.world._mesh.MeshQuery`); no surface is subdivided. Blocks of
+  ``2^l`` nodes per side are refined from the top: a block whose centre is farther from the
+  surface than ``2^l h sqrt(3) / 2`` holds no node within ``h sqrt(3) / 2`` of it and is not
+  refined. The nodes of the finest refined blocks (2 x 2 x 2) get exact distances; they include
+  every node within ``h sqrt(3) / 2`` of the surface (the set ``S``), so every surface point has
+  a node of ``S`` within that distance.
+* Elsewhere a node's distance is at least its Euclidean distance to ``S`` (scipy's exact
+  distance transform) minus ``h sqrt(3) / 2``, so no node is more than ``h sqrt(3)`` below
+  its true distance, and no lookup more than ``2 h sqrt(3)`` (``h sqrt(3)`` where the nodes
+  around it are exact). Inside, the node holds minus (that distance plus ``h sqrt(3) / 2``): a
+  depth, not a bound (any negative value is inside).
+* Signs: the pseudo-normal of the closest feature for exact nodes and for blocks near the
+  surface; the generalised winding number (> 1/2 inside) at the centre of each block farther
+  out, one query per block (see :mod:`torchplan.world._mesh`). Meshes need not be closed.
+* Finally the node values are lowered to their lower envelope with slope 1 along the grid axes
+  (``v(n) <= v(m) + h |n - m|_1``): a no-op for exact distances, it removes the jumps a sign
+  flip across a hole of an unclosed mesh would leave, so the grid's Lipschitz constant stays
+  small (at most sqrt(3) inside the grid), and only ever lowers values.
+* Point clouds: exact nearest-point distances (scipy's cKDTree), in chunks of nodes.
+
+Memory is bounded by the grid (``max_nodes``; about 40 bytes per node at the peak, the distance
+transform), not by the mesh: queries run in chunks.
 
 Outside the grid the lookup returns ``max(d(c) - e, padding + e)``, where ``c`` is the nearest
 grid point and ``e = |p - c|``: both terms are lower bounds of the true distance (all geometry
@@ -28,9 +47,19 @@ import torch
 
 from torchplan.errors import InputError
 
-__all__ = ["FieldGrid", "build_field", "field_distance"]
+__all__ = ["MAX_FIELD_NODES", "FieldGrid", "build_field", "field_distance", "grid_shape"]
 
-MAX_FIELD_NODES = 16_000_000
+MAX_FIELD_NODES = 40_000_000
+# top block size of the refinement, in nodes per side (2**_TOP_LEVEL)
+_TOP_LEVEL = 4
+# refined blocks at levels up to this one take their sign from the closest feature's normal;
+# coarser ones from the winding number at their centre
+_NORMAL_SIGN_LEVEL = 2
+_HALF_DIAG = math.sqrt(3) / 2
+# float32 rounding allowance of a lookup, per metre of coordinate and value magnitude
+_ROUNDING = 16 * float(np.finfo(np.float32).eps)
+# nodes per chunk of point-cloud queries
+_NODE_CHUNK = 1 << 21
 
 
 class FieldGrid:
@@ -43,44 +72,112 @@ class FieldGrid:
         self.padding = padding
 
 
-def _mesh_samples(mesh, spacing: float) -> np.ndarray:
-    """Surface points no farther than ``spacing`` from any surface point (subdivided vertices)."""
-    import trimesh
-
-    verts, _ = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=spacing)
-    return np.asarray(verts, dtype=np.float64)
+def grid_shape(lo: np.ndarray, hi: np.ndarray, spacing: float) -> tuple[int, int, int]:
+    """Nodes per axis of a grid from ``lo`` to at least ``hi`` at ``spacing``."""
+    return tuple(math.ceil((h - l) / spacing) + 1 for l, h in zip(lo, hi))
 
 
-def _mesh_sdf(mesh, nodes: np.ndarray, lo: np.ndarray, dims: tuple, spacing: float) -> np.ndarray:
-    """Signed distance of one mesh at the grid nodes (negative inside), as described above."""
-    import trimesh
+def _nodes(lo: np.ndarray, h: float, index: np.ndarray) -> torch.Tensor:
+    """World coordinates (N, 3) float64 of node indices (N, 3)."""
+    return torch.as_tensor(lo + h * index.astype(np.float64))
+
+
+def _blocks_down(query, lo, dims, h, log) -> tuple[np.ndarray, np.ndarray, np.ndarray, list]:
+    """Refine blocks from the top level to single nodes (see the module docstring).
+
+    Returns the exact nodes' flat indices, their distances and signs, and per level the
+    resolved blocks (level, block indices (B, 3), signs (B,)).
+    """
+    dims_a = np.asarray(dims)
+    top = 1 << _TOP_LEVEL
+    counts = -(-dims_a // top)
+    blocks = np.stack(np.meshgrid(*[np.arange(n) for n in counts], indexing="ij"), -1)
+    blocks = blocks.reshape(-1, 3)
+    resolved = []
+    for level in range(_TOP_LEVEL, 0, -1):
+        size = 1 << level
+        radius = size * h * _HALF_DIAG
+        centres = _nodes(lo, h, blocks * size + (size - 1) / 2)
+        # a block at level < top is a child of a refined block: its closest feature is within
+        # the parent's radius plus the offset, so the normal sign below is well defined
+        dist, sign = query.closest(centres, max_dist=4 * radius, sign="normal")
+        dist = dist.double().cpu().numpy() - query.slack
+        refine = dist <= radius
+        done = ~refine
+        if level > _NORMAL_SIGN_LEVEL and done.any():
+            inside = query.inside(centres[torch.as_tensor(done)]).cpu().numpy()
+            block_sign = np.where(inside, -1, 1).astype(np.int8)
+        else:
+            block_sign = np.where(sign.cpu().numpy()[done] < 0, -1, 1).astype(np.int8)
+        resolved.append((level, blocks[done], block_sign))
+        log(level, int(blocks.shape[0]), int(refine.sum()))
+        children = blocks[refine][:, None, :] * 2 + _OCTANTS[None]
+        children = children.reshape(-1, 3)
+        # keep children that hold at least one node of the grid
+        blocks = children[(children * (size // 2) < dims_a).all(1)]
+    nodes = blocks  # level 0: single nodes
+    nodes = nodes[(nodes < dims_a).all(1)]
+    dist, sign = query.closest(_nodes(lo, h, nodes), max_dist=4 * h, sign="normal")
+    dist = np.maximum(dist.double().cpu().numpy() - query.slack, 0.0)
+    flat = np.ravel_multi_index(tuple(nodes.T), dims)
+    return flat, dist, np.where(sign.cpu().numpy() < 0, -1, 1).astype(np.int8), resolved
+
+
+_OCTANTS = np.stack(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij"), -1).reshape(8, 3)
+
+
+def _block_signs(dims, resolved) -> np.ndarray:
+    """(X, Y, Z) int8 sign of every node from the resolved blocks containing it (0: none)."""
+    out = np.zeros(dims, dtype=np.int8)
+    axes = [np.arange(n) for n in dims]
+    for level, blocks, signs in resolved:
+        if blocks.shape[0] == 0:
+            continue
+        coarse = np.zeros([-(-n >> level) for n in dims], dtype=np.int8)
+        coarse[tuple(blocks.T)] = signs
+        up = coarse[np.ix_(*[a >> level for a in axes])]
+        np.copyto(out, up, where=out == 0)
+    return out
+
+
+def _lower_envelope(values: np.ndarray, h: float) -> None:
+    """In place: ``v(n) = min_m v(m) + h |n - m|_1`` by forward and backward sweeps per axis."""
+    for axis in range(3):
+        v = np.moveaxis(values, axis, 0)
+        for i in range(1, v.shape[0]):  # sequential along the axis, vectorised across it
+            np.minimum(v[i], v[i - 1] + h, out=v[i])
+        for i in range(v.shape[0] - 2, -1, -1):
+            np.minimum(v[i], v[i + 1] + h, out=v[i])
+
+
+def _mesh_sdf(query, lo: np.ndarray, dims: tuple, h: float, log=None) -> np.ndarray:
+    """Lower bounds (float32 (X, Y, Z)) of the meshes' signed distance at the grid nodes."""
     from scipy import ndimage
 
-    # the band: nodes within two cells (per axis) of a surface sample, samples half a cell apart
-    samples = _mesh_samples(mesh, spacing / 2)
-    cells = np.clip(np.rint((samples - lo) / spacing).astype(np.int64), 0, np.array(dims) - 1)
-    band = np.zeros(dims, dtype=bool)
-    band[cells[:, 0], cells[:, 1], cells[:, 2]] = True
-    band = ndimage.binary_dilation(band, structure=np.ones((3, 3, 3), bool), iterations=2)
-    band_idx = np.flatnonzero(band)
-    closest, exact, tri = trimesh.proximity.closest_point(mesh, nodes[band_idx])
-    # everywhere else: the distance to the closest surface point of the nearest band node
-    # (exact Euclidean nearest node, scipy's distance transform)
-    source = np.full(band.size, -1, dtype=np.int64)
-    source[band_idx] = np.arange(band_idx.size)
-    nearest = ndimage.distance_transform_edt(~band, return_distances=False, return_indices=True)
-    nearest = np.ravel_multi_index(tuple(nearest.reshape(3, -1)), dims)
-    dist = np.linalg.norm(nodes - closest[source[nearest]], axis=1)
-    dist[band_idx] = exact
-    # sign: the shell of nodes within half a cell seals the inside from the grid boundary
-    shell = np.zeros(band.size, dtype=bool)
-    shell[band_idx] = exact <= 0.5 * spacing * (1 + 1e-9)
-    filled = ndimage.binary_fill_holes(shell.reshape(dims)).reshape(-1)
-    sign = np.where(filled & ~shell, -1.0, 1.0)
-    outward = np.einsum("ij,ij->i", nodes[band_idx] - closest, mesh.face_normals[tri])
-    on_shell = shell[band_idx]
-    sign[band_idx[on_shell]] = np.where(outward[on_shell] < 0, -1.0, 1.0)
-    return sign * dist
+    log = log or (lambda *a: None)
+    flat, exact, exact_sign, resolved = _blocks_down(query, lo, dims, h, log)
+    sign = _block_signs(dims, resolved).reshape(-1)
+    sign[flat] = exact_sign
+    sign[sign == 0] = 1  # not reached: every node lies in a resolved block or is exact
+    near = np.zeros(int(np.prod(dims)), dtype=bool)
+    near[flat[exact <= h * _HALF_DIAG]] = True
+    if near.any():
+        edt = ndimage.distance_transform_edt(~near.reshape(dims), sampling=h)
+        values = edt.astype(np.float32).reshape(-1)
+        del edt
+    else:  # no node within half a diagonal of any surface point: the mesh is off the grid
+        values = np.full(near.shape, np.inf, dtype=np.float32)
+    del near
+    slack = np.float32(h * _HALF_DIAG)
+    inside = sign < 0
+    values -= slack
+    values[inside] = -(values[inside] + 2 * slack)
+    exact_signed = np.where(exact_sign < 0, -exact, exact).astype(np.float32)
+    # an exact node outside keeps the larger of its two lower bounds
+    values[flat] = np.where(exact_sign < 0, exact_signed, np.maximum(exact_signed, values[flat]))
+    values = values.reshape(dims)
+    _lower_envelope(values, np.float32(h))
+    return values
 
 
 def build_field(
@@ -89,12 +186,17 @@ def build_field(
     point_radius: float,
     spacing: float,
     padding: float,
+    *,
+    mesh_query=None,
+    max_nodes: int = MAX_FIELD_NODES,
+    log=None,
 ) -> FieldGrid:
-    """Bake meshes (trimesh.Trimesh, world frame) and a point cloud (N, 3) into one grid.
+    """Bake meshes (a :class:`MeshQuery` of them, world frame) and a point cloud (N, 3) into
+    one conservative grid (values are lower bounds, see the module docstring).
 
-    spacing: grid cell size in metres (> 0); padding: margin around the geometry in metres
-    (raised to two cells if smaller). Raises InputError if the grid would exceed
-    ``MAX_FIELD_NODES`` nodes.
+    meshes: the trimesh meshes (for their extent); spacing: grid cell size in metres (> 0);
+    padding: margin around the geometry in metres (raised to two cells if smaller). Raises
+    InputError if the grid would exceed ``max_nodes`` nodes.
     """
     from scipy.spatial import cKDTree
 
@@ -105,22 +207,31 @@ def build_field(
     allv = np.concatenate(parts, 0)
     lo = allv.min(0) - padding - point_radius
     hi = allv.max(0) + padding + point_radius
-    dims = tuple(math.ceil((h - l) / spacing) + 1 for l, h in zip(lo, hi))
+    dims = grid_shape(lo, hi, spacing)
     total = dims[0] * dims[1] * dims[2]
-    if total > MAX_FIELD_NODES:
+    if total > max_nodes:
         raise InputError(
             f"World(meshes/points): a distance grid of {dims} = {total:,} nodes at spacing "
-            f"{spacing} m exceeds {MAX_FIELD_NODES:,}; pass a larger grid_resolution"
+            f"{spacing} m exceeds {max_nodes:,}; pass a larger grid_resolution (or, for "
+            "meshes, mesh_mode='exact')"
         )
-    axes = [lo[i] + spacing * np.arange(dims[i]) for i in range(3)]
-    nodes = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    values = np.full(len(nodes), np.inf)
-    for mesh in meshes:
-        values = np.minimum(values, _mesh_sdf(mesh, nodes, lo, dims, spacing))
+    values = np.full(dims, np.inf, dtype=np.float32)
+    if meshes:
+        values = np.minimum(values, _mesh_sdf(mesh_query, lo, dims, spacing, log))
     if points is not None and len(points):
-        dist, _ = cKDTree(np.asarray(points, dtype=np.float64)).query(nodes, workers=-1)
-        values = np.minimum(values, dist - point_radius)
-    return FieldGrid(values.reshape(dims), lo, spacing, padding)
+        tree = cKDTree(np.asarray(points, dtype=np.float64))
+        flat = values.reshape(-1)
+        axes = [lo[i] + spacing * np.arange(dims[i]) for i in range(3)]
+        for start in range(0, total, _NODE_CHUNK):
+            idx = np.arange(start, min(total, start + _NODE_CHUNK))
+            ijk = np.unravel_index(idx, dims)
+            nodes = np.stack([axes[a][ijk[a]] for a in range(3)], -1)
+            dist, _ = tree.query(nodes, workers=-1)
+            flat[idx] = np.minimum(flat[idx], dist - point_radius)
+    # the interpolation bound (see above), and float32 rounding of the lookup's arithmetic
+    extent = float(np.abs(np.concatenate([lo, hi])).max())
+    values -= np.float32(spacing * _HALF_DIAG + _ROUNDING * (1.0 + extent + float(padding)))
+    return FieldGrid(values, lo, spacing, padding)
 
 
 def field_distance(

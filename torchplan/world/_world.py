@@ -20,7 +20,7 @@ from torchplan.errors import (
     check_tensor,
     describe,
 )
-from torchplan.world._field import build_field, field_distance
+from torchplan.world._field import MAX_FIELD_NODES, build_field, field_distance, grid_shape
 from torchplan.world._geometry import (
     box_distance,
     capsule_distance,
@@ -28,6 +28,7 @@ from torchplan.world._geometry import (
     exact_matmul,
     sphere_distance,
 )
+from torchplan.world._mesh import MESH_BACKENDS, MeshQuery, warp_available
 
 __all__ = ["World"]
 
@@ -50,6 +51,7 @@ _INERT = {
 }
 # Elements per chunk of the (points x shapes) distance blocks, to bound temporary memory.
 _CHUNK_ELEMENTS = 1 << 21
+MESH_MODES = ("auto", "grid", "exact")
 
 
 def _as_rows(value: Any, kind: str, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
@@ -127,8 +129,22 @@ class World:
     * ``meshes``: trimesh.Trimesh objects in the world frame, or ``(mesh, pose (4, 4))`` pairs;
     * ``points``: (N, 3) point cloud, each point a ball of ``point_radius`` metres.
 
-    Meshes and points are baked into one signed-distance grid of ``grid_resolution`` metres
-    (see :mod:`torchplan.world._field`); primitives are exact. All lengths are metres.
+    Primitives are exact. Meshes need not be closed: inside means a generalised winding number
+    above 1/2 (see :mod:`torchplan.world._mesh`). How meshes are checked, ``mesh_mode``:
+
+    * ``"grid"``: baked with the point cloud into one signed-distance grid of
+      ``grid_resolution`` metres, looked up trilinearly (see :mod:`torchplan.world._field`).
+      The lookup is a lower bound of the true distance everywhere (the interpolation error is
+      bounded and subtracted), so a grid never calls free what touches a mesh. Fast on any
+      device; the grid holds at most ``grid_max_nodes`` nodes.
+    * ``"exact"``: closest-point queries on the meshes' bounding-volume hierarchy for every
+      query point, signed by the winding number (needs the ``mesh`` extra, NVIDIA Warp; on the
+      CPU or CUDA). No grid, no resolution; slower per point.
+    * ``"auto"`` (default): ``"grid"`` when the grid fits ``grid_max_nodes``, else ``"exact"``.
+
+    ``mesh_backend`` picks the closest-point library: ``"warp"``, ``"trimesh"`` (slow; no extra
+    needed, grid mode only in practice) or ``"auto"`` (Warp when installed). Point clouds are
+    always baked into the grid. All lengths are metres.
 
     A world made by :meth:`stack` holds P worlds at once (``batch_size == P``); its
     :meth:`distance` takes points (P, ..., 3).
@@ -146,6 +162,9 @@ class World:
         point_radius: float = 0.0,
         grid_resolution: float = 0.01,
         grid_padding: float = 0.05,
+        mesh_mode: str = "auto",
+        mesh_backend: str = "auto",
+        grid_max_nodes: int = MAX_FIELD_NODES,
         dtype: torch.dtype = torch.float32,
         device: torch.device | str | None = None,
     ) -> None:
@@ -174,21 +193,58 @@ class World:
             cloud = check_coordinates(cloud.to(torch.float64), "World(points)")
             if cloud.shape[0] == 0:
                 cloud = None
-        field = None
-        if mesh_list or cloud is not None:
-            grid = build_field(
+        if mesh_mode not in MESH_MODES:
+            raise InputError(f"World(mesh_mode): expected one of {MESH_MODES}, got {mesh_mode!r}")
+        if mesh_backend not in MESH_BACKENDS:
+            raise InputError(
+                f"World(mesh_backend): expected one of {MESH_BACKENDS}, got {mesh_backend!r}"
+            )
+        if isinstance(grid_max_nodes, bool) or not isinstance(grid_max_nodes, int):
+            raise InputError(f"World(grid_max_nodes): expected an int, got {grid_max_nodes!r}")
+        if grid_max_nodes < 8:
+            raise InputError(f"World(grid_max_nodes): expected >= 8, got {grid_max_nodes}")
+        mode = mesh_mode
+        if mesh_list and mode == "auto":
+            mode = _auto_mode(
                 mesh_list,
+                cloud,
+                point_radius,
+                grid_resolution,
+                grid_padding,
+                grid_max_nodes,
+                mesh_backend,
+            )
+        exact = None
+        if mesh_list and mode == "exact":
+            if mesh_backend == "trimesh":
+                raise InputError(
+                    "World(mesh_mode='exact'): exact mesh distances need mesh_backend 'warp' "
+                    "(or 'auto'); trimesh's queries are too slow for checking"
+                )
+            if not warp_available():
+                raise ImportError(
+                    "World(mesh_mode='exact') needs NVIDIA Warp: pip install 'torchplan[mesh]' "
+                    "(warp-lang), or use mesh_mode='grid'"
+                )
+            exact = MeshQuery(mesh_list, "warp", device)
+        field = None
+        if (mesh_list and exact is None) or cloud is not None:
+            query = MeshQuery(mesh_list, mesh_backend) if mesh_list and exact is None else None
+            grid = build_field(
+                mesh_list if query is not None else [],
                 None if cloud is None else cloud.cpu().numpy(),
                 float(point_radius),
                 float(grid_resolution),
                 float(grid_padding),
+                mesh_query=query,
+                max_nodes=grid_max_nodes,
             )
             field = {
                 "values": torch.as_tensor(grid.values).unsqueeze(0),
                 "origin": torch.as_tensor(grid.origin).unsqueeze(0),
-                "spacing": torch.tensor([grid.spacing]),
+                "spacing": torch.tensor([grid.spacing], dtype=torch.float64),
                 "dims": torch.tensor([grid.values.shape], dtype=torch.int64),
-                "padding": torch.tensor([grid.padding]),
+                "padding": torch.tensor([grid.padding], dtype=torch.float64),
             }
         self._init(
             {k: v.unsqueeze(0) for k, v in rows.items()},
@@ -199,12 +255,18 @@ class World:
             batched=False,
             dtype=dtype,
             device=device,
+            exact=[exact],
         )
 
-    def _init(self, rows, counts, field, meshes, clouds, *, batched, dtype, device) -> None:
+    def _init(
+        self, rows, counts, field, meshes, clouds, *, batched, dtype, device, exact=None
+    ) -> None:
         """Store packed rows (P, K, width) and derive the forms the distance kernels use."""
         self._rows = {k: v.to(device=device, dtype=dtype) for k, v in rows.items()}
         self._counts = {k: v.to(device) for k, v in counts.items()}
+        num_worlds = next(iter(self._rows.values())).shape[0]
+        exact = list(exact) if exact is not None else [None] * num_worlds
+        self._exact = [None if q is None else q.to(device) for q in exact]
         self._meshes = meshes
         self._clouds = clouds
         self._batched = batched
@@ -292,6 +354,7 @@ class World:
             batched=True,
             dtype=dtype,
             device=device,
+            exact=[q for w in worlds for q in w._exact],
         )
         return out
 
@@ -342,6 +405,7 @@ class World:
             batched=self._batched,
             dtype=dtype,
             device=device,
+            exact=self._exact,
         )
         return out
 
@@ -401,8 +465,27 @@ class World:
         return self._field is not None
 
     @property
+    def has_exact_meshes(self) -> bool:
+        """Whether some meshes are checked exactly (``mesh_mode="exact"``), without a grid."""
+        return any(q is not None for q in self._exact)
+
+    @property
+    def mesh_mode(self) -> str | None:
+        """How this world's meshes are checked: ``"grid"``, ``"exact"``, ``"mixed"`` (stacked
+        worlds of both kinds) or None without meshes."""
+        has_mesh = [bool(m) for m in self._meshes]
+        modes = {"exact" if q is not None else "grid" for q, m in zip(self._exact, has_mesh) if m}
+        if not modes:
+            return None
+        return modes.pop() if len(modes) == 1 else "mixed"
+
+    @property
     def is_empty(self) -> bool:
-        return self._field is None and all(v.shape[1] == 0 for v in self._rows.values())
+        return (
+            self._field is None
+            and not self.has_exact_meshes
+            and all(v.shape[1] == 0 for v in self._rows.values())
+        )
 
     def bounds(self) -> torch.Tensor:
         """(P, 2, 3) lower and upper corners of each world's obstacles (and distance grid box).
@@ -443,6 +526,16 @@ class World:
             lows.append(torch.where(real[:, None], f["origin"], inf))
             highs.append(torch.where(real[:, None], top, -inf))
         num_worlds = self._rows["cuboids"].shape[0]
+        if self.has_exact_meshes:
+            inf = float("inf")
+            lo = torch.full((num_worlds, 3), inf, dtype=self._dtype, device=self._device)
+            hi = torch.full((num_worlds, 3), -inf, dtype=self._dtype, device=self._device)
+            for p, query in enumerate(self._exact):
+                if query is not None:
+                    lo[p] = torch.as_tensor(query.vertices.min(0), dtype=self._dtype)
+                    hi[p] = torch.as_tensor(query.vertices.max(0), dtype=self._dtype)
+            lows.append(lo)
+            highs.append(hi)
         if not lows:
             lo = torch.full((num_worlds, 3), float("inf"), dtype=self._dtype, device=self._device)
             return torch.stack([lo, -lo], 1)
@@ -451,10 +544,10 @@ class World:
     def __repr__(self) -> str:
         n = {k: int(v.max()) if v.numel() else 0 for k, v in self._counts.items()}
         parts = [f"{k}={v}" for k, v in n.items() if v]
-        if self._field is not None:
+        if self._field is not None or self.has_exact_meshes:
             meshes = sum(len(m) for m in self._meshes)
             clouds = sum(c is not None for c in self._clouds)
-            parts.append(f"meshes={meshes}, point_clouds={clouds}")
+            parts.append(f"meshes={meshes} ({self.mesh_mode}), point_clouds={clouds}")
         batch = f"batch_size={self.batch_size}, " if self._batched else ""
         dtype = str(self._dtype).removeprefix("torch.")
         return f"World({batch}{', '.join(parts) or 'empty'}, {dtype}, {self._device})"
@@ -502,6 +595,11 @@ class World:
         outside, the fallback ``d(c) - e`` moves at most ``g`` along the grid face and 1 across
         it, so ``(g² + 1)^½`` bounds both (and the minimum with the primitives). Motion
         certification scales its clearance rates by it.
+
+        Exact mesh distances (``mesh_mode="exact"``) are distances to the surface, 1-Lipschitz;
+        their sign comes from the winding number, which for a closed mesh flips only at the
+        surface. Across a hole of an unclosed mesh it can flip away from the surface: the
+        bound then holds for the distance to the surface (contact), not for the inside test.
         """
         field = self._field
         if field is None:
@@ -593,4 +691,29 @@ class World:
                 points, f["values"], f["origin"], f["spacing"], f["dims"], f["padding"]
             )
             best = torch.minimum(best, d)
+        if any(q is not None for q in self._exact):  # one BVH per world
+            rows = [
+                row if q is None else torch.minimum(row, q.signed_distance(pts))
+                for row, pts, q in zip(best.unbind(0), points.unbind(0), self._exact)
+            ]
+            best = torch.stack(rows)
         return best
+
+
+def _auto_mode(meshes, cloud, point_radius, spacing, padding, max_nodes, backend) -> str:
+    """``"grid"`` when the meshes' (and points') grid fits ``max_nodes``, else ``"exact"``."""
+    parts = [np.asarray(m.vertices, dtype=np.float64) for m in meshes]
+    if cloud is not None:
+        parts.append(cloud.cpu().numpy())
+    allv = np.concatenate(parts)
+    pad = max(float(padding), 2 * float(spacing)) + float(point_radius)
+    dims = grid_shape(allv.min(0) - pad, allv.max(0) + pad, float(spacing))
+    if math.prod(dims) <= max_nodes:
+        return "grid"
+    if backend == "trimesh" or not warp_available():
+        raise InputError(
+            f"World(meshes): a distance grid of {dims} nodes at grid_resolution {spacing} m "
+            f"exceeds grid_max_nodes {max_nodes:,}, and exact mesh distances need NVIDIA Warp "
+            "(pip install 'torchplan[mesh]'); pass a larger grid_resolution or grid_max_nodes"
+        )
+    return "exact"
