@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["apartment_mesh", "piano_body_mesh", "write_piano_cfg"]
+__all__ = ["apartment_mesh", "cover_spheres", "piano_body_mesh", "write_piano_cfg"]
 
 # fraction of the triangle budget spent on the clutter (bowls, shades) rather than the rooms
 _CLUTTER_SHARE = 0.15
@@ -142,6 +142,22 @@ def apartment_mesh(num_triangles: int = 100_000, *, seed: int = 0):
         faces.append(f + offset)
         offset += len(v)
     return trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces), process=False)
+
+
+def cover_spheres(mesh, cells: int = 12) -> np.ndarray:
+    """(S, 4) spheres containing every surface point of ``mesh``: one per cell (of ``cells``
+    along the longest side) that holds a vertex of the surface split to half a cell, radius
+    ``pitch (1 + sqrt 3) / 2`` (every surface point is within half a cell of such a vertex,
+    which is within half a cell diagonal of its cell's centre). Coarse and instant: a stand-in
+    for fitted spheres where only conservativeness matters.
+    """
+    import trimesh
+
+    pitch = float(np.ptp(mesh.vertices, axis=0).max()) / cells
+    verts, _ = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=pitch / 2)
+    cell = np.unique(np.floor(verts / pitch).astype(np.int64), axis=0)
+    radius = pitch * (1 + math.sqrt(3)) / 2
+    return np.concatenate([(cell + 0.5) * pitch, np.full((len(cell), 1), radius)], 1)
 
 
 def piano_body_mesh(subdivisions: int = 0):

@@ -17,8 +17,9 @@ OMPL.app problems of a resources folder (``DIR/*.cfg``):
 - **piano**: the mesh piano mover's problem written as an OMPL.app problem (``.cfg`` and STL
   files) on the largest scene, read back by ``tp.scenes.load_omplapp``, solved by the lazy
   PRM; the path is densified to 1 cm / 0.01 rad steps and every state checked by FCL.
-- **omplapp** (with ``--omplapp``): each problem with a ``.path`` solution: load time, its
-  states checked by the checker and by FCL.
+- **omplapp** (with ``--omplapp``): each problem: load time (the robot covered by coarse
+  conservative spheres, ``_mesh_scenes.cover_spheres``), and the states of its ``.path``
+  solution checked by the checker and by FCL (lengths times ``--omplapp-scale``).
 
 The machine's load average is recorded beside the numbers: the timings are wall-clock.
 """
@@ -185,8 +186,8 @@ def _piano(args, device: str, log) -> dict:
 def _omplapp(args, device: str, log) -> list[dict]:
     """OMPL.app problems with a .path: their states checked by the checker and by FCL."""
     import torchplan as tp
+    from torchplan.bench._mesh_scenes import cover_spheres
     from torchplan.collision.oracle import MeshOracle
-    from torchplan.robot import SphereFitConfig
 
     rows = []
     for cfg in sorted(Path(args.omplapp).glob("*.cfg")):
@@ -194,12 +195,15 @@ def _omplapp(args, device: str, log) -> list[dict]:
         row = {"problem": cfg.stem}
         try:
             t0 = time.perf_counter()
+            spec = tp.scenes.read_omplapp_cfg(cfg)
+            body, _ = tp.scenes.read_omplapp_mesh(
+                spec["robot"], centre=True, scale=args.omplapp_scale
+            )
             problem = tp.scenes.load_omplapp(
                 cfg,
                 scale=args.omplapp_scale,
-                fit_config=SphereFitConfig(
-                    tolerance=0.01, spacing=0.04, max_candidates=400, refine_steps=0
-                ),
+                robot_spheres=cover_spheres(body),
+                grid_resolution=args.mesh_resolution,
                 device=device,
             )
             row["load_s"] = time.perf_counter() - t0

@@ -111,16 +111,24 @@ def _blocks_down(query, lo, dims, h, log) -> tuple[np.ndarray, np.ndarray, np.nd
             block_sign = np.where(sign.cpu().numpy()[done] < 0, -1, 1).astype(np.int8)
         resolved.append((level, blocks[done], block_sign))
         log(level, int(blocks.shape[0]), int(refine.sum()))
-        children = blocks[refine][:, None, :] * 2 + _OCTANTS[None]
+        children = (blocks[refine][:, None, :] * 2 + _OCTANTS[None]).astype(np.int32)
         children = children.reshape(-1, 3)
         # keep children that hold at least one node of the grid
         blocks = children[(children * (size // 2) < dims_a).all(1)]
-    nodes = blocks  # level 0: single nodes
-    nodes = nodes[(nodes < dims_a).all(1)]
-    dist, sign = query.closest(_nodes(lo, h, nodes), max_dist=4 * h, sign="normal")
-    dist = np.maximum(dist.double().cpu().numpy() - query.slack, 0.0)
-    flat = np.ravel_multi_index(tuple(nodes.T), dims)
-    return flat, dist, np.where(sign.cpu().numpy() < 0, -1, 1).astype(np.int8), resolved
+    # level 0: the single nodes of the refined 2 x 2 x 2 blocks, in chunks of nodes
+    flats, dists, signs = [], [], []
+    step = max(1, _NODE_CHUNK // 8)
+    for i in range(0, blocks.shape[0], step):
+        nodes = blocks[i : i + step]
+        nodes = nodes[(nodes < dims_a).all(1)]
+        dist, sign = query.closest(_nodes(lo, h, nodes), max_dist=4 * h, sign="normal")
+        dists.append(np.maximum(dist.cpu().numpy() - np.float32(query.slack), 0.0))
+        signs.append(np.where(sign.cpu().numpy() < 0, -1, 1).astype(np.int8))
+        flats.append(np.ravel_multi_index(tuple(nodes.T), dims))
+    if not flats:
+        empty = np.zeros(0)
+        return empty.astype(np.int64), empty.astype(np.float32), empty.astype(np.int8), resolved
+    return np.concatenate(flats), np.concatenate(dists), np.concatenate(signs), resolved
 
 
 _OCTANTS = np.stack(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij"), -1).reshape(8, 3)
@@ -150,10 +158,28 @@ def _lower_envelope(values: np.ndarray, h: float) -> None:
             np.minimum(v[i], v[i + 1] + h, out=v[i])
 
 
-def _mesh_sdf(query, lo: np.ndarray, dims: tuple, h: float, log=None) -> np.ndarray:
-    """Lower bounds (float32 (X, Y, Z)) of the meshes' signed distance at the grid nodes."""
+def _distance_to(sources: np.ndarray, h: float) -> np.ndarray:
+    """Euclidean distance (float32, metres) from every node to the nearest ``True`` node.
+
+    scipy's exact feature transform (int32 indices of the nearest source), turned into
+    distances one slab at a time: its own distance output would take five times the memory.
+    """
     from scipy import ndimage
 
+    feature = ndimage.distance_transform_edt(~sources, return_distances=False, return_indices=True)
+    out = np.empty(sources.shape, dtype=np.float32)
+    ny, nz = sources.shape[1:]
+    jj, kk = np.meshgrid(np.arange(ny), np.arange(nz), indexing="ij")
+    for i in range(sources.shape[0]):  # one (Y, Z) slab at a time, vectorised within it
+        dx = (feature[0, i] - i).astype(np.float32)
+        dy = (feature[1, i] - jj).astype(np.float32)
+        dz = (feature[2, i] - kk).astype(np.float32)
+        out[i] = np.sqrt(dx * dx + dy * dy + dz * dz) * np.float32(h)
+    return out
+
+
+def _mesh_sdf(query, lo: np.ndarray, dims: tuple, h: float, log=None) -> np.ndarray:
+    """Lower bounds (float32 (X, Y, Z)) of the meshes' signed distance at the grid nodes."""
     log = log or (lambda *a: None)
     flat, exact, exact_sign, resolved = _blocks_down(query, lo, dims, h, log)
     sign = _block_signs(dims, resolved).reshape(-1)
@@ -162,9 +188,7 @@ def _mesh_sdf(query, lo: np.ndarray, dims: tuple, h: float, log=None) -> np.ndar
     near = np.zeros(int(np.prod(dims)), dtype=bool)
     near[flat[exact <= h * _HALF_DIAG]] = True
     if near.any():
-        edt = ndimage.distance_transform_edt(~near.reshape(dims), sampling=h)
-        values = edt.astype(np.float32).reshape(-1)
-        del edt
+        values = _distance_to(near.reshape(dims), h).reshape(-1)
     else:  # no node within half a diagonal of any surface point: the mesh is off the grid
         values = np.full(near.shape, np.inf, dtype=np.float32)
     del near
