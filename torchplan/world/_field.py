@@ -32,9 +32,10 @@ distance, and the lookup stays a lower bound everywhere:
 Memory is bounded by the grid (``max_nodes``; about 40 bytes per node at the peak, the distance
 transform), not by the mesh: queries run in chunks.
 
-Outside the grid the lookup returns ``max(d(c) - e, padding + e)``, where ``c`` is the nearest
-grid point and ``e = |p - c|``: both terms are lower bounds of the true distance (all geometry
-lies ``padding`` inside the grid), and the value is continuous across the grid boundary.
+Outside the grid the lookup returns ``max(d(c) - e, min(d(c), padding) + e)``, where ``c`` is
+the nearest grid point, ``d(c)`` the lookup there and ``e = |p - c|``: both terms are lower
+bounds of the true distance (all geometry lies ``padding`` inside the grid), and the value is
+continuous across the grid boundary.
 """
 
 from __future__ import annotations
@@ -297,5 +298,5 @@ def field_distance(
                 corner = flat[base + (dx * sy * sz + dy * sz + dz)]
                 out = out + corner * (wx * wy * wz)
     excess = (points - inside).norm(dim=-1)
-    outside = torch.maximum(out - excess, padding.view(-1, 1) + excess)
+    outside = torch.maximum(out - excess, torch.minimum(out, padding.view(-1, 1)) + excess)
     return torch.where(excess > 0, outside, out)
