@@ -1,4 +1,7 @@
-"""Shared pieces of the benchmarks: timing, peak memory, isolated runs, tables, JSON, progress."""
+"""Shared pieces of the benchmarks: timing, peak memory, isolated runs, tables, JSON, progress.
+
+Figures need matplotlib (the ``viz`` extra); progress bars use tqdm when it is installed.
+"""
 
 from __future__ import annotations
 
@@ -12,9 +15,17 @@ import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import torch
+
+from torchplan._optional import optional, require
+
+if TYPE_CHECKING:  # matplotlib is optional: its types are named, not imported
+    from matplotlib.colors import Colormap
+    from matplotlib.figure import Figure
+
+T = TypeVar("T")
 
 __all__ = [
     "Timing",
@@ -22,8 +33,10 @@ __all__ = [
     "format_table",
     "machine_info",
     "new_figure",
+    "peak_gpu_mb",
     "peak_rss_mb",
     "progress",
+    "reset_peak_gpu",
     "run_isolated",
     "sync",
     "time_call",
@@ -79,6 +92,26 @@ def peak_rss_mb() -> float:
         pass
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return peak / 1024.0 if sys.platform != "darwin" else peak / 2**20
+
+
+def reset_peak_gpu(device: torch.device | str | None = None) -> None:
+    """Start a new :func:`peak_gpu_mb` measurement on ``device`` (nothing on a CPU)."""
+    if device is not None and torch.device(device).type == "cuda":
+        torch.cuda.synchronize(device)
+        torch.cuda.reset_peak_memory_stats(device)
+
+
+def peak_gpu_mb(device: torch.device | str | None = None) -> float | None:
+    """Peak GPU memory torch allocated on ``device`` since :func:`reset_peak_gpu`, in MiB.
+
+    None for a CPU device, so a table shows "-" rather than a zero that reads as measured. This
+    counts torch's allocations (``torch.cuda.max_memory_allocated``), not its cache or other
+    libraries' memory.
+    """
+    if device is None or torch.device(device).type != "cuda":
+        return None
+    torch.cuda.synchronize(device)
+    return torch.cuda.max_memory_allocated(device) / 2**20
 
 
 def run_isolated(target: str, kwargs: dict[str, Any], *, timeout: float | None = None) -> dict:
@@ -168,30 +201,28 @@ def write_json(path: str | Path, data: Any) -> Path:
     return path
 
 
-def progress(iterable: Iterable, *, desc: str, total: int | None = None, enabled: bool = True):
-    """A tqdm progress bar on stderr (plain iteration when disabled or tqdm is missing)."""
-    if not enabled:
+def progress(
+    iterable: Iterable[T], *, desc: str, total: int | None = None, enabled: bool = True
+) -> Iterable[T]:
+    """A tqdm progress bar on stderr (plain iteration when disabled or tqdm is missing: a bar
+    only decorates, so its absence is no error)."""
+    tqdm = optional("tqdm.auto") if enabled else None
+    if tqdm is None:
         return iterable
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:  # pragma: no cover
-        return iterable
-    return tqdm(iterable, desc=desc, total=total, leave=False, file=sys.stderr)
+    return tqdm.tqdm(iterable, desc=desc, total=total, leave=False, file=sys.stderr)
 
 
-def new_figure(**kwargs: Any):
+def new_figure(**kwargs: Any) -> Figure:
     """A matplotlib ``Figure`` drawn by its own Agg canvas: no pyplot, so the caller's backend
     and pyplot's figure list (a notebook's, say) are left alone. ``kwargs`` go to ``Figure``."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(**kwargs)
-    FigureCanvasAgg(fig)
+    what = "drawing a figure"
+    backend_agg = require("matplotlib.backends.backend_agg", "viz", what=what)
+    figure = require("matplotlib.figure", "viz", what=what)
+    fig = figure.Figure(**kwargs)
+    backend_agg.FigureCanvasAgg(fig)
     return fig
 
 
-def colormap(name: str):
+def colormap(name: str) -> Colormap:
     """A registered matplotlib colormap by name."""
-    import matplotlib
-
-    return matplotlib.colormaps[name]
+    return require("matplotlib", "viz", what="a colormap").colormaps[name]

@@ -7,6 +7,8 @@ was expected, e.g.::
     LSHIndex(points): expected a floating tensor of shape (N, D), got shape (5,), int64, cpu
 
 The ``check_*`` helpers are used at public entry points only; internal code trusts its inputs.
+A feature whose optional package is not installed raises :class:`MissingDependencyError` (a
+``ModuleNotFoundError``) naming the extra that installs it.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ __all__ = [
     "DeviceError",
     "InputError",
     "MeshError",
+    "MissingDependencyError",
     "NonFiniteError",
     "ProblemError",
     "SceneError",
@@ -87,6 +90,19 @@ class SceneError(InputError):
 
 class ProblemError(InputError):
     """A problem name is unknown or a problem file is missing or malformed."""
+
+
+class MissingDependencyError(TorchplanError, ModuleNotFoundError):
+    """An optional package is not installed; the message names the extra that installs it.
+
+    A ``ModuleNotFoundError`` (so an ``ImportError``), with ``module`` (what was imported) and
+    ``extra`` (the torchplan extra that brings it, or None).
+    """
+
+    def __init__(self, message: str, *, module: str, extra: str | None) -> None:
+        super().__init__(message, name=module.split(".")[0])
+        self.module = module
+        self.extra = extra
 
 
 class BudgetExceeded(TorchplanError):

@@ -23,6 +23,7 @@ from __future__ import annotations
 import re
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from torchplan.scenes._discs import (
     DiscValidity,
@@ -64,7 +65,7 @@ BUILTIN_PROBLEMS: dict[str, Callable[..., Problem]] = {
 }
 
 
-def get(name: str, **kwargs) -> Problem:
+def get(name: str, **kwargs: Any) -> Problem:
     """Deprecated: use :func:`load`, which takes the same names (and files)."""
     import warnings
 
@@ -76,7 +77,7 @@ def get(name: str, **kwargs) -> Problem:
     return _builtin(name, **kwargs)
 
 
-def _builtin(name: str, **kwargs) -> Problem:
+def _builtin(name: str, **kwargs: Any) -> Problem:
     if name not in BUILTIN_PROBLEMS:
         raise ProblemError(
             f"tp.scenes.load(name): unknown problem {name!r}; built-in: "
@@ -88,7 +89,7 @@ def _builtin(name: str, **kwargs) -> Problem:
 _MBM_NAME = re.compile(r"^(?:mbm:)?([a-z_]+?)(?:_panda)?/(\d{1,4})$")
 
 
-def load(spec: str | Path, request: str | Path | None = None, **kwargs) -> Problem:
+def load(spec: str | Path, request: str | Path | None = None, **kwargs: Any) -> Problem:
     """A problem from a name or a file, as ``torchplan plan PROBLEM`` takes it.
 
     ``spec`` is one of:

@@ -10,9 +10,16 @@ the coarsest one whose spheres stick out of the primitive by at most ``tolerance
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from torchplan._optional import require
+
+if TYPE_CHECKING:  # trimesh is optional
+    import trimesh
 
 __all__ = ["Part", "body_mesh", "body_spheres", "box_part", "cylinder_part", "rpy_matrix"]
 
@@ -51,28 +58,37 @@ class Part:
     tolerance: float = 0.06
 
 
-def _pose(center, rpy) -> np.ndarray:
+def _pose(center: Sequence[float], rpy: Sequence[float]) -> np.ndarray:
     pose = np.eye(4)
     pose[:3, :3] = rpy_matrix(*rpy)
     pose[:3, 3] = center
     return pose
 
 
-def box_part(size, center, rpy=(0.0, 0.0, 0.0), tolerance: float = 0.06) -> Part:
+def box_part(
+    size: Sequence[float],
+    center: Sequence[float],
+    rpy: Sequence[float] = (0.0, 0.0, 0.0),
+    tolerance: float = 0.06,
+) -> Part:
     """A box of full side lengths ``size`` (m) centred at ``center``, turned by ``rpy``."""
     return Part("box", tuple(float(s) for s in size), _pose(center, rpy), float(tolerance))
 
 
 def cylinder_part(
-    height: float, radius: float, center, rpy=(0.0, 0.0, 0.0), tolerance: float = 0.06
+    height: float,
+    radius: float,
+    center: Sequence[float],
+    rpy: Sequence[float] = (0.0, 0.0, 0.0),
+    tolerance: float = 0.06,
 ) -> Part:
     """A solid cylinder along its local z axis, centred at ``center``, turned by ``rpy``."""
     return Part("cylinder", (float(height), float(radius)), _pose(center, rpy), float(tolerance))
 
 
-def body_mesh(parts: list[Part]):
+def body_mesh(parts: list[Part]) -> trimesh.Trimesh:
     """The body as one ``trimesh.Trimesh`` (the primitives concatenated, not booleaned)."""
-    import trimesh
+    trimesh = require("trimesh", "mesh", what="the body mesh of a rigid-body problem")
 
     meshes = []
     for part in parts:
@@ -100,7 +116,7 @@ def _box_cells(half: np.ndarray, tolerance: float, max_cells: int = 24) -> np.nd
     return grid[int(np.argmin(score))]
 
 
-def _box_spheres(size, tolerance: float) -> np.ndarray:
+def _box_spheres(size: Any, tolerance: float) -> np.ndarray:
     half = np.asarray(size, dtype=np.float64) / 2
     cells = _box_cells(half, tolerance)
     axes = [(np.arange(c) + 0.5) / c * 2 * h - h for c, h in zip(cells, half)]

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from torchplan._optional import require
 from torchplan.errors import InputError, check_tensor, describe
 from torchplan.scenes._problem import Problem, ProblemError
 
@@ -62,11 +63,13 @@ class DiscValidity:
         """The same discs with ``margin`` (m) more clearance required."""
         return DiscValidity(self.discs, self.robot_radius + float(margin))
 
-    def to(self, device=None, dtype=None) -> DiscValidity:
+    def to(
+        self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
+    ) -> DiscValidity:
         return DiscValidity(self.discs.to(device=device, dtype=dtype), self.robot_radius)
 
 
-def _rows(path: Path, what: str) -> list[list[str]]:
+def _rows(path: str | Path, what: str) -> list[list[str]]:
     try:
         text = Path(path).read_text()
     except OSError as exc:
@@ -145,7 +148,7 @@ def _disc_problem(
     description: str,
     info: dict,
     dtype: torch.dtype | None,
-    device,
+    device: torch.device | str | None,
 ) -> Problem:
     from torchplan.planners import BoxSpace
 
@@ -235,9 +238,11 @@ def disc_world(
     )
 
 
-def _largest_free_component(discs: np.ndarray, bounds: np.ndarray, radius: float, cell: float):
+def _largest_free_component(
+    discs: np.ndarray, bounds: np.ndarray, radius: float, cell: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Free cells of a grid over the world and the label of the largest connected region."""
-    from scipy import ndimage
+    ndimage = require("scipy.ndimage", "mesh", what="random_disc_world")
 
     nx = math.ceil((bounds[1, 0] - bounds[0, 0]) / cell)
     ny = math.ceil((bounds[1, 1] - bounds[0, 1]) / cell)

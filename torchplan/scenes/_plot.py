@@ -8,19 +8,28 @@ robot as its collision spheres, plus the trace of the body origin or the last sp
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
+from torchplan._optional import require
 from torchplan._report import colormap, new_figure
 from torchplan.errors import InputError, check_tensor
 from torchplan.scenes._problem import Problem
 
+if TYPE_CHECKING:  # matplotlib is optional
+    from matplotlib.figure import Figure
+
 __all__ = ["plot_path"]
 
+# one path (L, dof), a (B, L, dof) batch, or a sequence of paths
+PathsLike = torch.Tensor | Sequence[torch.Tensor]
 
-def _as_paths(paths, dof: int) -> list[np.ndarray]:
+
+def _as_paths(paths: PathsLike, dof: int) -> list[np.ndarray]:
     if isinstance(paths, torch.Tensor):
         paths = [paths] if paths.dim() == 2 else list(paths)
     out = []
@@ -32,7 +41,7 @@ def _as_paths(paths, dof: int) -> list[np.ndarray]:
 
 def plot_path(
     problem: Problem,
-    paths,
+    paths: PathsLike,
     out: str | Path,
     *,
     title: str | None = None,
@@ -48,15 +57,15 @@ def plot_path(
         out: the PNG to write (folders are created).
         poses: robot poses drawn along each path in 3-D (>= 2; the first path only).
     """
-    paths = _as_paths(paths, problem.dof)
+    arrays = _as_paths(paths, problem.dof)
     if not isinstance(poses, int) or poses < 2:
         raise InputError(f"plot_path(poses): expected an int >= 2, got {poses!r}")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if problem.dof == 2 and problem.robot is None:
-        fig = _plot_2d(problem, paths)
+        fig = _plot_2d(problem, arrays)
     elif problem.robot is not None:
-        fig = _plot_3d(problem, paths, poses)
+        fig = _plot_3d(problem, arrays, poses)
     else:
         raise InputError(
             f"plot_path: can draw 2-D problems and robot problems, got {problem.dof} DOF "
@@ -70,7 +79,7 @@ def plot_path(
 # --- 2-D ----------------------------------------------------------------------------------------
 
 
-def _plot_2d(problem: Problem, paths):
+def _plot_2d(problem: Problem, paths: list[np.ndarray]) -> Figure:
     space = problem.config_space()
     lo = space.lower.detach().cpu().double().numpy()
     hi = space.upper.detach().cpu().double().numpy()
@@ -78,7 +87,7 @@ def _plot_2d(problem: Problem, paths):
     ax = fig.subplots()
     discs = problem.info.get("discs")
     if discs is not None:
-        from matplotlib.patches import Circle
+        Circle = require("matplotlib.patches", "viz", what="plot_path").Circle
 
         for x, y, r in discs.detach().cpu().double().numpy():
             ax.add_patch(Circle((x, y), r, color="0.45", lw=0))
@@ -161,8 +170,9 @@ def _pose_indices(num: int, poses: int) -> np.ndarray:
     return np.unique(np.round(np.linspace(0, num - 1, min(poses, num))).astype(int))
 
 
-def _plot_3d(problem: Problem, paths, poses: int):
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+def _plot_3d(problem: Problem, paths: list[np.ndarray], poses: int) -> Figure:
+    art3d = require("mpl_toolkits.mplot3d.art3d", "viz", what="plot_path (3-D)")
+    Poly3DCollection = art3d.Poly3DCollection
 
     from torchplan.planners import interpolate_path
 
@@ -228,14 +238,13 @@ def _plot_3d(problem: Problem, paths, poses: int):
                     _sphere_polys(sph[0][i]), facecolor=colour, edgecolor="none", alpha=0.55
                 )
             )
-    for s in trace_sph:
-        trace = s[:, -1, :3] if mesh is None else None
-        if mesh is not None:
-            continue
-        ax.plot(trace[:, 0], trace[:, 1], trace[:, 2], "-", color="tab:red", lw=1.2)
-    if mesh is not None:
-        for p in dense_paths:
-            pts = p[:, :3].detach().cpu().numpy()
+    if mesh is None:  # the trace of the last sphere
+        for s in trace_sph:
+            trace = s[:, -1, :3]
+            ax.plot(trace[:, 0], trace[:, 1], trace[:, 2], "-", color="tab:red", lw=1.2)
+    else:  # the trace of the body origin
+        for dense in dense_paths:
+            pts = dense[:, :3].detach().cpu().numpy()
             ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], "-", color="tab:red", lw=1.2)
     span = np.maximum(hi - lo, 0.05 * (hi - lo).max())
     centre = (lo + hi) / 2
@@ -258,8 +267,7 @@ def _sphere_polys(spheres: np.ndarray) -> np.ndarray:
     """Low-poly triangles of each sphere (S, 4) -> (S * 20, 3, 3)."""
     global _ICO
     if _ICO is None:
-        import trimesh
-
+        trimesh = require("trimesh", "mesh", what="plot_path (robot spheres)")
         ico = trimesh.creation.icosphere(subdivisions=1)
         _ICO = ico.vertices[ico.faces]  # (F, 3, 3) on the unit sphere
     tri = _ICO[None] * spheres[:, None, None, 3:4] + spheres[:, None, None, :3]

@@ -10,9 +10,12 @@ a pure function of the arguments, so the problems are the same on every machine.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
 
 from torchplan.scenes._bodies import Part, body_mesh, body_spheres, box_part, cylinder_part
 from torchplan.scenes._problem import Problem
@@ -59,10 +62,10 @@ def _centred(parts: list[Part]) -> list[Part]:
     return [Part(p.kind, p.size, shift @ p.pose, p.tolerance) for p in parts]
 
 
-def _box(lo, hi) -> list[float]:
+def _box(lo: ArrayLike, hi: ArrayLike) -> list[float]:
     """A World cuboid row (x, y, z, qx, qy, qz, qw, sx, sy, sz) from its min and max corners."""
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    return [*((lo + hi) / 2), 0.0, 0.0, 0.0, 1.0, *(hi - lo)]
+    low, high = np.asarray(lo, float), np.asarray(hi, float)
+    return [*((low + high) / 2), 0.0, 0.0, 0.0, 1.0, *(high - low)]
 
 
 def apartment_boxes() -> np.ndarray:
@@ -220,7 +223,16 @@ def helicopter(
 
 
 def _free_flyer_problem(
-    name, parts, boxes, bounds, start, goal, description, dtype, device, extra=None
+    name: str,
+    parts: list[Part],
+    boxes: Any,
+    bounds: Any,
+    start: Sequence[float],
+    goal: Sequence[float],
+    description: str,
+    dtype: torch.dtype | None,
+    device: torch.device | str | None,
+    extra: dict[str, Any] | None = None,
 ) -> Problem:
     from torchplan.robot import Robot
     from torchplan.world import World
