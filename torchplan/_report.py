@@ -118,14 +118,18 @@ def run_isolated(target: str, kwargs: dict[str, Any], *, timeout: float | None =
     """Run ``module:function(**kwargs)`` in a fresh Python process and return its JSON dict.
 
     Used to measure one method's peak memory without the others' allocations. The function must
-    return a JSON-serialisable dict; ``peak_rss_mb`` of the child is added to it.
+    return a JSON-serialisable dict; ``peak_rss_mb`` of the child is added to it, and
+    ``peak_gpu_mb`` (torch's peak allocation on the current GPU) where the child used CUDA.
     """
     code = (
         "import json, sys, importlib\n"
+        "import torch\n"
         "from torchplan._report import peak_rss_mb\n"
         "mod, fn = sys.argv[1].split(':')\n"
         "out = getattr(importlib.import_module(mod), fn)(**json.loads(sys.argv[2]))\n"
         "out['peak_rss_mb'] = peak_rss_mb()\n"
+        "if torch.cuda.is_initialized():\n"
+        "    out['peak_gpu_mb'] = torch.cuda.max_memory_allocated() / 2**20\n"
         "print('@@RESULT@@' + json.dumps(out))\n"
     )
     proc = subprocess.run(
