@@ -17,6 +17,7 @@ import torch
 
 from torchplan._segments import segments
 from torchplan.collision._broadphase import SelfPairs, SphereGroups, WorldGrid
+from torchplan.collision._narrow import NarrowPhase, narrow_phase
 from torchplan.errors import (
     DeviceError,
     DTypeError,
@@ -62,6 +63,15 @@ class CheckerConfig:
         cull_padding: free space (metres, > 0) the grid keeps around the obstacles beyond the
             largest sphere group's radius and the margin.
         group_size: most spheres per bounding group of a link (>= 1), see ``_broadphase``.
+        exact: the mesh narrow phase behind the spheres (see ``_narrow``): configurations the
+            spheres reject are decided again, exactly, from the link meshes. ``"auto"``: on when
+            the robot's collision meshes are known (``Robot.from_urdf`` with mesh or primitive
+            collision geometry, or ``collision_meshes=`` given to the checker), else the spheres
+            decide alone; ``"always"``: on, an error without meshes; ``"never"``: spheres only.
+        exact_spacing: metres (> 0), the sub-triangle edge of the proof that the spheres cover
+            the meshes (smaller proves a tighter coverage, once per robot, slower).
+        exact_iterations: alternating projections per triangle where an exact test needs them
+            (>= 1): bounds on mesh distances, and positive margins against boxes and cylinders.
     """
 
     chunk_size: int = 32_768
@@ -71,6 +81,9 @@ class CheckerConfig:
     cull_max_cells: int = 4_000_000
     cull_padding: float = 0.05
     group_size: int = 4
+    exact: str = "never"
+    exact_spacing: float = 0.002
+    exact_iterations: int = 24
 
 
 class MotionCheck(NamedTuple):
@@ -117,6 +130,8 @@ class CollisionChecker:
         self_collision: bool = True,
         *,
         config: CheckerConfig | None = None,
+        exact: str | None = None,
+        collision_meshes: Any = None,
     ) -> None:
         _check_robot(robot)
         if not isinstance(world, World):
@@ -140,7 +155,8 @@ class CollisionChecker:
         check_positive_int(config.cull_max_cells, "CheckerConfig(cull_max_cells)", upper=1 << 24)
         check_positive_int(config.group_size, "CheckerConfig(group_size)")
         check_positive_int(config.broadphase_min_spheres, "CheckerConfig(broadphase_min_spheres)")
-        for name in ("cull_resolution", "cull_padding"):
+        check_positive_int(config.exact_iterations, "CheckerConfig(exact_iterations)")
+        for name in ("cull_resolution", "cull_padding", "exact_spacing"):
             v = getattr(config, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise InputError(f"CheckerConfig({name}): expected a positive number, got {v!r}")
@@ -178,6 +194,10 @@ class CollisionChecker:
         self._grid = None  # built on the first large enough batch, see _world_grid
         self._checked_spheres = 0
         self._num_obstacles = sum(int(v.max()) for v in self.world.counts.values())
+        # exact meshes behind the spheres; ``exact`` overrides config.exact
+        self._narrow = narrow_phase(
+            robot, self.world, self.margin, pairs, config, exact, collision_meshes
+        )
 
     def _world_grid(self, num_spheres: int) -> WorldGrid | None:
         """The world's lower-bound grid, built once a batch of ``num_spheres`` makes it pay."""
@@ -215,6 +235,11 @@ class CollisionChecker:
         return self._dtype
 
     @property
+    def narrow_phase(self) -> NarrowPhase | None:
+        """The exact mesh narrow phase behind the spheres, or None when they decide alone."""
+        return self._narrow
+
+    @property
     def batch_size(self) -> int | None:
         """P when checking against a stacked world, else None."""
         return self.world.batch_size
@@ -236,6 +261,7 @@ class CollisionChecker:
         out._grid = None if self._grid is None else self._grid.to(device, dtype)
         out._self = self._self.to(device, dtype)
         out._groups = self._groups.to(device, dtype)
+        out._narrow = None if self._narrow is None else self._narrow.to(device, dtype)
         return out
 
     def __repr__(self) -> str:
@@ -303,6 +329,8 @@ class CollisionChecker:
                 # only configurations not already invalid need the (costlier) self pairs
                 rows = torch.nonzero(~bad).flatten()
                 bad[rows] = self._self.colliding(spheres, self.margin, rows)
+            if self._narrow is not None:
+                bad = self._narrow.refine(q, spheres, bad, widx)
         return bad
 
     def _world_colliding(self, spheres: torch.Tensor, widx: torch.Tensor | None) -> torch.Tensor:

@@ -17,15 +17,17 @@ class MeshOracle:
     """Exact mesh collision of a robot with box/cylinder worlds and with itself, by FCL.
 
     robot: a ``torchplan.Robot`` with ``collision_meshes`` and ``forward_kinematics``; the link
-    pairs checked for self-collision are those of ``robot.self_collision_pairs``.
+    pairs checked for self-collision are those of ``robot.self_collision_pairs``. meshes:
+    ``{link name: trimesh in the link frame}`` to use instead of ``robot.collision_meshes`` (for
+    robots that ship spheres only, such as ``Robot.builtin``).
     """
 
-    def __init__(self, robot) -> None:
+    def __init__(self, robot, meshes: dict | None = None) -> None:
         import fcl
 
         self._fcl = fcl
         self.robot = robot.to(dtype=torch.float64)
-        meshes = self.robot.collision_meshes
+        meshes = self.robot.collision_meshes if meshes is None else dict(meshes)
         names = self.robot.link_names
         self.link_index = [names.index(n) for n in meshes]
         self.objects = []

@@ -1,0 +1,85 @@
+"""The exact mesh narrow phase behind the spheres, against FCL on the built-in Panda."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import torchplan as tp
+from torchplan.collision import CheckerConfig
+from torchplan.errors import InputError
+
+fcl = pytest.importorskip("fcl")
+
+from torchplan.bench.collision import panda_robots  # noqa: E402
+from torchplan.collision.oracle import MeshOracle  # noqa: E402
+
+F64 = torch.float64
+
+
+@pytest.fixture(scope="module")
+def robots(shared):
+    r = panda_robots(shared, ("published", "builtin"))
+    builtin = r["builtin"].to(dtype=F64)
+    # the built-in Panda ships conservative spheres only; its links are the shared Panda's
+    meshes = r["published"].collision_meshes
+    return builtin, meshes, MeshOracle(builtin, meshes)
+
+
+def _world(shared, scenario, index=1):
+    return tp.World.from_moveit_scene(
+        shared / f"data/mbm/panda/{scenario}_panda/scene{index:04d}.yaml", dtype=F64
+    )
+
+
+@pytest.mark.parametrize("scenario", ["table_pick", "bookshelf_small"])
+def test_exact_calls_nothing_free_that_collides(shared, robots, scenario):
+    panda, meshes, oracle = robots
+    world = _world(shared, scenario)
+    q = panda.sample(120, generator=torch.Generator().manual_seed(11))
+    oracle.set_world(world.cuboids.numpy(), world.cylinders.numpy())
+    world_hit, self_hit = oracle.check(q)
+    hit = torch.as_tensor(world_hit | self_hit)
+    spheres = tp.CollisionChecker(panda, world).is_valid(q)
+    exact = tp.CollisionChecker(panda, world, exact="always", collision_meshes=meshes)
+    assert exact.narrow_phase is not None
+    valid = exact.is_valid(q)
+    assert not bool((valid & hit).any())  # no miss
+    assert not bool((spheres & ~valid).any())  # the narrow phase only ever frees
+    free = ~hit
+    false_spheres = int((~spheres & free).sum())
+    false_exact = int((~valid & free).sum())
+    assert false_spheres > 0  # the scene exercises the narrow phase
+    assert false_exact <= false_spheres // 4
+
+
+def test_exact_self_collision_alone(robots):
+    panda, meshes, oracle = robots
+    world = tp.World(dtype=F64)
+    q = panda.sample(80, generator=torch.Generator().manual_seed(5))
+    q[0] = torch.tensor([0, 0, 0, -3.07, 0, 0, 0], dtype=F64)  # folded elbow: self hit
+    oracle.set_world(world.cuboids.numpy(), world.cylinders.numpy())
+    _, self_hit = oracle.check(q)
+    self_hit = torch.as_tensor(self_hit)
+    assert bool(self_hit[0])
+    valid = tp.CollisionChecker(panda, world, exact="always", collision_meshes=meshes).is_valid(q)
+    assert not bool((valid & self_hit).any())
+    assert not bool(valid[0])
+
+
+def test_modes_and_default(shared, robots):
+    panda, meshes, _ = robots
+    world = _world(shared, "table_pick")
+    assert CheckerConfig().exact == "never"
+    assert tp.CollisionChecker(panda, world).narrow_phase is None
+    assert tp.CollisionChecker(panda, world, collision_meshes=meshes).narrow_phase is None
+    auto = tp.CollisionChecker(panda, world, exact="auto", collision_meshes=meshes)
+    assert auto.narrow_phase is not None
+    # auto without meshes: the spheres decide alone; always without meshes: an error
+    assert tp.CollisionChecker(panda, world, exact="auto").narrow_phase is None
+    with pytest.raises(InputError, match="exact='always'"):
+        tp.CollisionChecker(panda, world, exact="always")
+    with pytest.raises(InputError, match="exact"):
+        tp.CollisionChecker(panda, world, exact="sometimes")
+    with pytest.raises(InputError, match="collision_meshes"):
+        tp.CollisionChecker(panda, world, exact="always", collision_meshes=[1, 2])
