@@ -300,8 +300,17 @@ class NarrowPhase:
             seen[cfg] = True
             sa, sb = first[p], second[p]
             free[cfg[~(model.has_mesh[sa] & model.has_mesh[sb])]] = False
-            if cfg.numel():
-                self._self_pairs(cfg, sa, sb, spheres, frames, free)
+            if cfg.numel() == 0:
+                continue
+            # the deepest pair of each configuration first: a hit there spares the others
+            depth = gap[i, p]
+            deepest = torch.full((free.numel(),), torch.inf, dtype=depth.dtype, device=depth.device)
+            deepest.scatter_reduce_(0, cfg, depth, reduce="amin")
+            lead = depth == deepest[cfg]
+            self._self_pairs(cfg[lead], sa[lead], sb[lead], spheres, frames, free)
+            rest = ~lead & free[cfg]
+            if bool(rest.any()):
+                self._self_pairs(cfg[rest], sa[rest], sb[rest], spheres, frames, free)
 
     def _near_triangles(self, cfg, own, other, spheres, frames):
         """Triangles of sphere ``own``'s list within ``margin + delta`` of sphere ``other``
