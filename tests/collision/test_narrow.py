@@ -83,3 +83,27 @@ def test_modes_and_default(shared, robots):
         tp.CollisionChecker(panda, world, exact="sometimes")
     with pytest.raises(InputError, match="collision_meshes"):
         tp.CollisionChecker(panda, world, exact="always", collision_meshes=[1, 2])
+
+
+def test_exact_distance_matches_fcl_near_contact(shared, robots):
+    panda, meshes, oracle = robots
+    world = _world(shared, "table_pick")
+    q = panda.sample(40, generator=torch.Generator().manual_seed(3))
+    oracle.set_world(world.cuboids.numpy(), world.cylinders.numpy())
+    world_hit, self_hit = oracle.check(q)
+    free = torch.as_tensor(~(world_hit | self_hit))
+    checker = tp.CollisionChecker(panda, world, exact="always", collision_meshes=meshes)
+    spheres = checker.distance(q)
+    qq = q.clone().requires_grad_(True)
+    exact = checker.distance(qq, exact=True)
+    exact.sum().backward()
+    assert torch.isfinite(qq.grad).all()
+    exact = exact.detach()
+    fcl_d = torch.as_tensor(oracle.distance(q))
+    near = free & (spheres < 0.01)
+    assert int(near.sum()) >= 5
+    assert torch.allclose(exact[near], fcl_d[near], atol=1e-5)
+    assert bool((spheres[free] <= exact[free] + 1e-9).all())  # the spheres stay a lower bound
+    assert bool((exact[~free] <= 1e-9).all())  # contact: no clearance
+    far = spheres >= checker.config.exact_band
+    assert torch.equal(exact[far], spheres[far])

@@ -71,7 +71,10 @@ class CheckerConfig:
         exact_spacing: metres (> 0), the sub-triangle edge of the proof that the spheres cover
             the meshes (smaller proves a tighter coverage, once per robot, slower).
         exact_iterations: alternating projections per triangle where an exact test needs them
-            (>= 1): bounds on mesh distances, and positive margins against boxes and cylinders.
+            (>= 1): bounds on mesh distances, and positive margins against boxes and cylinders;
+            ten times as many for ``distance(q, exact=True)``.
+        exact_band: metres (> 0): ``distance(q, exact=True)`` replaces the spheres' clearance by
+            the meshes' where the spheres come within this of contact.
     """
 
     chunk_size: int = 32_768
@@ -84,6 +87,7 @@ class CheckerConfig:
     exact: str = "never"
     exact_spacing: float = 0.002
     exact_iterations: int = 24
+    exact_band: float = 0.02
 
 
 class MotionCheck(NamedTuple):
@@ -156,7 +160,7 @@ class CollisionChecker:
         check_positive_int(config.group_size, "CheckerConfig(group_size)")
         check_positive_int(config.broadphase_min_spheres, "CheckerConfig(broadphase_min_spheres)")
         check_positive_int(config.exact_iterations, "CheckerConfig(exact_iterations)")
-        for name in ("cull_resolution", "cull_padding", "exact_spacing"):
+        for name in ("cull_resolution", "cull_padding", "exact_spacing", "exact_band"):
             v = getattr(config, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise InputError(f"CheckerConfig({name}): expected a positive number, got {v!r}")
@@ -374,15 +378,20 @@ class CollisionChecker:
         return self.world.indexed_distance(points, widx)
 
     # ------------------------------------------------------------------ clearance
-    def distance(self, q: torch.Tensor) -> torch.Tensor:
+    def distance(self, q: torch.Tensor, exact: bool = False) -> torch.Tensor:
         """Signed clearance of each configuration, differentiable in q.
 
         The minimum over robot spheres of (world distance - radius) and, with self-collision,
         over self pairs of (centre distance - both radii); negative means penetration, in
         metres. Joint limits are not part of it. q: (B, dof) (or (P, B, dof)); returns (B,)
-        (or (P, B)); +inf with an empty world and no self pairs.
+        (or (P, B)); +inf with an empty world and no self pairs. ``exact=True`` (with a narrow
+        phase, see ``exact=``): where the spheres' clearance is below ``config.exact_band``, the
+        link meshes' clearance instead (larger, since the spheres contain the meshes), with
+        gradients through the closest points; 0 where link meshes intersect each other.
         """
         q = self._check_q(q, "CollisionChecker.distance(q)")
+        if not isinstance(exact, bool):
+            raise InputError(f"CollisionChecker.distance(exact): expected a bool, got {exact!r}")
         squeeze = self.batch_size is None
         q3 = q.unsqueeze(0) if squeeze else q
         # dense temporaries per configuration: spheres x obstacles and self pairs
@@ -392,7 +401,23 @@ class CollisionChecker:
         out = torch.cat(parts, 1) if parts else q3.new_zeros(q3.shape[:2])
         # non-finite geometry gives NaN: report it as deep penetration, never as clearance
         out = torch.where(torch.isnan(out), -math.inf, out)
+        if exact and self._narrow is not None:
+            out = self._exact_clearance(q3, out)
         return out[0] if squeeze else out
+
+    def _exact_clearance(self, q: torch.Tensor, spheres_clear: torch.Tensor) -> torch.Tensor:
+        """(P, B) clearance with the meshes' where the spheres are within the band."""
+        p, b = q.shape[:2]
+        flat = spheres_clear.reshape(-1)
+        rows = torch.nonzero(flat.detach() < self.config.exact_band).flatten()
+        if rows.numel() == 0:
+            return spheres_clear
+        qf = q.reshape(p * b, -1)[rows]
+        widx = None if self.batch_size is None else torch.div(rows, b, rounding_mode="floor")
+        mesh = self._narrow.clearance(qf, widx, self._spheres(qf), self.config.exact_band)
+        # no mesh within the band: the spheres' clearance stands (a lower bound)
+        mesh = torch.where(torch.isinf(mesh), flat[rows], mesh)
+        return flat.index_put((rows,), mesh.to(flat.dtype)).view(p, b)
 
     def _clearance(self, q: torch.Tensor) -> torch.Tensor:
         """(P, b, dof) -> (P, b), dense and differentiable."""

@@ -47,6 +47,7 @@ from torchplan.collision._trigeom import (
     closest_on_triangle,
     primitive_sdf,
     triangle_distance,
+    triangle_primitive_bounds,
     triangle_separation,
 )
 from torchplan.errors import InputError, MeshError, UnknownLinkError, describe
@@ -172,6 +173,124 @@ class NarrowPhase:
             self._containment(triples, frames, free)
         return free & seen
 
+    # ------------------------------------------------------------------ clearance
+    def clearance(
+        self, q: torch.Tensor, widx: torch.Tensor | None, spheres: torch.Tensor, band: float
+    ) -> torch.Tensor:
+        """Mesh clearance (n,) of configurations q (n, dof) in worlds widx (n,) (or None), with
+        their spheres (n, S, 4), differentiable in q through the closest points.
+
+        The minimum over the triangles of the spheres within ``band + delta`` of an obstacle
+        (or of each other) of the obstacle's signed distance at the triangle's deepest point
+        (alternating projections) and of the triangle pairs' distances (0 where triangles
+        intersect: surfaces have no depth); spheres of links without a mesh, or a distance
+        grid, count with their own clearance. Exact where it is below ``band``; elsewhere at
+        least ``band`` less the coverage, or the spheres' clearance where nothing is near.
+        """
+        n = q.shape[0]
+        model = self.model
+        frames = self.robot.link_transforms(q)  # (n, L, 4, 4), differentiable
+        best = spheres.new_full((n,), math.inf)
+        plain = torch.full_like(best, math.inf)  # what only the spheres can say
+        sph_d = spheres.detach()
+        if not self.world.is_empty:
+            cfg, sph, triples = self._near_obstacles(sph_d, widx, band)
+            keep = torch.ones_like(cfg, dtype=torch.bool) if self.field else ~model.has_mesh[sph]
+            if bool(keep.any()):
+                c, k = cfg[keep], sph[keep]
+                centre = spheres[c, k, :3]
+                w = None if widx is None else widx[c]
+                d = self._world_distance(centre, w) - spheres[c, k, 3]
+                plain = plain.scatter_reduce(0, c, d, reduce="amin")
+            if triples is not None:
+                best = self._world_clearance(triples, frames, best)
+        if self.pairs.shape[0]:
+            best, plain = self._self_clearance(sph_d, spheres, frames, best, band, plain)
+        return torch.minimum(best, plain)
+
+    def _world_clearance(self, triples, frames, best):
+        """min over the triples' triangles of the obstacle's signed distance (see clearance)."""
+        model = self.model
+        cfg, sph, tab = triples[0], triples[1], triples[2]
+        counts = model.list_count[sph]
+        for a, b in _chunks(counts, _ITEMS):
+            rows = torch.arange(a, b, device=cfg.device)
+            with torch.no_grad():
+                rot, shift, params = self._triple_frames(triples, frames.detach(), rows)
+            owner, within = segments(counts[rows])
+            tri = model.list_tri[model.list_ptr[sph[rows][owner]] + within]
+            kinds = tab[rows][owner]
+            for t, table in enumerate(self.obstacles.tables):
+                sel = torch.nonzero(kinds == t).flatten()
+                if sel.numel() == 0:
+                    continue
+                o = owner[sel]
+                with torch.no_grad():
+                    local = _transform(rot[o], shift[o], model.tri[tri[sel]])
+                    # a distance needs convergence, not just a decision: more projections
+                    _, _, weights = triangle_primitive_bounds(
+                        table.kind, local, params[o], 10 * self.iterations
+                    )
+                # the deepest point found, placed again through the (differentiable) frames
+                point = (weights.unsqueeze(-1) * model.tri[tri[sel]]).sum(-2)
+                c = cfg[rows][o]
+                pose = frames[c, model.sphere_links[sph[rows][o]]]
+                x = _transform(pose[:, :3, :3], pose[:, :3, 3], point)
+                obj, world = triples[3][rows][o], triples[4][rows][o]
+                rot_o, centre = table.rot[world, obj], table.centre[world, obj]
+                x_local = ((x - centre).unsqueeze(-2) @ rot_o).squeeze(-2)
+                d, _ = primitive_sdf(table.kind, x_local, params[o])
+                best = best.scatter_reduce(0, c, d, reduce="amin")
+        return best
+
+    def _self_clearance(self, sph_d, spheres, frames, best, band, plain):
+        """(best, plain) lowered by the near triangle pairs' distances and by the sphere
+        pairs of links without a mesh (see clearance)."""
+        model = self.model
+        first, second = self.pairs[:, 0], self.pairs[:, 1]
+        reach = band + model.delta[first] + model.delta[second]
+        c = sph_d[:, :, :3]
+        gap = (c[:, first] - c[:, second]).norm(dim=-1) - sph_d[0, first, 3] - sph_d[0, second, 3]
+        i, p = torch.nonzero(~(gap > reach), as_tuple=True)
+        if i.numel() == 0:
+            return best, plain
+        sa, sb = first[p], second[p]
+        lone = ~(model.has_mesh[sa] & model.has_mesh[sb])
+        if bool(lone.any()):
+            pair_gap = (spheres[i[lone], sa[lone], :3] - spheres[i[lone], sb[lone], :3]).norm(
+                dim=-1
+            ) - (spheres[i[lone], sa[lone], 3] + spheres[i[lone], sb[lone], 3])
+            plain = plain.scatter_reduce(0, i[lone], pair_gap, reduce="amin")
+        item_a, tri_a = self._near_triangles(i, sa, sb, sph_d, frames.detach(), band)
+        item_b, tri_b = self._near_triangles(i, sb, sa, sph_d, frames.detach(), band)
+        m = i.numel()
+        na, nb = torch.bincount(item_a, minlength=m), torch.bincount(item_b, minlength=m)
+        start_a, start_b = torch.cumsum(na, 0) - na, torch.cumsum(nb, 0) - nb
+        counts = na * nb
+        num = model.num_triangles
+        for a, b in _chunks(counts, _ITEMS):
+            owner, within = segments(counts[a:b])
+            owner = owner + a
+            ia = start_a[owner] + torch.div(within, nb[owner], rounding_mode="floor")
+            ib = start_b[owner] + torch.remainder(within, nb[owner])
+            key = torch.unique((i[owner] * num + tri_a[ia]) * num + tri_b[ib])
+            cfg = torch.div(key, num * num, rounding_mode="floor")
+            ta = torch.div(key, num, rounding_mode="floor") % num
+            tb = key % num
+            pa, pb = frames[cfg, model.tri_link[ta]], frames[cfg, model.tri_link[tb]]
+            wa = _transform(pa[:, :3, :3], pa[:, :3, 3], model.tri[ta])
+            wb = _transform(pb[:, :3, :3], pb[:, :3, 3], model.tri[tb])
+            with torch.no_grad():
+                crossing = ~(triangle_separation(wa, wb) > 0)
+                _, ba, bb = triangle_distance(wa, wb)
+            xa = (ba.unsqueeze(-1) * wa).sum(-2)
+            xb = (bb.unsqueeze(-1) * wb).sum(-2)
+            # a clamped square root: touching points give a finite gradient
+            d = ((xa - xb) ** 2).sum(-1).clamp_min(1e-30).sqrt()
+            d = torch.where(crossing, torch.zeros_like(d), d)
+            best = best.scatter_reduce(0, cfg, d, reduce="amin")
+        return best, plain
+
     def _world_distance(self, points: torch.Tensor, widx: torch.Tensor | None) -> torch.Tensor:
         if widx is None:
             return self.world.packed_distance(points.unsqueeze(0))[0]
@@ -180,18 +299,31 @@ class NarrowPhase:
     def _world_stage(self, spheres, widx, frames, free, seen):
         """Stages 1-3 against the world's primitives; marks ``free``/``seen`` in place and
         returns the offending (config, sphere, kind table, obstacle, world) triples."""
-        model, margin = self.model, self.margin
-        n, s = spheres.shape[:2]
-        flat = spheres.reshape(-1, 4)
-        sphere_world = None if widx is None else widx.repeat_interleave(s)
-        clear = self._world_distance(flat[:, :3], sphere_world) - flat[:, 3]
-        near = torch.nonzero(~(clear > margin + model.delta.repeat(n))).flatten()
-        cfg, sph = near // s, near % s
+        cfg, sph, triples = self._near_obstacles(spheres, widx, self.margin)
         seen[cfg] = True
         if self.field:  # a distance grid has no exact query here: keep the spheres' verdict
             free[cfg] = False
             return None
-        free[cfg[~model.has_mesh[sph]]] = False
+        free[cfg[~self.model.has_mesh[sph]]] = False
+        if triples is None:
+            return None
+        self._vertex_stage(triples, frames, free)
+        self._triangle_stage(triples, frames, free)
+        return triples
+
+    def _near_obstacles(self, spheres, widx, margin):
+        """The spheres (n, S, 4) within ``margin + delta`` of the world, as (config, sphere)
+        lists, and their (config, sphere, kind table, obstacle, world) triples with the
+        obstacles within that reach (None when there are none, or with a distance grid)."""
+        model = self.model
+        n, s = spheres.shape[:2]
+        flat = spheres.detach().reshape(-1, 4)
+        sphere_world = None if widx is None else widx.repeat_interleave(s)
+        clear = self._world_distance(flat[:, :3], sphere_world) - flat[:, 3]
+        near = torch.nonzero(~(clear > margin + model.delta.repeat(n))).flatten()
+        cfg, sph = near // s, near % s
+        if self.field:
+            return cfg, sph, None
         world = None if sphere_world is None else sphere_world[near]
         centres = flat[near, :3]
         out = []
@@ -209,11 +341,8 @@ class NarrowPhase:
                 i, j = torch.nonzero(hit, as_tuple=True)
                 out.append((cfg[a:b][i], sph[a:b][i], torch.full_like(i, t), j, wa[i]))
         if not out:
-            return None
-        triples = tuple(torch.cat(x) for x in zip(*out))
-        self._vertex_stage(triples, frames, free)
-        self._triangle_stage(triples, frames, free)
-        return triples
+            return cfg, sph, None
+        return cfg, sph, tuple(torch.cat(x) for x in zip(*out))
 
     def _triple_frames(self, triples, frames, rows):
         """For triples ``rows``: the map from the sphere's link frame to the obstacle's frame
@@ -312,11 +441,12 @@ class NarrowPhase:
             if bool(rest.any()):
                 self._self_pairs(cfg[rest], sa[rest], sb[rest], spheres, frames, free)
 
-    def _near_triangles(self, cfg, own, other, spheres, frames):
+    def _near_triangles(self, cfg, own, other, spheres, frames, margin=None):
         """Triangles of sphere ``own``'s list within ``margin + delta`` of sphere ``other``
         (per item): (item (m,), triangle (m,)), in item order."""
         model = self.model
-        reach = self.margin + model.delta[other] + spheres[cfg, other, 3] + self.slack
+        margin = self.margin if margin is None else margin
+        reach = margin + model.delta[other] + spheres[cfg, other, 3] + self.slack
         counts = model.list_count[own]
         items, tris = [], []
         for a, b in _chunks(counts, _ITEMS):

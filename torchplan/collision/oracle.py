@@ -89,6 +89,27 @@ class MeshOracle:
                         break
         return world_hit, self_hit
 
+    def distance(self, q: torch.Tensor, world: bool = True, self_collision: bool = True):
+        """(B, dof) -> (B,) numpy float64: the smallest distance between a link mesh and an
+        obstacle or between the meshes of a checked link pair, one pair at a time (only
+        meaningful for collision-free configurations: FCL reports contact as <= 0)."""
+        fcl = self._fcl
+        frames = self.robot.forward_kinematics(q.to(torch.float64).cpu())[:, self.link_index]
+        frames = frames.numpy()
+        out = np.full(len(frames), np.inf)
+        request = fcl.DistanceRequest()
+        obstacles = self._world_objects if world and self.world is not None else []
+        for i, poses in enumerate(frames):
+            for obj, pose in zip(self.objects, poses):
+                obj.setTransform(fcl.Transform(pose[:3, :3], pose[:3, 3]))
+            pairs = [(o, w) for o in self.objects for w in obstacles]
+            if self_collision:
+                pairs += [(self.objects[a], self.objects[b]) for a, b in self.self_pairs]
+            for a, b in pairs:
+                d = fcl.distance(a, b, request, fcl.DistanceResult())
+                out[i] = min(out[i], d)
+        return out
+
 
 def _transform(fcl, row: np.ndarray):
     from torchplan._rotations import quat_xyzw_to_matrix
