@@ -14,6 +14,8 @@ Three parts, each printed as a table and written to one JSON file:
   *false-collision rate* is the share of mesh-free configurations the spheres call in collision.
 * **problems**: the 350 shared problems' start and goal states checked with the published
   spheres, the auto spheres and the built-in Panda (``tp.Robot.builtin("panda")``).
+* **narrow** (``--parts narrow``): the built-in Panda's spheres alone, with the exact mesh
+  narrow phase behind them, and FCL: misses, false-collision rate, throughput (``_narrow``).
 * **throughput**, float32: ``is_valid`` on a batch of configurations per scenario (FK, spheres,
   world, self-collision), pytorch-kinematics FK alone and torchplan's sphere posing alone beside
   it, and ``is_motion_valid`` / ``check_motion`` on random 1-rad edges; on CUDA too when present.
@@ -353,6 +355,15 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench collision")
                     f"  {r['spheres']}: invalid {', '.join(r['invalid'][:10])}"
                     + (" ..." if len(r["invalid"]) > 10 else "")
                 )
+    if "narrow" in parts:
+        from torchplan.bench._narrow import narrow_rows, ratio, summary
+
+        rows = narrow_rows(shared, SCENARIOS, configs, args.seed)
+        report["narrow"] = rows
+        print("\nSpheres, spheres + exact mesh narrow phase, FCL (built-in Panda, float64, CPU):")
+        print(format_table(rows))
+        print("\n".join(summary(rows)))
+        print(f"  spheres+exact throughput: {ratio(rows):.3f} x spheres only (CPU seconds)")
     if "throughput" in parts:
         rows = []
         for device in devices:
