@@ -124,6 +124,18 @@ class CollisionChecker:
 
     With a stacked world (``World.stack``, P worlds) every method takes configurations
     (P, B, dof) and returns (P, B): row p is checked against world p.
+
+    exact: ``"never"`` | ``"auto"`` | ``"always"`` (default ``config.exact``, ``"never"``): the
+    exact mesh narrow phase behind the spheres (see :attr:`narrow_phase`). Configurations the
+    spheres reject are decided again from the link meshes, through the offending spheres only:
+    link against obstacle, link against link for self pairs. It only ever frees a rejected
+    configuration, so it is exact when the spheres are conservative (contain the meshes, as
+    ``Robot.builtin`` and fitted spheres do) and keeps the misses of spheres that are not.
+    Box, cylinder, capsule and ball obstacles are decided exactly; a world with a distance grid
+    (meshes or points) keeps the spheres' verdict. collision_meshes: ``{link name: trimesh}`` in
+    the link frames, or a folder of ``<link>.obj``/``.stl`` files, for robots that ship spheres
+    only; by default the robot's own ``collision_meshes``. Motion checks decide their states
+    the same way.
     """
 
     def __init__(
