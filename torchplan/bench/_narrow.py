@@ -31,13 +31,14 @@ def _clock(fn):
     return out, time.perf_counter() - wall, time.process_time() - cpu
 
 
-def narrow_rows(shared: Path, scenarios, configs: int, seed: int, scenes: int = 5) -> list[dict]:
+def narrow_rows(
+    robots, shared: Path, scenarios, configs: int, seed: int, scenes: int = 5
+) -> list[dict]:
     """One row per scenario and method (see the module docstring); ``configs`` per scenario
-    over its first ``scenes`` scenes, float64 on the CPU."""
+    over its first ``scenes`` scenes, float64 on the CPU. robots: ``{"builtin": the built-in
+    Panda, "published": the shared Panda, whose collision meshes are used}``."""
     import torchplan as tp
-    from torchplan.bench.collision import panda_robots
 
-    robots = panda_robots(shared, ("published", "builtin"))
     robot = robots["builtin"].to(dtype=torch.float64)
     meshes = robots["published"].collision_meshes
     oracle = MeshOracle(robot, meshes)

@@ -358,7 +358,7 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench collision")
     if "narrow" in parts:
         from torchplan.bench._narrow import narrow_rows, ratio, summary
 
-        rows = narrow_rows(shared, SCENARIOS, configs, args.seed)
+        rows = narrow_rows(robots, shared, SCENARIOS, configs, args.seed)
         report["narrow"] = rows
         print("\nSpheres, spheres + exact mesh narrow phase, FCL (built-in Panda, float64, CPU):")
         print(format_table(rows))
