@@ -17,6 +17,7 @@ import torch
 
 from torchplan._segments import segments
 from torchplan.collision._broadphase import SelfPairs, SphereGroups, WorldGrid
+from torchplan.collision._narrow import NarrowPhase, narrow_phase
 from torchplan.errors import (
     DeviceError,
     DTypeError,
@@ -62,6 +63,18 @@ class CheckerConfig:
         cull_padding: free space (metres, > 0) the grid keeps around the obstacles beyond the
             largest sphere group's radius and the margin.
         group_size: most spheres per bounding group of a link (>= 1), see ``_broadphase``.
+        exact: the mesh narrow phase behind the spheres (see ``_narrow``): configurations the
+            spheres reject are decided again, exactly, from the link meshes. ``"auto"``: on when
+            the robot's collision meshes are known (``Robot.from_urdf`` with mesh or primitive
+            collision geometry, or ``collision_meshes=`` given to the checker), else the spheres
+            decide alone; ``"always"``: on, an error without meshes; ``"never"``: spheres only.
+        exact_spacing: metres (> 0), the sub-triangle edge of the proof that the spheres cover
+            the meshes (smaller proves a tighter coverage, once per robot, slower).
+        exact_iterations: alternating projections per triangle where an exact test needs them
+            (>= 1): bounds on mesh distances, and positive margins against boxes and cylinders;
+            ten times as many for ``distance(q, exact=True)``.
+        exact_band: metres (> 0): ``distance(q, exact=True)`` replaces the spheres' clearance by
+            the meshes' where the spheres come within this of contact.
     """
 
     chunk_size: int = 32_768
@@ -71,6 +84,10 @@ class CheckerConfig:
     cull_max_cells: int = 4_000_000
     cull_padding: float = 0.05
     group_size: int = 4
+    exact: str = "never"
+    exact_spacing: float = 0.002
+    exact_iterations: int = 24
+    exact_band: float = 0.02
 
 
 class MotionCheck(NamedTuple):
@@ -107,6 +124,18 @@ class CollisionChecker:
 
     With a stacked world (``World.stack``, P worlds) every method takes configurations
     (P, B, dof) and returns (P, B): row p is checked against world p.
+
+    exact: ``"never"`` | ``"auto"`` | ``"always"`` (default ``config.exact``, ``"never"``): the
+    exact mesh narrow phase behind the spheres (see :attr:`narrow_phase`). Configurations the
+    spheres reject are decided again from the link meshes, through the offending spheres only:
+    link against obstacle, link against link for self pairs. It only ever frees a rejected
+    configuration, so it is exact when the spheres are conservative (contain the meshes, as
+    ``Robot.builtin`` and fitted spheres do) and keeps the misses of spheres that are not.
+    Box, cylinder, capsule and ball obstacles are decided exactly; a world with a distance grid
+    (meshes or points) keeps the spheres' verdict. collision_meshes: ``{link name: trimesh}`` in
+    the link frames, or a folder of ``<link>.obj``/``.stl`` files, for robots that ship spheres
+    only; by default the robot's own ``collision_meshes``. Motion checks decide their states
+    the same way.
     """
 
     def __init__(
@@ -117,6 +146,8 @@ class CollisionChecker:
         self_collision: bool = True,
         *,
         config: CheckerConfig | None = None,
+        exact: str | None = None,
+        collision_meshes: Any = None,
     ) -> None:
         _check_robot(robot)
         if not isinstance(world, World):
@@ -140,7 +171,8 @@ class CollisionChecker:
         check_positive_int(config.cull_max_cells, "CheckerConfig(cull_max_cells)", upper=1 << 24)
         check_positive_int(config.group_size, "CheckerConfig(group_size)")
         check_positive_int(config.broadphase_min_spheres, "CheckerConfig(broadphase_min_spheres)")
-        for name in ("cull_resolution", "cull_padding"):
+        check_positive_int(config.exact_iterations, "CheckerConfig(exact_iterations)")
+        for name in ("cull_resolution", "cull_padding", "exact_spacing", "exact_band"):
             v = getattr(config, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise InputError(f"CheckerConfig({name}): expected a positive number, got {v!r}")
@@ -178,6 +210,10 @@ class CollisionChecker:
         self._grid = None  # built on the first large enough batch, see _world_grid
         self._checked_spheres = 0
         self._num_obstacles = sum(int(v.max()) for v in self.world.counts.values())
+        # exact meshes behind the spheres; ``exact`` overrides config.exact
+        self._narrow = narrow_phase(
+            robot, self.world, self.margin, pairs, config, exact, collision_meshes
+        )
 
     def _world_grid(self, num_spheres: int) -> WorldGrid | None:
         """The world's lower-bound grid, built once a batch of ``num_spheres`` makes it pay."""
@@ -215,6 +251,11 @@ class CollisionChecker:
         return self._dtype
 
     @property
+    def narrow_phase(self) -> NarrowPhase | None:
+        """The exact mesh narrow phase behind the spheres, or None when they decide alone."""
+        return self._narrow
+
+    @property
     def batch_size(self) -> int | None:
         """P when checking against a stacked world, else None."""
         return self.world.batch_size
@@ -236,6 +277,7 @@ class CollisionChecker:
         out._grid = None if self._grid is None else self._grid.to(device, dtype)
         out._self = self._self.to(device, dtype)
         out._groups = self._groups.to(device, dtype)
+        out._narrow = None if self._narrow is None else self._narrow.to(device, dtype)
         return out
 
     def __repr__(self) -> str:
@@ -303,6 +345,8 @@ class CollisionChecker:
                 # only configurations not already invalid need the (costlier) self pairs
                 rows = torch.nonzero(~bad).flatten()
                 bad[rows] = self._self.colliding(spheres, self.margin, rows)
+            if self._narrow is not None:
+                bad = self._narrow.refine(q, spheres, bad, widx)
         return bad
 
     def _world_colliding(self, spheres: torch.Tensor, widx: torch.Tensor | None) -> torch.Tensor:
@@ -346,15 +390,20 @@ class CollisionChecker:
         return self.world.indexed_distance(points, widx)
 
     # ------------------------------------------------------------------ clearance
-    def distance(self, q: torch.Tensor) -> torch.Tensor:
+    def distance(self, q: torch.Tensor, exact: bool = False) -> torch.Tensor:
         """Signed clearance of each configuration, differentiable in q.
 
         The minimum over robot spheres of (world distance - radius) and, with self-collision,
         over self pairs of (centre distance - both radii); negative means penetration, in
         metres. Joint limits are not part of it. q: (B, dof) (or (P, B, dof)); returns (B,)
-        (or (P, B)); +inf with an empty world and no self pairs.
+        (or (P, B)); +inf with an empty world and no self pairs. ``exact=True`` (with a narrow
+        phase, see ``exact=``): where the spheres' clearance is below ``config.exact_band``, the
+        link meshes' clearance instead (larger, since the spheres contain the meshes), with
+        gradients through the closest points; 0 where link meshes intersect each other.
         """
         q = self._check_q(q, "CollisionChecker.distance(q)")
+        if not isinstance(exact, bool):
+            raise InputError(f"CollisionChecker.distance(exact): expected a bool, got {exact!r}")
         squeeze = self.batch_size is None
         q3 = q.unsqueeze(0) if squeeze else q
         # dense temporaries per configuration: spheres x obstacles and self pairs
@@ -364,7 +413,23 @@ class CollisionChecker:
         out = torch.cat(parts, 1) if parts else q3.new_zeros(q3.shape[:2])
         # non-finite geometry gives NaN: report it as deep penetration, never as clearance
         out = torch.where(torch.isnan(out), -math.inf, out)
+        if exact and self._narrow is not None:
+            out = self._exact_clearance(q3, out)
         return out[0] if squeeze else out
+
+    def _exact_clearance(self, q: torch.Tensor, spheres_clear: torch.Tensor) -> torch.Tensor:
+        """(P, B) clearance with the meshes' where the spheres are within the band."""
+        p, b = q.shape[:2]
+        flat = spheres_clear.reshape(-1)
+        rows = torch.nonzero(flat.detach() < self.config.exact_band).flatten()
+        if rows.numel() == 0:
+            return spheres_clear
+        qf = q.reshape(p * b, -1)[rows]
+        widx = None if self.batch_size is None else torch.div(rows, b, rounding_mode="floor")
+        mesh = self._narrow.clearance(qf, widx, self._spheres(qf), self.config.exact_band)
+        # no mesh within the band: the spheres' clearance stands (a lower bound)
+        mesh = torch.where(torch.isinf(mesh), flat[rows], mesh)
+        return flat.index_put((rows,), mesh.to(flat.dtype)).view(p, b)
 
     def _clearance(self, q: torch.Tensor) -> torch.Tensor:
         """(P, b, dof) -> (P, b), dense and differentiable."""

@@ -21,7 +21,8 @@ class MeshOracle:
     robot: a ``torchplan.Robot`` with ``collision_meshes`` and ``forward_kinematics``; the link
     pairs checked for self-collision are those of ``robot.self_collision_pairs``.
     link_meshes: ``{link name: trimesh.Trimesh in the link frame}`` replacing the robot's own
-    collision meshes (e.g. the body mesh of a free flyer made from spheres).
+    collision meshes (the body mesh of a free flyer made from spheres; meshes for robots that
+    ship spheres only, such as ``Robot.builtin``).
     """
 
     def __init__(self, robot, link_meshes: dict | None = None) -> None:
@@ -103,6 +104,27 @@ class MeshOracle:
                         self_hit[i] = True
                         break
         return world_hit, self_hit
+
+    def distance(self, q: torch.Tensor, world: bool = True, self_collision: bool = True):
+        """(B, dof) -> (B,) numpy float64: the smallest distance between a link mesh and an
+        obstacle or between the meshes of a checked link pair, one pair at a time (only
+        meaningful for collision-free configurations: FCL reports contact as <= 0)."""
+        fcl = self._fcl
+        frames = self.robot.forward_kinematics(q.to(torch.float64).cpu())[:, self.link_index]
+        frames = frames.numpy()
+        out = np.full(len(frames), np.inf)
+        request = fcl.DistanceRequest()
+        obstacles = self._world_objects if world and self.world is not None else []
+        for i, poses in enumerate(frames):
+            for obj, pose in zip(self.objects, poses):
+                obj.setTransform(fcl.Transform(pose[:3, :3], pose[:3, 3]))
+            pairs = [(o, w) for o in self.objects for w in obstacles]
+            if self_collision:
+                pairs += [(self.objects[a], self.objects[b]) for a, b in self.self_pairs]
+            for a, b in pairs:
+                d = fcl.distance(a, b, request, fcl.DistanceResult())
+                out[i] = min(out[i], d)
+        return out
 
 
 def _bvh(fcl, mesh):
