@@ -439,7 +439,14 @@ def test_knn_takes_an_lsh_config_and_the_old_lsh_keyword_warns():
     cfg = PRMConfig(knn=lsh, num_samples=600, seed=0, time_limit=None)
     assert cfg.knn_method == "lsh" and cfg.lsh_config == lsh
     assert PRMConfig.from_dict(cfg.to_dict()) == cfg
-    assert dataclasses.replace(cfg, k=7).knn == lsh  # replace keeps the one knn field
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert dataclasses.replace(cfg, k=7).knn == lsh  # replace keeps the one knn field
+    # reading the old attribute gives the config it means, with a warning
+    with pytest.warns(DeprecationWarning, match="lsh_config"):
+        assert cfg.lsh == lsh
+    with pytest.warns(DeprecationWarning):
+        assert PRMConfig(knn="exact").lsh is None
     with pytest.warns(DeprecationWarning, match="knn"):
         old = PRMConfig(num_samples=600, seed=0, time_limit=None, lsh=lsh)
     assert old == cfg

@@ -56,6 +56,7 @@ __all__ = [
 
 # clearances are lowered by this much (m) to absorb float rounding of the distances
 _SLACK = 1e-5
+_FAR = 1e30  # the clearance (m) of a sphere in an empty world
 
 
 class MotionBound:
@@ -208,7 +209,8 @@ class SphereClearance:
             centres = spheres[..., :3]
             s = spheres.shape[1]
             if self.world.is_empty:
-                out[:, :s] = float("inf")
+                # finite: a non-finite clearance counts as a collision
+                out[:, :s] = min(_FAR, torch.finfo(q.dtype).max / 16)
             elif not self.stacked:
                 out[:, :s] = self.world.packed_distance(centres.reshape(1, -1, 3)).view(m, s)
             else:
@@ -232,10 +234,12 @@ Clearance = Callable[[torch.Tensor, "torch.Tensor | None"], torch.Tensor]
 
 
 def _radius(d: torch.Tensor, bound: torch.Tensor) -> torch.Tensor:
-    """Certified half-width in t: min over constraints of d / L (inf where L = 0); <= 0 when a
-    constraint is violated."""
-    r = torch.where(bound > 0, d / bound.clamp(min=1e-30), torch.where(d > 0, math.inf, -1.0))
-    return r.amin(-1)
+    """Certified half-width in t: min over constraints of d / L (inf where L = 0); -1 when a
+    constraint is violated or a clearance or bound is not a finite number (NaN and inf are
+    never free)."""
+    fine = (d > 0) & torch.isfinite(d) & (bound >= 0) & torch.isfinite(bound)
+    r = torch.where(bound > 0, d / bound.clamp(min=1e-30), math.inf)
+    return torch.where(fine, r, -1.0).amin(-1)
 
 
 def certify_motions(
@@ -361,7 +365,7 @@ class _Cover:
         """Every motion's whole interval [0, 1], from its endpoints' clearances (E, C)."""
         e_count, device, dtype = d0.shape[0], self.q0.device, self.q0.dtype
         r0, r1 = _radius(d0, self.lip), _radius(d1, self.lip)
-        self.bad |= (r0 <= 0) | (r1 <= 0)
+        self.bad |= ~(r0 > 0) | ~(r1 > 0)
         if self.alive is not None:
             self.alive[self.group[self.bad]] = False
         zeros = torch.zeros(e_count, dtype=dtype, device=device)
@@ -407,7 +411,7 @@ class _Cover:
         e_new = ie[owner]
         states = self.space.interpolate(self.q0[e_new], self.q1[e_new], t)
         r_new = _radius(self.evaluate(states, e_new), self.lip[e_new])
-        hit = r_new <= 0
+        hit = ~(r_new > 0)
         self.bad[e_new[hit]] = True
         if self.alive is not None:
             self.alive[self.group[e_new[hit]]] = False

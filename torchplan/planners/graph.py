@@ -21,6 +21,7 @@ expanded, which trades more sweeps for fewer re-expansions.
 from __future__ import annotations
 
 import itertools
+import math
 from typing import NamedTuple
 
 import torch
@@ -32,6 +33,7 @@ __all__ = [
     "Graph",
     "GraphSearch",
     "SearchResult",
+    "check_graph",
     "extract_paths",
     "graph_from_edges",
     "out_entries",
@@ -75,19 +77,32 @@ def graph_from_edges(
     weight: torch.Tensor,
     *,
     symmetric: bool = True,
+    check: bool = True,
 ) -> Graph:
     """Build a CSR graph from an edge list.
 
     Args:
         num_vertices: V.
         u, v: (E,) int64 endpoints in [0, V).
-        weight: (E,) positive lengths.
+        weight: (E,) lengths >= 0 (``inf``: blocked; NaN is refused).
         symmetric: add every edge in both directions (an undirected roadmap); then entry
             ``edge_id`` is the index into ``u, v`` the entry came from.
+        check: validate the arguments (InputError naming the bad one); False skips that.
 
     Returns:
         Graph with entries sorted by tail (and by head within a tail).
     """
+    if check:
+        name = "graph_from_edges"
+        if isinstance(num_vertices, bool) or not isinstance(num_vertices, int) or num_vertices < 0:
+            raise InputError(f"{name}(num_vertices): expected an int >= 0, got {num_vertices!r}")
+        check_tensor(u, f"{name}(u)", shape=("E",), dtype=torch.int64)
+        check_tensor(v, f"{name}(v)", shape=(u.shape[0],), dtype=torch.int64)
+        check_tensor(weight, f"{name}(weight)", shape=(u.shape[0],), floating=True)
+        _same_device(u.device, f"{name}", v=v, weight=weight)
+        _in_range(u, f"{name}(u)", 0, num_vertices)
+        _in_range(v, f"{name}(v)", 0, num_vertices)
+        _check_lengths(weight, f"{name}(weight)")
     if symmetric:
         eid = torch.arange(u.shape[0], device=u.device)
         src, dst = torch.cat([u, v]), torch.cat([v, u])
@@ -151,10 +166,77 @@ def _goal_costs(flat, targets, target_cost, direct_cost, num_vertices):
     return best, slot
 
 
-def _check_search_args(graph, sources, source_cost, targets, target_cost, name):
+def _same_device(device, name: str, **tensors) -> None:
+    for label, t in tensors.items():
+        if t is not None and t.device != device:
+            raise InputError(f"{name}({label}): expected a tensor on {device}, got {describe(t)}")
+
+
+def _in_range(x: torch.Tensor, name: str, low: int, high: int) -> None:
+    """Values of the int tensor ``x`` in [low, high) (one host sync)."""
+    if x.numel() == 0:
+        return
+    lo, hi = int(x.min()), int(x.max())
+    if lo < low or hi >= high:
+        raise InputError(f"{name}: expected values in [{low}, {high}), got [{lo}, {hi}]")
+
+
+def _check_lengths(w: torch.Tensor, name: str) -> None:
+    """Lengths and costs: >= 0 (inf allowed: blocked); NaN and negative values refused."""
+    if w.numel() and not bool((w >= 0).all()):
+        bad = int((~(w >= 0)).sum())
+        raise InputError(f"{name}: expected values >= 0 (inf: blocked), got {bad} NaN or negative")
+
+
+def _check_costs(c: torch.Tensor | None, name: str, shape: tuple, device) -> None:
+    """Start, target and direct costs: floating, of ``shape``, no NaN (inf disables)."""
+    if c is None:
+        return
+    check_tensor(c, name, shape=shape, floating=True)
+    if c.device != device:
+        raise InputError(f"{name}: expected a tensor on {device}, got {describe(c)}")
+    if c.numel() and bool(torch.isnan(c).any()):
+        raise InputError(f"{name}: expected numbers (inf disables one), got NaN in {describe(c)}")
+
+
+def check_graph(graph: object, name: str) -> Graph:
+    """``graph`` if it is a well-formed :class:`Graph` (CSR arrays that agree, heads in range,
+    weights >= 0 or inf), else an InputError naming ``name`` and the fault."""
+    if not isinstance(graph, Graph):
+        raise InputError(f"{name}: expected a Graph (see graph_from_edges), got {describe(graph)}")
+    check_tensor(graph.indptr, f"{name}.indptr", shape=("V+1",), dtype=torch.int64)
+    if graph.indptr.shape[0] < 1:
+        raise InputError(f"{name}.indptr: expected at least one value (V + 1), got none")
+    a = graph.dst.shape[0]
+    for label in ("src", "dst", "edge_id"):
+        check_tensor(getattr(graph, label), f"{name}.{label}", shape=(a,), dtype=torch.int64)
+    check_tensor(graph.weight, f"{name}.weight", shape=(a,), floating=True)
+    device = graph.indptr.device
+    _same_device(device, name, src=graph.src, dst=graph.dst, weight=graph.weight)
+    v = graph.num_vertices
+    degree = graph.indptr[1:] - graph.indptr[:-1]
+    if int(graph.indptr[0]) != 0 or int(graph.indptr[-1]) != a or bool((degree < 0).any()):
+        raise InputError(
+            f"{name}.indptr: expected non-decreasing offsets from 0 to {a} (the entries)"
+        )
+    tails = torch.repeat_interleave(torch.arange(v, device=device), degree, output_size=a)
+    if not torch.equal(tails, graph.src):
+        raise InputError(f"{name}.src: expected the tail of each entry, as indptr orders them")
+    _in_range(graph.dst, f"{name}.dst", 0, v)
+    _check_lengths(graph.weight, f"{name}.weight")
+    return graph
+
+
+def _check_search_args(graph, sources, source_cost, targets, target_cost, name, check=True):
+    if check:
+        check_graph(graph, f"{name}(graph)")
     check_tensor(sources, f"{name}(sources)", shape=("R", "S"), dtype=torch.int64)
     r_count = sources.shape[0]
     device, dtype = graph.weight.device, graph.weight.dtype
+    if check:
+        _same_device(device, name, sources=sources)
+        _in_range(sources, f"{name}(sources)", -1, graph.num_vertices)
+        _check_costs(source_cost, f"{name}(source_cost)", tuple(sources.shape), device)
     if source_cost is None:
         source_cost = torch.zeros(sources.shape, dtype=dtype, device=device)
     if source_cost.shape != sources.shape:
@@ -164,9 +246,46 @@ def _check_search_args(graph, sources, source_cost, targets, target_cost, name):
         )
     if targets is not None:
         check_tensor(targets, f"{name}(targets)", shape=(r_count, "G", "T"), dtype=torch.int64)
+        if check:
+            _same_device(device, name, targets=targets)
+            _in_range(targets, f"{name}(targets)", -1, graph.num_vertices)
+            _check_costs(target_cost, f"{name}(target_cost)", tuple(targets.shape), device)
         if target_cost is None:
             target_cost = torch.zeros(targets.shape, dtype=dtype, device=device)
     return source_cost, target_cost
+
+
+def _check_search_extras(graph, sources, targets, direct_cost, vertex_group, heuristic, name):
+    """The optional arguments of a search: shapes, ranges, no NaN."""
+    r_count, v_count = sources.shape[0], graph.num_vertices
+    groups = 1 if targets is None else targets.shape[1]
+    device = graph.weight.device
+    if targets is None and direct_cost is not None:
+        raise InputError(f"{name}(direct_cost): needs targets (a direct cost per target set)")
+    _check_costs(direct_cost, f"{name}(direct_cost)", (r_count, groups), device)
+    if vertex_group is not None:
+        check_tensor(vertex_group, f"{name}(vertex_group)", shape=(v_count,), dtype=torch.int64)
+        _same_device(device, name, vertex_group=vertex_group)
+        _in_range(vertex_group, f"{name}(vertex_group)", 0, groups)
+    if heuristic is not None:
+        check_tensor(heuristic, f"{name}(heuristic)", shape=(r_count, v_count), floating=True)
+        _same_device(device, name, heuristic=heuristic)
+        _check_lengths(heuristic, f"{name}(heuristic)")
+
+
+def _check_sweep_args(delta, max_pairs, max_sweeps, name) -> None:
+    if delta is not None and (
+        isinstance(delta, bool)
+        or not isinstance(delta, (int, float))
+        or not (math.isfinite(delta) and delta > 0)
+    ):
+        raise InputError(f"{name}(delta): expected a positive finite number or None, got {delta!r}")
+    if isinstance(max_pairs, bool) or not isinstance(max_pairs, int) or max_pairs < 1:
+        raise InputError(f"{name}(max_pairs): expected a positive int, got {max_pairs!r}")
+    if max_sweeps is not None and (
+        isinstance(max_sweeps, bool) or not isinstance(max_sweeps, int) or max_sweeps < 0
+    ):
+        raise InputError(f"{name}(max_sweeps): expected an int >= 0 or None, got {max_sweeps!r}")
 
 
 class GraphSearch:
@@ -178,7 +297,8 @@ class GraphSearch:
     or a dearer source lose their distance, and their unaffected neighbours are queued again.
     Vertices pruned by the target bound stay queued, so they are expanded once the bound rises.
     This is what makes lazy PRM's search-check-search loop cheap. :meth:`update` assumes a
-    symmetric graph (every entry has its reverse), as roadmaps are.
+    symmetric graph (every entry has its reverse), as roadmaps are. ``check=False`` skips the
+    validation of the arguments (here and in :meth:`update`, :meth:`run`).
     """
 
     def __init__(
@@ -194,10 +314,17 @@ class GraphSearch:
         heuristic: torch.Tensor | None = None,
         delta: float | None = None,
         max_pairs: int = 1 << 22,
+        check: bool = True,
     ) -> None:
         source_cost, target_cost = _check_search_args(
-            graph, sources, source_cost, targets, target_cost, "GraphSearch"
+            graph, sources, source_cost, targets, target_cost, "GraphSearch", check
         )
+        if check:
+            _check_search_extras(
+                graph, sources, targets, direct_cost, vertex_group, heuristic, "GraphSearch"
+            )
+            _check_sweep_args(delta, max_pairs, None, "GraphSearch")
+        self.check = check
         self.graph, self.sources, self.targets = graph, sources, targets
         self.source_cost, self.target_cost, self.direct_cost = source_cost, target_cost, direct_cost
         self.delta, self.max_pairs = delta, max_pairs
@@ -260,6 +387,8 @@ class GraphSearch:
 
     def run(self, max_sweeps: int | None = None) -> SearchResult:
         """Sweep until no queued vertex can improve anything; returns the current result."""
+        if self.check:
+            _check_sweep_args(None, 1, max_sweeps, "GraphSearch.run")
         flat, v_count = self.dist.view(-1), self.v_count
         limit = max_sweeps if max_sweeps is not None else max(v_count, 1)
         done = 0
@@ -316,6 +445,20 @@ class GraphSearch:
             source_cost, target_cost, direct_cost: new costs, shaped as at construction.
         """
         graph, v_count = self.graph, self.v_count
+        if self.check:
+            name, a_count, device = "GraphSearch.update", graph.num_entries, graph.weight.device
+            for label, entries in (("blocked", blocked), ("raised", raised)):
+                if entries is not None:
+                    check_tensor(entries, f"{name}({label})", shape=("K",), dtype=torch.int64)
+                    _same_device(device, name, **{label: entries})
+                    _in_range(entries, f"{name}({label})", 0, a_count)
+            _check_costs(source_cost, f"{name}(source_cost)", tuple(self.sources.shape), device)
+            if self.targets is not None:
+                shape = tuple(self.targets.shape)
+                _check_costs(target_cost, f"{name}(target_cost)", shape, device)
+                _check_costs(direct_cost, f"{name}(direct_cost)", shape[:2], device)
+            elif target_cost is not None or direct_cost is not None:
+                raise InputError(f"{name}: target and direct costs need a search with targets")
         if source_cost is not None:
             self.source_cost = source_cost
         if target_cost is not None:
@@ -385,6 +528,7 @@ def shortest_paths(
     delta: float | None = None,
     max_pairs: int = 1 << 22,
     max_sweeps: int | None = None,
+    check: bool = True,
 ) -> SearchResult:
     """Batched shortest paths by relaxation sweeps (see the module docstring).
 
@@ -405,14 +549,20 @@ def shortest_paths(
         max_pairs: budget of (row, edge) pairs relaxed at once (memory bound).
         max_sweeps: stop after this many sweeps (default: no limit; Bellman-Ford needs at most
             V - 1).
+        check: validate the arguments (InputError naming the bad one); False skips that.
 
     Returns:
         SearchResult.
     """
+    if check:
+        name = "shortest_paths"
+        _check_search_args(graph, sources, source_cost, targets, target_cost, name)
+        _check_search_extras(graph, sources, targets, direct_cost, vertex_group, heuristic, name)
+        _check_sweep_args(delta, max_pairs, max_sweeps, name)
     device = graph.weight.device
     if mode == "auto":
         mode = "dense" if device.type == "cuda" else "frontier"
-    if mode not in ("frontier", "dense"):
+    if not isinstance(mode, str) or mode not in ("frontier", "dense"):
         raise InputError(
             f"shortest_paths(mode): expected 'auto', 'frontier' or 'dense', got {mode!r}"
         )
@@ -428,10 +578,11 @@ def shortest_paths(
             heuristic=heuristic,
             delta=delta,
             max_pairs=max_pairs,
+            check=False,
         )
         return search.run(max_sweeps)
     source_cost, target_cost = _check_search_args(
-        graph, sources, source_cost, targets, target_cost, "shortest_paths"
+        graph, sources, source_cost, targets, target_cost, "shortest_paths", False
     )
     r_count, v_count = sources.shape[0], graph.num_vertices
     dtype = graph.weight.dtype
@@ -529,7 +680,12 @@ def _dense_sweeps(graph, dist, pred, goals, group, h_flat, has_targets, limit):
 
 
 def extract_paths(
-    graph: Graph, pred: torch.Tensor, rows: torch.Tensor, ends: torch.Tensor
+    graph: Graph,
+    pred: torch.Tensor,
+    rows: torch.Tensor,
+    ends: torch.Tensor,
+    *,
+    check: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Follow predecessors back from ``ends`` to the sources.
 
@@ -538,32 +694,44 @@ def extract_paths(
         pred: (R, V) from :func:`shortest_paths`.
         rows: (Q,) int64 row of each path.
         ends: (Q,) int64 last vertex of each path (-1: an empty path).
+        check: validate the arguments (InputError naming the bad one); False skips that.
 
     Returns:
         vertices (Q, H) int64 from source to end, padded with -1 after ``lengths``;
         entries (Q, H - 1) int64 the graph entry of each hop, padded with -1;
         lengths (Q,) int64 number of vertices.
     """
+    if check:
+        name = "extract_paths"
+        check_graph(graph, f"{name}(graph)")
+        check_tensor(pred, f"{name}(pred)", shape=("R", graph.num_vertices), dtype=torch.int64)
+        check_tensor(rows, f"{name}(rows)", shape=("Q",), dtype=torch.int64)
+        check_tensor(ends, f"{name}(ends)", shape=(rows.shape[0],), dtype=torch.int64)
+        _same_device(graph.weight.device, name, pred=pred, rows=rows, ends=ends)
+        _in_range(pred, f"{name}(pred)", -1, graph.num_entries)
+        _in_range(rows, f"{name}(rows)", 0, pred.shape[0])
+        _in_range(ends, f"{name}(ends)", -1, graph.num_vertices)
     q = ends.shape[0]
     device = ends.device
     if q == 0:
         empty = torch.empty(0, 1, dtype=torch.int64, device=device)
         return empty, empty[:, :0], torch.empty(0, dtype=torch.int64, device=device)
     v_count = graph.num_vertices
+    tails = graph.src if graph.num_entries else graph.src.new_full((1,), -1)  # gather-safe
     chain, hops = [ends], []
     cur = ends
     step = 0
     while True:
         e = torch.where(cur >= 0, pred.view(-1)[(rows * v_count + cur.clamp(min=0))], -1)
-        cur = torch.where(e >= 0, graph.src[e.clamp(min=0)], -1)
+        cur = torch.where(e >= 0, tails[e.clamp(min=0)], -1)
         hops.append(e)
         chain.append(cur)
         step += 1
         if step % 16 == 0 or step > v_count:
             if not bool((cur >= 0).any()):
                 break
-            if step > v_count:  # pragma: no cover - a predecessor cycle would be a bug
-                raise RuntimeError("extract_paths: predecessor chain longer than the graph")
+            if step > v_count:  # a search never leaves a cycle; a given pred may hold one
+                raise InputError("extract_paths(pred): a predecessor chain runs in a cycle")
     back = torch.stack(chain, 1)  # end first
     back_e = torch.stack(hops, 1)
     lengths = (back >= 0).sum(1)

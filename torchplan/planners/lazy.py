@@ -190,6 +190,7 @@ class Queries:
                 batch_size=maps.config.batch_size,
                 deadline=deadline,
                 stats=maps.stats,
+                check=False,
             )
         self.conn_state[pp[~ok], qq[~ok], jj[~ok]] = INVALID
 
@@ -216,6 +217,7 @@ class Queries:
                 deadline=deadline,
                 stats=maps.stats,
                 certify=maps.certify,
+                check=False,
             )
         n = pp.shape[0]
         self.conn_state[pp, qq, jj] = torch.where(ok[:n], VALID, INVALID).to(torch.int8)
@@ -373,6 +375,7 @@ class Queries:
             deadline=deadline,
             stats=maps.stats,
             certify=maps.certify,
+            check=False,
         )
         state = torch.where(ok, VALID, INVALID).to(torch.int8)
         state = torch.where(decided, state, torch.full_like(state, UNKNOWN))
@@ -462,7 +465,7 @@ class _RoundSearch:
         via_graph = slot >= 0
         end = torch.where(via_graph, ends.targets[fb, fp, slot.clamp(min=0)], -1)
         if res is not None:
-            verts, entries, nv = extract_paths(self.maps.graph, res.pred, fb, end)
+            verts, entries, nv = extract_paths(self.maps.graph, res.pred, fb, end, check=False)
             edge_ids = torch.where(entries >= 0, self.maps.graph.edge_id[entries.clamp(min=0)], -1)
         else:
             verts = torch.full((fp.numel(), 1), -1, dtype=torch.int64, device=fp.device)
@@ -504,6 +507,7 @@ class _RoundSearch:
                 ends.source_cost,
                 heuristic=self.heuristic,
                 mode="dense",
+                check=False,
                 **common,
             )
         if self.search is None:
@@ -516,6 +520,7 @@ class _RoundSearch:
                 ends.source_cost,
                 heuristic=self.heuristic,
                 delta=delta,
+                check=False,
                 **common,
             )
         else:  # repair the last search: blocked edges, dearer links

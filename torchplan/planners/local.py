@@ -14,22 +14,35 @@ planners wrap the user's function (or a checker over stacked worlds) into that f
 A *certifier* (``torchplan.planners.certify.MotionCertifier``), when given, replaces the
 resolution check: it proves each accepted motion collision-free at every point (clearances and
 bounds on how fast the robot's spheres move), so nothing can hide between checked states.
+
+A motion whose length is not finite, or that would need more than :data:`MAX_STEPS` states at
+the resolution, is blocked: what cannot be checked is never called free. The public functions
+validate their arguments (``check=False`` skips that, for callers that did already).
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 import time
 from collections.abc import Callable
 from typing import NamedTuple
 
 import torch
 
-from torchplan.errors import BudgetExceeded
+from torchplan.errors import (
+    BudgetExceeded,
+    InputError,
+    check_finite,
+    check_positive_int,
+    check_tensor,
+    describe,
+)
 from torchplan.planners.sampling import hash_uniform
 from torchplan.planners.space import ConfigSpace
 
 __all__ = [
+    "MAX_STEPS",
     "BudgetExceeded",
     "check_motion_groups",
     "check_motions",
@@ -44,11 +57,83 @@ Certify = Callable[..., "tuple[torch.Tensor, torch.Tensor]"]
 
 
 _ONE_CALL = 1024  # up to this many states, a motion batch is checked in a single call
+MAX_STEPS = 1 << 24
+"""Most steps of one motion at the resolution; a longer motion is blocked, not checked."""
+_MAX_DENSE = 1 << 24  # most states a densified batch of paths may hold
 
 
-def _steps(space: ConfigSpace, q0, q1, resolution):
-    d = space.distance(q0, q1)
-    return torch.ceil(d / resolution).clamp(min=1).to(torch.int64)
+def _steps(space: ConfigSpace, q0, q1, resolution) -> tuple[torch.Tensor, torch.Tensor]:
+    """Steps of each motion at the resolution (in [1, MAX_STEPS]) and whether it can be
+    checked: a finite length of at most MAX_STEPS steps (NaN and inf lengths cannot)."""
+    ratio = space.distance(q0, q1) / resolution
+    ok = ratio <= MAX_STEPS  # False for NaN
+    n = torch.ceil(ratio.masked_fill(~ok, 1.0)).clamp(min=1).to(torch.int64)
+    return n, ok
+
+
+def _real(value, name: str, *, positive: bool = True) -> float:
+    """``value`` as a float if it is a finite real number (> 0 with ``positive``, else >= 0)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"{name}: expected a finite number, got {value!r}")
+    value = float(value)
+    if not (math.isfinite(value) and (value > 0 if positive else value >= 0)):
+        expected = "a positive finite number" if positive else "a finite number >= 0"
+        raise InputError(f"{name}: expected {expected}, got {value!r}")
+    return value
+
+
+def _count(value, name: str, least: int = 0) -> int:
+    """``value`` if it is an int >= ``least``."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < least:
+        raise InputError(f"{name}: expected an int >= {least}, got {value!r}")
+    return value
+
+
+def _check_states(space, q: object, name: str, lead: tuple) -> torch.Tensor:
+    """``q``: a finite floating tensor of shape ``(*lead, dof)`` on the space's device."""
+    if not isinstance(space, ConfigSpace):
+        raise InputError(f"{name}: expected a ConfigSpace as space, got {describe(space)}")
+    check_tensor(q, name, shape=(*lead, space.dof), floating=True)
+    if q.device != space.device:
+        raise InputError(f"{name}: expected a tensor on {space.device}, got {describe(q)}")
+    return check_finite(q, name)
+
+
+def _check_index(x: object, name: str, size: int, upper: int | None) -> torch.Tensor | None:
+    """None, or an int64 (size,) tensor with values in [0, upper) (any >= 0 if upper is None)."""
+    if x is None:
+        return None
+    check_tensor(x, name, shape=(size,), dtype=torch.int64)
+    if x.numel() and (int(x.min()) < 0 or (upper is not None and int(x.max()) >= upper)):
+        top = "" if upper is None else f", < {upper}"
+        raise InputError(f"{name}: expected values >= 0{top}, got [{int(x.min())}, {int(x.max())}]")
+    return x
+
+
+def _check_motion_args(space, validate, q0, q1, resolution, problem, group, batch_size, name):
+    if not callable(validate):
+        raise InputError(f"{name}(validate): expected a function, got {describe(validate)}")
+    _check_states(space, q0, f"{name}(q0)", ("E",))
+    _check_states(space, q1, f"{name}(q1)", (q0.shape[0],))
+    _real(resolution, f"{name}(resolution)")
+    check_positive_int(batch_size, f"{name}(batch_size)")
+    _check_index(problem, f"{name}(problem)", q0.shape[0], None)
+    _check_index(group, f"{name}(group)", q0.shape[0], None)
+
+
+def _check_paths(space, path, lengths, name: str) -> None:
+    """Padded paths (Q, L, dof), finite, with lengths (Q,) int64 in [0, L]."""
+    _check_states(space, path, f"{name}(path)", ("Q", "L"))
+    check_tensor(lengths, f"{name}(lengths)", shape=(path.shape[0],), dtype=torch.int64)
+    if lengths.device != path.device:
+        raise InputError(
+            f"{name}(lengths): expected a tensor on {path.device}, got {describe(lengths)}"
+        )
+    if lengths.numel() and (int(lengths.min()) < 0 or int(lengths.max()) > path.shape[1]):
+        raise InputError(
+            f"{name}(lengths): expected values in [0, {path.shape[1]}] (the paths' width), got "
+            f"[{int(lengths.min())}, {int(lengths.max())}]"
+        )
 
 
 def check_motions(
@@ -63,6 +148,7 @@ def check_motions(
     deadline: float | None = None,
     stats: dict | None = None,
     certify: Certify | None = None,
+    check: bool = True,
 ) -> torch.Tensor:
     """Whether each motion q0[e] -> q1[e] is valid (endpoints excluded, they are not checked).
 
@@ -79,10 +165,15 @@ def check_motions(
             appended to it.
         certify: a certifier; then a motion is valid when it is certified (``resolution`` is
             not used, and the endpoints' clearances are part of the certificate).
+        check: validate the arguments (InputError naming the bad one); False skips that.
 
     Returns:
         (E,) bool.
     """
+    if check:
+        _check_motion_args(
+            space, validate, q0, q1, resolution, problem, None, batch_size, "check_motions"
+        )
     if certify is not None:
         kw = {"batch_size": batch_size, "deadline": deadline, "stats": stats}
         return certify(q0, q1, problem=problem, **kw)[0]
@@ -105,6 +196,7 @@ def check_motion_groups(
     deadline: float | None = None,
     stats: dict | None = None,
     certify: Certify | None = None,
+    check: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Like :func:`check_motions`, but a group of motions is given up at its first failure.
 
@@ -118,6 +210,10 @@ def check_motion_groups(
         valid (E,) bool (checked in full and valid) and decided (E,) bool (found blocked, or
         checked in full); ``decided & ~valid`` is blocked, ``~decided`` unknown.
     """
+    if check:
+        _check_motion_args(
+            space, validate, q0, q1, resolution, problem, group, batch_size, "check_motion_groups"
+        )
     if certify is not None:
         kw = {"batch_size": batch_size, "deadline": deadline, "stats": stats}
         return certify(q0, q1, problem=problem, group=group, **kw)
@@ -134,12 +230,13 @@ def _check(space, validate, q0, q1, resolution, problem, group, batch_size, dead
     valid = torch.ones(e_count, dtype=torch.bool, device=device)
     if e_count == 0:
         return valid, valid.clone()
-    n = _steps(space, q0, q1, resolution)
-    inner = n - 1
+    n, checkable = _steps(space, q0, q1, resolution)
+    valid &= checkable  # a motion that cannot be checked is blocked
+    inner = torch.where(checkable, n - 1, 0)
     csum = torch.cumsum(inner, 0)
     total = int(csum[-1])
     if total == 0:
-        return valid, valid.clone()
+        return valid, valid | ~checkable
     seen = torch.zeros(e_count, dtype=torch.int64, device=device)
     alive = None
     if group is not None:
@@ -181,6 +278,7 @@ def _check(space, validate, q0, q1, resolution, problem, group, batch_size, dead
             t = st.to(q0.dtype) / n[e_sel].to(q0.dtype)
             states = space.interpolate(q0[e_sel], q1[e_sel], t)
             ok = validate(states, None if problem is None else problem[e_sel])
+            ok = ok & torch.isfinite(states).all(-1)  # a non-finite state is never valid
             bad = e_sel[~ok]
             valid[bad] = False
             if stats is not None and "blocked_states" in stats:  # where collisions were found
@@ -191,11 +289,15 @@ def _check(space, validate, q0, q1, resolution, problem, group, batch_size, dead
             checked += e_sel.numel()
     if stats is not None:
         stats["states"] = stats.get("states", 0) + checked
-    return valid, seen == inner
+    return valid, (seen == inner) | ~checkable
 
 
-def path_cost(space: ConfigSpace, path: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+def path_cost(
+    space: ConfigSpace, path: torch.Tensor, lengths: torch.Tensor, *, check: bool = True
+) -> torch.Tensor:
     """Length of padded paths: path (Q, L, dof), lengths (Q,) -> (Q,) (0 for fewer than 2)."""
+    if check:
+        _check_paths(space, path, lengths, "path_cost")
     if path.shape[1] < 2:
         return torch.zeros(path.shape[0], dtype=path.dtype, device=path.device)
     seg = space.distance(path[:, :-1], path[:, 1:])
@@ -212,29 +314,45 @@ def _pad_to(path: torch.Tensor, lengths: torch.Tensor, width: int) -> torch.Tens
 
 
 def interpolate_path(
-    space: ConfigSpace, path: torch.Tensor, lengths: torch.Tensor, resolution: float
+    space: ConfigSpace,
+    path: torch.Tensor,
+    lengths: torch.Tensor,
+    resolution: float,
+    *,
+    check: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Insert states so that consecutive ones are at most ``resolution`` apart.
 
     Args:
         path: (Q, L, dof) waypoints, each row padded after ``lengths`` by its last state.
         lengths: (Q,) int64 waypoint counts.
+        check: validate the arguments; False skips that.
 
     Returns:
-        (Q, L', dof) densified paths (padded the same way) and their (Q,) lengths.
+        (Q, L', dof) densified paths (padded the same way) and their (Q,) lengths. An
+        InputError when the result would hold more than 2**24 states (too fine a resolution).
     """
+    if check:
+        _check_paths(space, path, lengths, "interpolate_path")
+        _real(resolution, "interpolate_path(resolution)")
     q, l, dof = path.shape
     if l < 2 or q == 0:
         return path, lengths
     a, b = path[:, :-1], path[:, 1:]
-    n = _steps(space, a, b, resolution)
+    n, fits = _steps(space, a, b, resolution)
     j = torch.arange(l - 1, device=path.device)[None, :]
-    n = torch.where(j < (lengths[:, None] - 1), n, torch.zeros_like(n))  # (Q, L-1)
-    new_len = n.sum(1) + (lengths > 0).to(torch.int64)
-    width = int(new_len.max())
+    used = j < (lengths[:, None] - 1)
+    n = torch.where(used, n, torch.zeros_like(n))  # (Q, L-1)
     # every output state: (row, segment, step within segment), plus each row's final waypoint
     flat_n = n.reshape(-1)
-    total = int(flat_n.sum())
+    total = int(torch.where(used & ~fits, _MAX_DENSE + 1, n).sum())
+    if total > _MAX_DENSE:
+        raise InputError(
+            f"interpolate_path(resolution): {resolution!r} would make more than {_MAX_DENSE} "
+            "states; pass a coarser resolution"
+        )
+    new_len = n.sum(1) + (lengths > 0).to(torch.int64)
+    width = int(new_len.max())
     seg = torch.repeat_interleave(
         torch.arange(flat_n.numel(), device=path.device), flat_n, output_size=total
     )
@@ -280,6 +398,7 @@ def shortcut_paths(
     coarse: float = 8.0,
     finalists: int = 2,
     certify: Certify | None = None,
+    check: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Shorten valid paths by random shortcuts, many attempts checked in one batch per round.
 
@@ -298,10 +417,34 @@ def shortcut_paths(
         certify: a certifier: the finalists must be certified (the coarse screen stays a
             resolution check; it only rejects). Pieces of a certified motion are certified, so
             certified paths stay certified.
+        check: validate the arguments; False skips that.
 
     Returns:
         The shortened (Q, L', dof) paths (padded the same way) and their (Q,) lengths.
     """
+    if check:
+        name = "shortcut_paths"
+        if not callable(validate):
+            raise InputError(f"{name}(validate): expected a function, got {describe(validate)}")
+        _check_paths(space, path, lengths, name)
+        _real(resolution, f"{name}(resolution)")
+        _check_index(problem, f"{name}(problem)", path.shape[0], None)
+        for label, value, least in (
+            ("rounds", rounds, 0),
+            ("attempts", attempts, 0),
+            ("patience", patience, 0),
+            ("finalists", finalists, 1),
+        ):
+            _count(value, f"{name}({label})", least)
+        if rounds > 1 << 12 or attempts > 1 << 12:
+            raise InputError(
+                f"{name}: rounds and attempts are at most 4096, got {rounds}, {attempts}"
+            )
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise InputError(f"{name}(seed): expected an int, got {seed!r}")
+        check_positive_int(batch_size, f"{name}(batch_size)")
+        _real(min_gain, f"{name}(min_gain)", positive=False)
+        _real(coarse, f"{name}(coarse)")
     q, l, _ = path.shape
     device, dtype = path.device, path.dtype
     if q == 0 or rounds <= 0 or l < 3:
@@ -409,6 +552,7 @@ def _best_valid_shortcuts(
         p2[cq, ca],
         coarse * resolution,
         problem=None if problem is None else problem[cq],
+        check=False,
         **kw,
     )
     gain = torch.full((q, attempts), -1.0, dtype=saving.dtype, device=saving.device)
@@ -424,6 +568,7 @@ def _best_valid_shortcuts(
         resolution,
         problem=None if problem is None else problem[fq],
         certify=certify,
+        check=False,
         **kw,
     )
     gain = torch.full((q, attempts), -1.0, dtype=saving.dtype, device=saving.device)

@@ -28,6 +28,8 @@ in ``validity``, the roadmap in ``roadmap``, the queries and lazy search in ``la
 
 from __future__ import annotations
 
+import logging
+import os
 import time
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -51,11 +53,21 @@ from torchplan.planners.prm_config import (
     PRMConfig,
     new_timings,
 )
-from torchplan.planners.roadmap import PROVEN, Roadmaps
+from torchplan.planners.roadmap import CLAIMED, PROVEN, Roadmaps
+from torchplan.planners.roadmap_file import (
+    FORMAT,
+    FORMAT_VERSION,
+    check_file,
+    check_roadmap,
+    fingerprint,
+    read_file,
+)
 from torchplan.planners.space import ConfigSpace
 from torchplan.planners.validity import Validity, certifier_for, resolve_validity, stacked_checker
 
 __all__ = ["PRM", "PRMConfig", "PlanResult", "PlanStatus", "plan_batch"]
+
+_LOG = logging.getLogger("torchplan")
 
 
 class QueryBatch(NamedTuple):
@@ -123,7 +135,8 @@ def _solve(maps: Roadmaps, starts: torch.Tensor, goals: torch.Tensor, timings: d
     _check_ends(maps, queries, timer)
     queries.finish(_grow_and_search(maps, queries, timer, deadline))
     path, lengths = _assemble_paths(maps, queries, timer, deadline)
-    cost = path_cost(space, path.reshape(-1, path.shape[2], space.dof), lengths.reshape(-1))
+    flat = path.reshape(-1, path.shape[2], space.dof)
+    cost = path_cost(space, flat, lengths.reshape(-1), check=False)
     cost = cost.reshape(queries.p_count, queries.b_count)
     success = queries.status == PlanStatus.SOLVED
     cost = cost.masked_fill(~success, float("inf"))
@@ -233,11 +246,12 @@ def _assemble_paths(
                     deadline=deadline,
                     stats=maps.stats,
                     certify=maps.certify,
+                    check=False,
                 )
         except BudgetExceeded:
             pass  # the unshortened paths stay valid
         if cfg.path_resolution is not None:
-            path, length = interpolate_path(space, path, length, cfg.path_resolution)
+            path, length = interpolate_path(space, path, length, cfg.path_resolution, check=False)
     width = path.shape[1]
     out_path = starts[:, :, None, :].expand(p_count, b_count, width, space.dof).clone()
     out_path[fp, fb] = path
@@ -320,7 +334,9 @@ class PRM:
     def roadmap(self) -> dict:
         """The roadmap: ``milestones`` (N, dof), ``edges`` (E, 2) int64 (u < v), ``cost`` (E,),
         ``state`` (E,) int8 (0 unchecked, 1 valid, 2 blocked), ``proven`` (E,) bool (valid and
-        certified, see ``PRMConfig.certify``), ``graph`` (CSR :class:`Graph`)."""
+        certified, see ``PRMConfig.certify``), ``confirmed`` (E,) bool (False for a valid or
+        certified mark read from a file and not yet checked again), ``graph`` (CSR
+        :class:`Graph`)."""
         m = self._maps
         return {
             "milestones": m.milestones,
@@ -328,6 +344,7 @@ class PRM:
             "cost": m.cost,
             "state": m.state,
             "proven": (m.proven & PROVEN).bool(),
+            "confirmed": (m.proven & CLAIMED) == 0,
             "graph": m.graph,
         }
 
@@ -337,7 +354,7 @@ class PRM:
         Non-lazy roadmaps check all their new edges here. Returns the timings of the build.
         """
         count = self.config.num_samples if num_samples is None else num_samples
-        check_positive_int(count, "PRM.build(num_samples)")
+        check_positive_int(count, "PRM.build(num_samples)", upper=1 << 40)
         timings = new_timings()
         t0 = time.perf_counter()
         self._maps.grow(count, PhaseTimer(timings, self.device), None)
@@ -357,6 +374,12 @@ class PRM:
         timings = new_timings()
         return _result(_solve(self._maps, s, g, timings), timings, batch, dtype)
 
+    def verify(self) -> int:
+        """Check now, in batches, every edge whose valid mark was read from a file (otherwise
+        each is checked when a path first uses it); returns how many were found blocked."""
+        timings = new_timings()
+        return self._maps.confirm_claims(PhaseTimer(timings, self.device), None)
+
     def to(self, device=None, dtype=None) -> PRM:
         """A copy of the planner (and its roadmap) on another device / dtype.
 
@@ -364,17 +387,24 @@ class PRM:
         a checker with its own ``.to`` and build the planner on it, or pass one that does).
         """
         state = self.state_dict()
-        space = self.space.to(device=device, dtype=dtype)
-        return PRM.from_state_dict(state, self._source, space=space)
+        try:
+            space = self.space.to(device=device, dtype=dtype)
+        except (RuntimeError, TypeError) as exc:
+            raise InputError(f"PRM.to: cannot move to device {device!r}, dtype {dtype!r}") from exc
+        prm = PRM(self._source, self.config, space=space)
+        prm._maps.load_state_dict(state["roadmap"], trusted=True)  # made here: no claims
+        return prm
 
     def state_dict(self) -> dict:
-        """The roadmap, the space and the config as tensors and plain values (``torch.save``)."""
+        """The roadmap, the space, the config and the checker's fingerprint, as tensors and
+        plain values (``torch.save``; see :mod:`torchplan.planners.roadmap_file`)."""
         return {
-            "format": "torchplan.PRM",
-            "version": 1,
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
             "config": self.config.to_dict(),
             "space": self.space.state_dict(),
             "roadmap": self._maps.state_dict(),
+            "fingerprint": fingerprint(self._source),
         }
 
     @classmethod
@@ -385,18 +415,48 @@ class PRM:
         *,
         config: PRMConfig | None = None,
         space: ConfigSpace | None = None,
+        strict: bool = False,
+        name: str = "PRM.from_state_dict",
     ) -> PRM:
         """Rebuild a planner saved by :meth:`state_dict`, for the same world's validity.
 
         ``config`` (default: the saved one) may change query settings; ``space`` (default: the
-        saved one) may move the planner to another device.
+        saved one) may move the planner to another device. The state is validated (an
+        InputError naming ``name`` and the fault); its milestones are checked again and its
+        edges marked valid are checked again before a path uses them, so a tampered or
+        mismatched state cannot yield a path through an obstacle. When the checker's
+        fingerprint differs from the saved one, the saved blocked-edge marks are dropped too,
+        with a warning in the ``torchplan`` log, or, with ``strict``, an InputError.
         """
-        if not isinstance(state, dict) or state.get("format") != "torchplan.PRM":
-            raise InputError("PRM.from_state_dict: not a state saved by PRM.state_dict")
-        config = PRMConfig.from_dict(state["config"]) if config is None else config
-        space = ConfigSpace.from_state_dict(state["space"]) if space is None else space
+        version = check_file(state, name)
+        if config is None:
+            if not isinstance(state["config"], dict):
+                raise InputError(f"{name}: config must be a dict")
+            try:
+                config = PRMConfig.from_dict(state["config"])
+            except (TypeError, ValueError) as exc:
+                raise InputError(f"{name}: bad config: {exc}") from exc
+        if space is None:
+            try:
+                space = ConfigSpace.from_state_dict(state["space"])
+            except (TypeError, ValueError) as exc:
+                raise InputError(f"{name}: bad space: {exc}") from exc
+        check_roadmap(state["roadmap"], space.dof, name)
         prm = cls(checker_or_validity, config, space=space)
-        prm._maps.load_state_dict(state["roadmap"])
+        saved = state.get("fingerprint") if version >= 2 else None
+        here = fingerprint(checker_or_validity)
+        same = True
+        if saved is not None and saved["digest"] is not None and here["digest"] is not None:
+            same = saved["digest"] == here["digest"]
+        if not same:
+            text = (
+                f"{name}: the roadmap was built for another robot, world or margin than this "
+                "checker's (their fingerprints differ)"
+            )
+            if strict:
+                raise InputError(text)
+            _LOG.warning("%s; its blocked-edge marks are dropped and its edges re-checked", text)
+        prm._maps.load_state_dict(state["roadmap"], same_world=same)
         return prm
 
     def save(self, path) -> None:
@@ -404,13 +464,28 @@ class PRM:
         torch.save(self.state_dict(), path)
 
     @classmethod
-    def load(cls, path, checker_or_validity, *, config=None, map_location=None) -> PRM:
-        """Load a planner saved by :meth:`save` (read with ``weights_only=True``)."""
-        state = torch.load(path, map_location=map_location, weights_only=True)
+    def load(
+        cls, path, checker_or_validity, *, config=None, map_location=None, strict: bool = False
+    ) -> PRM:
+        """Load a planner saved by :meth:`save` (read with ``weights_only=True``).
+
+        A file that cannot be read, or whose structure is wrong, is an InputError naming the
+        file and the fault; see :meth:`from_state_dict` for what is checked again.
+        """
+        name = (
+            f"PRM.load({os.fspath(path)!s})" if isinstance(path, (str, os.PathLike)) else "PRM.load"
+        )
+        state = read_file(path, map_location)
+        check_file(state, name)
         space = None
         if map_location is not None:
-            space = ConfigSpace.from_state_dict(state["space"]).to(device=map_location)
-        return cls.from_state_dict(state, checker_or_validity, config=config, space=space)
+            try:
+                space = ConfigSpace.from_state_dict(state["space"]).to(device=map_location)
+            except (TypeError, ValueError, RuntimeError) as exc:
+                raise InputError(f"{name}: bad space: {exc}") from exc
+        return cls.from_state_dict(
+            state, checker_or_validity, config=config, space=space, strict=strict, name=name
+        )
 
     def __repr__(self) -> str:
         m = self._maps
@@ -446,13 +521,15 @@ def plan_batch(
     config = PRMConfig() if config is None else config
     if not isinstance(config, PRMConfig):
         raise InputError(f"plan_batch(config): expected a PRMConfig, got {describe(config)}")
+    if space is not None and not isinstance(space, ConfigSpace):
+        raise InputError(f"plan_batch(space): expected a ConfigSpace, got {describe(space)}")
     if isinstance(problems, Sequence) and not isinstance(problems, (str, bytes)):
         if len(problems) == 0:
             raise InputError("plan_batch(problems): expected at least one problem, got none")
         if starts is None:
-            starts = torch.stack([torch.as_tensor(p.start) for p in problems])
+            starts = _stack_ends(problems, "start")
         if goals is None:
-            goals = torch.stack([torch.as_tensor(p.goal) for p in problems])
+            goals = _stack_ends(problems, "goal")
         if space is None:
             space = getattr(problems[0], "space", None)
         problems = stacked_checker(problems)
@@ -473,3 +550,22 @@ def plan_batch(
     maps.certify = certifier_for(problems, space, config, "plan_batch")
     timings = new_timings()
     return _result(_solve(maps, s, g, timings), timings, batch, dtype)
+
+
+def _stack_ends(problems: Sequence, label: str) -> torch.Tensor:
+    """The problems' starts or goals stacked (P, dof); an InputError for a problem without."""
+    rows = []
+    for i, p in enumerate(problems):
+        value = getattr(p, label, None)
+        try:
+            rows.append(torch.as_tensor(value))
+        except (TypeError, ValueError, RuntimeError) as exc:
+            raise InputError(
+                f"plan_batch(problems[{i}].{label}): expected a (dof,) tensor, got "
+                f"{describe(value)}"
+            ) from exc
+    try:
+        return torch.stack(rows)
+    except RuntimeError as exc:
+        shapes = sorted({tuple(r.shape) for r in rows})
+        raise InputError(f"plan_batch(problems): the {label}s differ in shape: {shapes}") from exc

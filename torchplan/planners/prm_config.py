@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
+import math
 import time
 import warnings
-from dataclasses import InitVar, dataclass, field
+from dataclasses import dataclass, field
 
 import torch
 
@@ -63,6 +65,10 @@ _KNN_METHODS = ("auto", "lsh", "exact")
 class PRMConfig:
     """Settings of :class:`PRM` and :func:`plan_batch`. The defaults solve typical problems.
 
+    Every setting is validated on construction (an InputError naming it): counts are ints
+    within bounds that keep per-call tensors sane (``k`` <= 4096, shortcut rounds and
+    attempts <= 4096, sample counts < 2**40), lengths and times positive finite numbers.
+
     Attributes:
         num_samples: samples drawn in the first round (>= 1). The paper's piano uses 50,000.
         k: neighbours per milestone (>= 1); also how many milestones a start or goal links to.
@@ -79,7 +85,8 @@ class PRMConfig:
             (``torchplan.knn.LSHIndex`` with one table, tiles of 32 queries and windows of 64
             points: a roadmap needs near neighbours, not exactly the nearest), "auto" (the
             same as "lsh"), or an ``LSHConfig``: LSH with that config. The old ``lsh=``
-            keyword (an ``LSHConfig``) still works for one release and warns.
+            keyword (an ``LSHConfig``) still works for one release and warns, and reading
+            ``config.lsh`` gives :attr:`lsh_config`, with a warning.
         resolution: largest step between checked configurations of a motion, in the space's
             metric; None = the space's own resolution.
         focus_samples: extra samples drawn around each unsolved start and goal in every round
@@ -140,7 +147,6 @@ class PRMConfig:
     max_samples: int | None = None
     time_limit: float | None = 30.0
     knn: str | LSHConfig = "auto"
-    lsh: InitVar[LSHConfig | None] = None  # deprecated keyword, folded into ``knn``
     resolution: float | None = None
     focus_samples: int = 256
     tree_samples: int = 1024
@@ -156,49 +162,46 @@ class PRMConfig:
     search_delta: float | None = 2.0
     certify: bool | str = "auto"
 
-    def __post_init__(self, lsh: LSHConfig | None) -> None:
-        if lsh is not None:
-            object.__setattr__(self, "knn", _fold_lsh(self.knn, lsh))
-        check_positive_int(self.num_samples, "PRMConfig(num_samples)")
-        check_positive_int(self.k, "PRMConfig(k)")
-        check_positive_int(self.batch_size, "PRMConfig(batch_size)")
+    def __post_init__(self) -> None:
+        for name, upper in _INT_LIMITS.items():
+            check_positive_int(getattr(self, name), f"PRMConfig({name})", upper=upper)
         if self.max_samples is not None:
-            check_positive_int(self.max_samples, "PRMConfig(max_samples)")
+            check_positive_int(self.max_samples, "PRMConfig(max_samples)", upper=_MAX_COUNT)
             if self.max_samples < self.num_samples:
                 raise InputError(
                     f"PRMConfig(max_samples): expected >= num_samples = {self.num_samples}, got "
                     f"{self.max_samples}"
                 )
         wp = self.witness_penalty
-        if isinstance(wp, bool) or not isinstance(wp, (int, float)) or not wp >= 0:
-            raise InputError(f"PRMConfig(witness_penalty): expected a number >= 0, got {wp!r}")
+        if not _is_real(wp) or not 0 <= wp <= 1e6:
+            raise InputError(
+                f"PRMConfig(witness_penalty): expected a number in [0, 1e6], got {wp!r}"
+            )
         if self.round_iterations is not None:
-            check_positive_int(self.round_iterations, "PRMConfig(round_iterations)")
+            check_positive_int(
+                self.round_iterations, "PRMConfig(round_iterations)", upper=_MAX_COUNT
+            )
         for name in ("time_limit", "resolution", "path_resolution", "search_delta"):
             value = getattr(self, name)
             if value is None:
                 continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+            if not _is_real(value) or not (math.isfinite(value) and value > 0):
                 raise InputError(
-                    f"PRMConfig({name}): expected a positive number or None, got {value!r}"
+                    f"PRMConfig({name}): expected a positive finite number or None, got {value!r}"
                 )
-        for name in (
-            "focus_samples",
-            "tree_samples",
-            "lazy_neighbourhood",
-            "shortcut_rounds",
-            "shortcut_attempts",
-        ):
+        for name, upper in _COUNT_LIMITS.items():
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise InputError(f"PRMConfig({name}): expected an int >= 0, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= upper:
+                raise InputError(
+                    f"PRMConfig({name}): expected an int in [0, {upper}], got {value!r}"
+                )
         if not isinstance(self.knn, LSHConfig) and not (
             isinstance(self.knn, str) and self.knn in _KNN_METHODS
         ):
             raise InputError(
                 f"PRMConfig(knn): expected 'auto', 'lsh', 'exact' or an LSHConfig, got {self.knn!r}"
             )
-        if self.search not in ("auto", "frontier", "dense"):
+        if not isinstance(self.search, str) or self.search not in ("auto", "frontier", "dense"):
             raise InputError(
                 f"PRMConfig(search): expected 'auto', 'frontier' or 'dense', got {self.search!r}"
             )
@@ -226,6 +229,16 @@ class PRMConfig:
         """The ``LSHConfig`` given in ``knn``, or None (the roadmap's default LSH settings)."""
         return self.knn if isinstance(self.knn, LSHConfig) else None
 
+    @property
+    def lsh(self) -> LSHConfig | None:
+        """Deprecated: the ``LSHConfig`` given in ``knn`` (see :attr:`lsh_config`), or None."""
+        warnings.warn(
+            "PRMConfig.lsh is deprecated: read PRMConfig.lsh_config (the LSHConfig in knn)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return self.lsh_config
+
     def to_dict(self) -> dict:
         """Plain values (an ``LSHConfig`` in ``knn`` as a dict), for saving."""
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
@@ -247,12 +260,50 @@ class PRMConfig:
         return PRMConfig(**values)
 
 
+def _is_real(value: object) -> bool:
+    """A plain real number (int or float, not bool)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+_MAX_COUNT = 1 << 40  # sample numbers and counts stay far inside int64 arithmetic
+# upper bounds of the positive int settings: sizes of per-call tensors grow with them
+_INT_LIMITS = {"num_samples": _MAX_COUNT, "k": 1 << 12, "batch_size": 1 << 31}
+_COUNT_LIMITS = {
+    "focus_samples": 1 << 24,
+    "tree_samples": 1 << 24,
+    "lazy_neighbourhood": 1 << 24,
+    "shortcut_rounds": 1 << 12,
+    "shortcut_attempts": 1 << 12,
+}
+_DATACLASS_INIT = PRMConfig.__init__
+_KNN_POSITION = [f.name for f in dataclasses.fields(PRMConfig)].index("knn")
+
+
+@functools.wraps(_DATACLASS_INIT)
+def _init_with_lsh(self, *args, lsh: LSHConfig | None = None, **kwargs) -> None:
+    """The dataclass's ``__init__``, also taking the deprecated ``lsh=`` keyword (folded into
+    ``knn``); ``lsh`` is no field, so ``dataclasses.replace`` never passes it on."""
+    if lsh is not None:
+        if len(args) > _KNN_POSITION:
+            args = (
+                *args[:_KNN_POSITION],
+                _fold_lsh(args[_KNN_POSITION], lsh),
+                *args[_KNN_POSITION + 1 :],
+            )
+        else:
+            kwargs["knn"] = _fold_lsh(kwargs.get("knn", "auto"), lsh)
+    _DATACLASS_INIT(self, *args, **kwargs)
+
+
+PRMConfig.__init__ = _init_with_lsh
+
+
 def _fold_lsh(knn: object, lsh: object) -> object:
     """``knn`` given the deprecated ``lsh=`` keyword: an LSHConfig means LSH with it."""
     warnings.warn(
         "PRMConfig(lsh=...) is deprecated: pass the LSHConfig as PRMConfig(knn=...)",
         DeprecationWarning,
-        stacklevel=4,
+        stacklevel=3,
     )
     if not isinstance(lsh, LSHConfig):
         raise InputError(f"PRMConfig(lsh): expected an LSHConfig or None, got {lsh!r}")

@@ -26,6 +26,7 @@ from torchplan.planners.space import ConfigSpace
 from torchplan.planners.validity import Validity
 
 __all__ = [
+    "CLAIMED",
     "INVALID",
     "PROVEN",
     "SCREENED",
@@ -38,8 +39,9 @@ __all__ = [
 
 # check states of an edge (Roadmaps.state) and of a start / goal link
 UNKNOWN, VALID, INVALID = 0, 1, 2
-# bits of Roadmaps.proven: a valid edge is certified; an unknown edge passed the coarse screen
-PROVEN, SCREENED = 1, 2
+# bits of Roadmaps.proven: a valid edge is certified; an unknown edge passed the coarse screen;
+# the edge's state (valid, certified) was read from a file and is confirmed before use
+PROVEN, SCREENED, CLAIMED = 1, 2, 4
 
 
 class TreeNodes(NamedTuple):
@@ -432,7 +434,11 @@ class Roadmaps:
         weight = self.cost[keep].clamp(min=1e-12)
         weight = weight * self._penalty(keep)
         graph = graph_from_edges(
-            self.num_problems * u_count, base + self.eu[keep], base + self.ev[keep], weight
+            self.num_problems * u_count,
+            base + self.eu[keep],
+            base + self.ev[keep],
+            weight,
+            check=False,
         )
         graph = graph._replace(edge_id=keep[graph.edge_id])
         entry_of = torch.full((self.state.shape[0], 2), -1, dtype=torch.int64, device=keep.device)
@@ -452,6 +458,7 @@ class Roadmaps:
             batch_size=self.config.batch_size,
             deadline=deadline,
             stats=self.stats,
+            check=False,
         )
 
     def check_unknown_edges(self, timer: PhaseTimer, deadline: float | None) -> None:
@@ -463,10 +470,13 @@ class Roadmaps:
             self.set_edge_states(todo, ok)  # valid at the resolution; certified when used
 
     def unproven(self, edges: torch.Tensor) -> torch.Tensor:
-        """(n,) bool: valid edges still to be certified (none without a certifier)."""
-        if self.certify is None:
-            return torch.zeros_like(edges, dtype=torch.bool)
-        return (self.state[edges] == VALID) & ((self.proven[edges] & PROVEN) == 0)
+        """(n,) bool: valid edges to check again before a path may use them: marks read from
+        a file (:data:`CLAIMED`), and with a certifier the edges not yet certified."""
+        bits = self.proven[edges]
+        todo = (bits & CLAIMED) != 0
+        if self.certify is not None:
+            todo |= (bits & PROVEN) == 0
+        return (self.state[edges] == VALID) & todo
 
     def set_edge_states(
         self, edges: torch.Tensor, ok: torch.Tensor, proven: bool = False
@@ -474,6 +484,7 @@ class Roadmaps:
         """Record check results (``proven``: the valid ones are certified); block the graph
         entries of invalid edges and return them."""
         self.state[edges] = torch.where(ok, VALID, INVALID).to(torch.int8)
+        self.proven[edges] &= ~CLAIMED  # checked here: no longer a claim
         if proven:
             self.proven[edges[ok]] = PROVEN
         if self.graph is None:
@@ -500,25 +511,72 @@ class Roadmaps:
             "witnesses": self.witnesses,
         }
 
-    def load_state_dict(self, state: dict) -> None:
-        device = self.space.device
+    def load_state_dict(self, state: dict, *, trusted: bool = False, same_world: bool = True):
+        """Restore a roadmap from :meth:`state_dict` (its structure validated by the caller).
+
+        Unless ``trusted`` (a state this process made), what it says about validity becomes a
+        claim: milestones invalid under this planner's validity are dropped (with their edges),
+        and edges marked valid or certified get the :data:`CLAIMED` bit, so they are checked
+        again before a path uses them. ``same_world=False`` (the state was built for another
+        world) also drops its blocked-edge marks, screens and witnesses.
+        """
+        device, dtype = self.space.device, self.space.dtype
         self.samples_drawn = int(state["samples_drawn"])
         self.focus_drawn = int(state.get("focus_drawn", 0))
         self.rounds = int(state["rounds"])
-        self.milestones = state["milestones"].to(device=device, dtype=self.space.dtype)
+        self.milestones = state["milestones"].to(device=device, dtype=dtype)
         self.member = state["member"].to(device)
         self.ep, self.eu, self.ev = state["edges"].to(device).unbind(0)
-        self.cost = state["cost"].to(device=device, dtype=self.space.dtype)
         self.state = state["state"].to(device)
         proven = state.get("proven")
-        self.proven = (
-            torch.zeros_like(self.state) if proven is None else proven.to(device, torch.int8)
-        )
+        self.proven = torch.zeros_like(self.state) if proven is None else proven.to(device)
         self.suspect = state["suspect"].to(device)
-        self.witnesses = state["witnesses"].to(device=device, dtype=self.space.dtype)
+        self.witnesses = state["witnesses"].to(device=device, dtype=dtype)
+        if not trusted:
+            self._claim(same_world)
+        self.cost = self.space.distance(self.milestones[self.eu], self.milestones[self.ev])
         self.neighbours = Neighbours(
             self.space.embed(self.milestones), self.method, self.config.lsh_config
         )
         x = self.neighbours.points
         self.embed_length = (x[self.eu] - x[self.ev]).square().sum(-1).sqrt()
         self.build_graph()
+
+    def _claim(self, same_world: bool) -> None:
+        """Turn a loaded state's validity marks into claims (see :meth:`load_state_dict`)."""
+        ok = self.validity.all_problems(self.milestones)[0] & self.space.contains(self.milestones)
+        if not bool(ok.all()):  # drop invalid milestones and their edges, renumbering the rest
+            new_index = torch.cumsum(ok, 0) - 1
+            keep = ok[self.eu] & ok[self.ev]
+            self.milestones = self.milestones[ok]
+            self.ep, self.eu, self.ev = (
+                self.ep[keep],
+                new_index[self.eu[keep]],
+                new_index[self.ev[keep]],
+            )
+            self.state, self.proven, self.suspect = (
+                self.state[keep],
+                self.proven[keep],
+                self.suspect[keep],
+            )
+        self.member = torch.ones(1, self.num_milestones, dtype=torch.bool, device=ok.device)
+        valid = self.state == VALID
+        self.proven = torch.where(valid, self.proven | CLAIMED, self.proven & ~CLAIMED)
+        self.proven = torch.where(valid, self.proven & ~SCREENED, self.proven)
+        if not same_world:
+            self.state = torch.where(self.state == INVALID, UNKNOWN, self.state).to(torch.int8)
+            self.proven &= ~SCREENED
+            self.suspect = torch.zeros_like(self.suspect)
+            self.witnesses = self.witnesses[:0]
+
+    def confirm_claims(self, timer: PhaseTimer, deadline: float | None) -> int:
+        """Check every edge whose valid mark is a claim now, at the resolution; returns how
+        many were found blocked. Certified marks are dropped (edges are certified on use)."""
+        todo = ((self.state == VALID) & ((self.proven & CLAIMED) != 0)).nonzero().squeeze(1)
+        if todo.numel() == 0:
+            return 0
+        with timer("local_planning"):
+            ok = self.check_edges(todo, self.resolution, deadline)
+            self.proven[todo] &= ~PROVEN
+            self.set_edge_states(todo, ok)
+        return int((~ok).sum())

@@ -32,7 +32,7 @@ from torchplan._rotations import (
     quat_wxyz_to_matrix,
     wrap_angle,
 )
-from torchplan.errors import InputError, check_finite, check_tensor
+from torchplan.errors import InputError, check_finite, check_tensor, describe
 from torchplan.planners.sampling import hash_uniform
 
 __all__ = [
@@ -137,8 +137,17 @@ class ConfigSpace:
 
     @staticmethod
     def from_state_dict(state: dict) -> ConfigSpace:
-        """Rebuild a space saved by :meth:`state_dict`."""
+        """Rebuild a space saved by :meth:`state_dict` (an InputError for anything else)."""
+        name = "ConfigSpace.from_state_dict"
+        if not isinstance(state, dict):
+            raise InputError(f"{name}(state): expected a dict, got {describe(state)}")
         kind = state.get("kind")
+        keys = _STATE_KEYS.get(kind) if isinstance(kind, str) else None
+        if keys is None:
+            raise InputError(f"{name}: unknown space kind {kind!r}; expected 'box' or 'se3'")
+        missing = [k for k in keys if k not in state]
+        if missing:
+            raise InputError(f"{name}: the {kind!r} space lacks {missing}")
         if kind == "box":
             return BoxSpace(
                 state["lower"],
@@ -147,15 +156,28 @@ class ConfigSpace:
                 weights=state["weights"],
                 resolution=state["resolution"],
             )
-        if kind == "se3":
-            return SE3Space(
-                state["lower"],
-                state["upper"],
-                translation_weight=state["translation_weight"],
-                rotation_weight=state["rotation_weight"],
-                resolution=state["resolution"],
-            )
-        raise InputError(f"ConfigSpace.from_state_dict: unknown space kind {kind!r}")
+        return SE3Space(
+            state["lower"],
+            state["upper"],
+            translation_weight=state["translation_weight"],
+            rotation_weight=state["rotation_weight"],
+            resolution=state["resolution"],
+        )
+
+
+_STATE_KEYS = {
+    "box": ("lower", "upper", "continuous", "weights", "resolution"),
+    "se3": ("lower", "upper", "translation_weight", "rotation_weight", "resolution"),
+}
+
+
+def _check_extent(space: ConfigSpace, owner: str) -> None:
+    """A finite diameter: the default resolution and the focus steps derive from it."""
+    if not math.isfinite(space.extent):
+        raise InputError(
+            f"{owner}: the bounds and weights give an infinite diameter ({space.extent}); "
+            "scale the coordinates down"
+        )
 
 
 class BoxSpace(ConfigSpace):
@@ -192,7 +214,12 @@ class BoxSpace(ConfigSpace):
         if continuous is None:
             cont = torch.zeros(dof, dtype=torch.bool, device=lower.device)
         else:
-            cont = torch.as_tensor(continuous, device=lower.device)
+            try:
+                cont = torch.as_tensor(continuous, device=lower.device)
+            except (TypeError, ValueError, RuntimeError) as exc:
+                raise InputError(
+                    f"BoxSpace(continuous): expected {dof} bools, got {continuous!r}"
+                ) from exc
             check_tensor(cont, "BoxSpace(continuous)", shape=(dof,), dtype=torch.bool)
         lower = torch.where(cont, torch.full_like(lower, -math.pi), lower)
         upper = torch.where(cont, torch.full_like(upper, math.pi), upper)
@@ -212,6 +239,7 @@ class BoxSpace(ConfigSpace):
         self.dof = dof
         self.embed_dim = dof + int(cont.sum())
         self._any_continuous = bool(cont.any())
+        _check_extent(self, "BoxSpace")
         self.resolution = _check_resolution(resolution, 0.01 * self.extent, "BoxSpace")
 
     def __repr__(self) -> str:
@@ -237,7 +265,7 @@ class BoxSpace(ConfigSpace):
 
     def sample(self, index: torch.Tensor, seed: int = 0) -> torch.Tensor:
         u = hash_uniform(seed, index.to(self.device), self.dof, dtype=self.dtype)
-        return self.lower + u * (self.upper - self.lower)
+        return torch.minimum(self.lower + u * (self.upper - self.lower), self.upper)  # rounding
 
     def delta(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """``b - a``, the shorter way round along continuous joints."""
@@ -346,6 +374,12 @@ class SE3Space(ConfigSpace):
         wt = _as_vector(translation_weight, "SE3Space(translation_weight)", 3, lower)
         if not bool((wt > 0).all()):
             raise InputError(f"SE3Space(translation_weight): expected positive, got {wt.tolist()}")
+        if isinstance(rotation_weight, torch.Tensor) and rotation_weight.numel() == 1:
+            rotation_weight = rotation_weight.item()
+        if isinstance(rotation_weight, bool) or not isinstance(rotation_weight, (int, float)):
+            raise InputError(
+                f"SE3Space(rotation_weight): expected a positive float, got {rotation_weight!r}"
+            )
         rotation_weight = float(rotation_weight)
         if not (rotation_weight > 0 and math.isfinite(rotation_weight)):
             raise InputError(
@@ -355,6 +389,7 @@ class SE3Space(ConfigSpace):
         self.rotation_weight = rotation_weight
         self.dof = 6
         self.embed_dim = 12
+        _check_extent(self, "SE3Space")
         self.resolution = _check_resolution(resolution, 0.01 * self.extent, "SE3Space")
 
     def __repr__(self) -> str:
@@ -378,7 +413,7 @@ class SE3Space(ConfigSpace):
 
     def sample(self, index: torch.Tensor, seed: int = 0) -> torch.Tensor:
         u = hash_uniform(seed, index.to(self.device), 6, dtype=self.dtype)
-        xyz = self.lower + u[:, :3] * (self.upper - self.lower)
+        xyz = torch.minimum(self.lower + u[:, :3] * (self.upper - self.lower), self.upper)
         u1, u2, u3 = u[:, 3], _TWO_PI * u[:, 4], _TWO_PI * u[:, 5]
         a, b = torch.sqrt(1.0 - u1), torch.sqrt(u1)
         quat = torch.stack(
@@ -478,6 +513,12 @@ def space_from_robot(
 
     Robots without spheres fall back to unit weights and the spaces' default resolution.
     """
+    for attr in ("lower", "upper", "continuous"):
+        if not isinstance(getattr(robot, attr, None), torch.Tensor):
+            raise InputError(
+                f"space_from_robot(robot): expected a tp.Robot (with lower, upper and continuous "
+                f"tensors), got {describe(robot)}"
+            )
     lower = robot.lower.detach()
     upper = robot.upper.detach()
     dtype = lower.dtype if lower.is_floating_point() else torch.get_default_dtype()

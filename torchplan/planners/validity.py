@@ -3,7 +3,8 @@
 The planners accept a ``tp.CollisionChecker`` (its robot gives the space; its motions can be
 certified) or any validity function ``q (B, dof) -> (B,) bool`` with a space. :class:`Validity`
 wraps either into ``validate(q (M, dof), problem (M,) | None) -> (M,) bool``, the form the local
-planners call, and for stacked worlds packs each configuration into its problem's row.
+planners call, and for stacked worlds packs each configuration into its problem's row. A
+configuration holding NaN or inf is invalid whatever the function says.
 """
 
 from __future__ import annotations
@@ -58,7 +59,8 @@ class Validity:
 
     def _call(self, q: torch.Tensor) -> torch.Tensor:
         out = self.fn(q)
-        return check_validity_output(out, "validity", tuple(q.shape[:-1]), self.device)
+        out = check_validity_output(out, "validity", tuple(q.shape[:-1]), self.device)
+        return out & torch.isfinite(q).all(-1)  # a non-finite configuration is never valid
 
     def __call__(self, q: torch.Tensor, problem: torch.Tensor | None) -> torch.Tensor:
         if not self.stacked:
