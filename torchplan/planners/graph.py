@@ -20,7 +20,6 @@ expanded, which trades more sweeps for fewer re-expansions.
 
 from __future__ import annotations
 
-import itertools
 import math
 from typing import NamedTuple
 
@@ -342,12 +341,19 @@ class GraphSearch:
             else None
         )
         self.degree = graph.indptr[1:] - graph.indptr[:-1]
+        # the largest out-degree sizes the sweeps' (frontier, degree) blocks: one sync here
+        # instead of one per sweep for the exact count of entries
+        self.d_max = int(self.degree.max()) if self.v_count else 0
         n = self.r_count * self.v_count
         self.dist = torch.full(
             (self.r_count, self.v_count), float("inf"), dtype=dtype, device=device
         )
-        self.pred = torch.full((self.r_count, self.v_count), -1, dtype=torch.int64, device=device)
-        self.dirty = torch.zeros(n, dtype=torch.bool, device=device)
+        # predecessors and queue flags carry one spare slot at the end: writes that must not
+        # land anywhere go there, so no mask has to be compacted first
+        self.pred_slots = torch.full((n + 1,), -1, dtype=torch.int64, device=device)
+        self.dirty_slots = torch.zeros(n + 1, dtype=torch.bool, device=device)
+        self.pred = self.pred_slots[:n].view(self.r_count, self.v_count)
+        self.dirty = self.dirty_slots[:n]
         self.sweeps = 0
         init = self._init_cost()
         seed = torch.isfinite(init)
@@ -392,34 +398,40 @@ class GraphSearch:
         flat, v_count = self.dist.view(-1), self.v_count
         limit = max_sweeps if max_sweeps is not None else max(v_count, 1)
         done = 0
-        while done < limit:
+        while done < limit:  # two host syncs per sweep: the queue, and what of it expands
             idx = self.dirty.nonzero().squeeze(1)
             if idx.numel() == 0:
                 break
-            f = flat[idx]
+            keep = None
             if self.targets is not None:  # keep, but skip, what cannot beat its goal yet
+                f = flat[idx]
                 if self.h_flat is not None:
                     f = f + self.h_flat[idx]
                 row = idx // v_count
                 bound = self.goal_best.reshape(-1)[row * self.groups + self.group[idx % v_count]]
-                alive = f < bound
-                idx, f = idx[alive], f[alive]
+                keep = f < bound
+            if self.delta is not None:
+                f = flat[idx] if keep is None else f
+                row = idx // v_count
+                live = f if keep is None else f.masked_fill(~keep, float("inf"))
+                fmin = torch.full((self.r_count,), float("inf"), dtype=f.dtype, device=f.device)
+                fmin.scatter_reduce_(0, row, live, "amin")
+                near = live <= fmin[row] + self.delta
+                keep = near if keep is None else keep & near
+            if keep is not None:
+                idx = idx[keep]
                 if idx.numel() == 0:
                     break
-            if self.delta is not None:
-                row = idx // v_count
-                fmin = torch.full((self.r_count,), float("inf"), dtype=f.dtype, device=f.device)
-                fmin.scatter_reduce_(0, row, f, "amin")
-                idx = idx[f <= fmin[row] + self.delta]
             self.dirty[idx] = False
             done += 1
             _relax_frontier(
                 self.graph,
                 flat,
-                self.pred.view(-1),
-                self.dirty,
+                self.pred_slots,
+                self.dirty_slots,
                 idx,
                 self.degree,
+                self.d_max,
                 v_count,
                 self.max_pairs,
             )
@@ -477,21 +489,23 @@ class GraphSearch:
             lost |= (pred >= 0) & cut[pred.clamp(min=0)]
         if bool(lost.any()):
             affected = self._subtrees(lost)
-            dist[affected] = float("inf")
-            pred[affected] = -1
-            self.dirty[affected] = False
+            dist.masked_fill_(affected, float("inf"))
+            pred.masked_fill_(affected, -1)
+            self.dirty.masked_fill_(affected, False)
             # unaffected neighbours of the affected vertices relax into them again
             idx = affected.nonzero().squeeze(1)
-            u = idx % v_count
-            owner, entry = out_entries(graph, u, self.degree[u])
-            if entry.numel() > 0:
-                nb = (idx // v_count)[owner] * v_count + graph.dst[entry]
-                nb = nb[~affected[nb] & torch.isfinite(dist[nb])]
-                self.dirty[nb] = True
+            if idx.numel() and self.d_max:
+                u = idx % v_count
+                slot = torch.arange(self.d_max, device=idx.device)
+                used = slot[None, :] < self.degree[u][:, None]
+                entry = (graph.indptr[u][:, None] + slot[None, :]).clamp(max=graph.num_entries - 1)
+                nb = (idx // v_count)[:, None] * v_count + graph.dst[entry]
+                wake = used & ~affected[nb] & torch.isfinite(dist[nb])
+                self.dirty_slots[torch.where(wake, nb, dist.shape[0]).reshape(-1)] = True
         seed = torch.isfinite(init) & (init < dist)
-        dist[seed] = init[seed]
-        pred[seed] = -1
-        self.dirty[seed] = True
+        torch.where(seed, init, dist, out=dist)
+        pred.masked_fill_(seed, -1)
+        self.dirty |= seed
         self._goals()
 
     def _subtrees(self, roots: torch.Tensor) -> torch.Tensor:
@@ -615,39 +629,33 @@ def shortest_paths(
     return SearchResult(dist, pred, goal_best, goal_slot, sweeps)
 
 
-def _relax_frontier(graph, flat, pflat, dirty, idx, degree, v_count, max_pairs):
-    """Relax the out-edges of the (row, vertex) pairs ``idx`` (flat indices), in chunks."""
-    u = idx % v_count
-    deg = degree[u]
-    csum = torch.cumsum(deg, 0)
-    total = int(csum[-1]) if csum.numel() else 0
-    if total == 0:
+def _relax_frontier(graph, flat, pred_slots, dirty_slots, idx, degree, d_max, v_count, max_pairs):
+    """Relax the out-edges of the (row, vertex) pairs ``idx`` (flat indices), in blocks of
+    (vertices, ``d_max``) entry slots of at most ``max_pairs``; no host sync.
+
+    Slots past a vertex's degree, and candidates that improve nothing, write their
+    predecessor and queue flag into the spare last slot of ``pred_slots`` / ``dirty_slots``.
+    """
+    if d_max == 0 or idx.numel() == 0:
         return
-    # chunk boundaries in the frontier so that each chunk relaxes <= max_pairs entries
-    if total <= max_pairs:
-        bounds = [0, idx.numel()]
-    else:
-        cuts = torch.arange(max_pairs, total, max_pairs, device=idx.device)
-        inner = torch.searchsorted(csum, cuts, right=True).tolist()
-        bounds = sorted({0, *inner, idx.numel()})
-    for a, b in itertools.pairwise(bounds):
-        if b <= a:
-            continue
-        part = idx[a:b]
-        owner, entry = out_entries(graph, u[a:b], deg[a:b])
-        if entry.numel() == 0:
-            continue
-        cand = flat[part][owner] + graph.weight[entry]
-        target = (part // v_count)[owner] * v_count + graph.dst[entry]
-        better = cand < flat[target]
-        cand, target, entry = cand[better], target[better], entry[better]
-        if cand.numel() == 0:
-            continue
-        flat.scatter_reduce_(0, target, cand, "amin")
-        win = cand == flat[target]
-        target, entry = target[win], entry[win]
-        pflat.scatter_reduce_(0, target, entry, "amin", include_self=False)
-        dirty[target] = True
+    spare = flat.shape[0]
+    last = graph.num_entries - 1
+    slot = torch.arange(d_max, device=idx.device)
+    step = max(1, max_pairs // d_max)
+    for a in range(0, idx.numel(), step):
+        part = idx[a : a + step]
+        u = part % v_count
+        used = slot[None, :] < degree[u][:, None]  # (n, d_max)
+        entry = (graph.indptr[u][:, None] + slot[None, :]).clamp(max=last)
+        cand = flat[part][:, None] + graph.weight[entry]
+        target = (part // v_count)[:, None] * v_count + graph.dst[entry]
+        better = used & (cand < flat[target])
+        cand = cand.masked_fill(~better, float("inf"))
+        flat.scatter_reduce_(0, target.reshape(-1), cand.reshape(-1), "amin")
+        win = better & (cand == flat[target])
+        sink = torch.where(win, target, spare).reshape(-1)
+        pred_slots.scatter_reduce_(0, sink, entry.reshape(-1), "amin", include_self=False)
+        dirty_slots[sink] = True
 
 
 def _dense_sweeps(graph, dist, pred, goals, group, h_flat, has_targets, limit):
