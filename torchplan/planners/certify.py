@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -97,9 +98,29 @@ class MotionBound:
         return delta @ coeff
 
 
+# per robot (weakly held): what its motion bounds and clearance blocks are made of, which
+# depends on the robot alone and so is shared by every planner built for it
+_PER_ROBOT: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _robot_cache(robot) -> dict:
+    try:
+        return _PER_ROBOT.setdefault(robot, {})
+    except TypeError:  # not weakly referable: nothing is kept
+        return {}
+
+
 def self_pair_blocks(robot, self_collision: bool = True) -> list[tuple[np.ndarray, np.ndarray]]:
     """The robot's self-collision pairs grouped by link pair: a list of (first, second) sphere
     index arrays, one per link pair (the clearance constraints after the spheres)."""
+    cache = _robot_cache(robot)
+    key = ("blocks", bool(self_collision))
+    if key not in cache:
+        cache[key] = _self_pair_blocks(robot, self_collision)
+    return cache[key]
+
+
+def _self_pair_blocks(robot, self_collision: bool) -> list[tuple[np.ndarray, np.ndarray]]:
     pairs = getattr(robot, "self_collision_pairs", None)
     if pairs is None or not self_collision or pairs.shape[0] == 0:
         return []
@@ -144,6 +165,15 @@ def motion_bound(robot, space: ConfigSpace, *, self_collision: bool = True) -> M
         return MotionBound("se3", coeff.to(device=device, dtype=dtype))
     if not isinstance(space, BoxSpace) or space.dof != robot.dof:
         return None
+    cache = _robot_cache(robot)
+    key = ("joint_bound", bool(self_collision))
+    if key not in cache:
+        cache[key] = _joint_coeff(robot, self_collision)
+    return MotionBound("joint", torch.as_tensor(cache[key], dtype=dtype, device=device))
+
+
+def _joint_coeff(robot, self_collision: bool) -> np.ndarray:
+    """(dof, C) float64 joint-space bound coefficients of :func:`motion_bound`."""
     contrib, link_dof, moving = robot.sphere_lever_arms()
     dof = robot.dof
     n_spheres = contrib.shape[0]
@@ -165,7 +195,7 @@ def motion_bound(robot, space: ConfigSpace, *, self_collision: bool = True) -> M
         columns.append(block.max(axis=1, keepdims=True))  # max per dof bounds the max of sums
     coeff = np.concatenate(columns, axis=1)
     assert coeff.shape == (dof, n_spheres + len(columns) - 1)
-    return MotionBound("joint", torch.as_tensor(coeff, dtype=dtype, device=device))
+    return coeff
 
 
 class SphereClearance:
