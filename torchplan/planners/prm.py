@@ -148,7 +148,7 @@ def _solve(maps: Roadmaps, starts: torch.Tensor, goals: torch.Tensor, timings: d
         "edges": int(maps.state.shape[0]),
         "lazy_iterations": queries.lazy_iterations,
         "checked_states": maps.stats["states"] - checked_before,
-        "knn": maps.method,
+        "knn": maps.method if maps.neighbours is None else maps.neighbours.method,
         "certified": maps.certify is not None,
     }
     timings["total"] = timings.get("total", 0.0) + time.perf_counter() - t0

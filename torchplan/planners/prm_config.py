@@ -83,8 +83,9 @@ class PRMConfig:
             the seed.
         knn: how milestones find their neighbours: "exact" (``knn_brute``), "lsh"
             (``torchplan.knn.LSHIndex`` with one table, tiles of 32 queries and windows of 64
-            points: a roadmap needs near neighbours, not exactly the nearest), "auto" (the
-            same as "lsh"), or an ``LSHConfig``: LSH with that config. The old ``lsh=``
+            points: a roadmap needs near neighbours, not exactly the nearest), "auto" (an
+            exact blocked search up to 6,000 milestones, where it is cheaper than building an
+            index, and "lsh" beyond), or an ``LSHConfig``: LSH with that config. The old ``lsh=``
             keyword (an ``LSHConfig``) still works for one release and warns, and reading
             ``config.lsh`` gives :attr:`lsh_config`, with a warning.
         resolution: largest step between checked configurations of a motion, in the space's
@@ -221,8 +222,11 @@ class PRMConfig:
 
     @property
     def knn_method(self) -> str:
-        """ "lsh" or "exact": the kNN the roadmap uses ("auto" and an ``LSHConfig`` mean LSH)."""
-        return "exact" if self.knn == "exact" else "lsh"
+        """ "auto", "lsh" or "exact": how the roadmap finds neighbours (an ``LSHConfig``
+        means LSH)."""
+        if isinstance(self.knn, LSHConfig):
+            return "lsh"
+        return self.knn
 
     @property
     def lsh_config(self) -> LSHConfig | None:

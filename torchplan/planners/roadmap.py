@@ -30,6 +30,7 @@ __all__ = [
     "INVALID",
     "PROVEN",
     "SCREENED",
+    "SMALL_ROADMAP",
     "UNKNOWN",
     "VALID",
     "Neighbours",
@@ -52,23 +53,54 @@ class TreeNodes(NamedTuple):
     tree: torch.Tensor
 
 
-class Neighbours:
-    """kNN over the milestones' embedding: an LSH index or exact brute force.
+SMALL_ROADMAP = 6000
+"""Up to this many points, ``knn="auto"`` finds neighbours exactly (cheaper than an index)."""
+_ROWS = 1024  # query rows per block of the small exact search
 
-    ``method``: "lsh" or "exact"; ``lsh_config``: the index's settings, None for one table,
-    tiles of 32 queries and windows of 64 points (a roadmap needs near neighbours, not exactly
-    the nearest).
+
+class Neighbours:
+    """kNN over the milestones' embedding: an LSH index or an exact search.
+
+    ``method``: "lsh", "exact" (``knn_brute``) or "auto" (an exact blocked search up to
+    :data:`SMALL_ROADMAP` points, LSH beyond); ``self.method`` is then the one used.
+    ``lsh_config``: the index's settings, None for one table, tiles of 32 queries and windows
+    of 64 points (a roadmap needs near neighbours, not exactly the nearest).
     """
 
     def __init__(self, points: torch.Tensor, method: str, lsh_config: LSHConfig | None):
         self.points = points
-        self.method = method
+        self.small = method == "auto" and points.shape[0] <= SMALL_ROADMAP
+        self.method = "exact" if method == "exact" or self.small else "lsh"
         self.index = None
-        if method == "lsh" and points.shape[0] > 0:
+        if self.method == "lsh" and points.shape[0] > 0:
             config = lsh_config
             if config is None:
                 config = LSHConfig(num_tables=1, tile_size=32, bucket_budget=64)
             self.index = LSHIndex(points, config)
+        self.centre = points.mean(0) if self.small and points.shape[0] else None
+
+    def _blocked(self, queries: torch.Tensor, k: int, skip_self: bool) -> KNNResult:
+        """Exact kNN by blocks of query rows (distances of centred points, ``cdist`` then
+        ``topk``); ``skip_self``: the queries are the points, each excluding itself."""
+        x = self.points - self.centre
+        qc = queries - self.centre
+        n = x.shape[0]
+        kk = min(k, n - 1 if skip_self else n)
+        dists, idx = [], []
+        for s in range(0, qc.shape[0], _ROWS):
+            d = torch.cdist(qc[s : s + _ROWS], x)
+            if skip_self:
+                rows = torch.arange(d.shape[0], device=d.device)
+                d[rows, rows + s] = float("inf")
+            v, i = d.topk(kk, dim=1, largest=False, sorted=True)
+            dists.append(v)
+            idx.append(i)
+        v, i = torch.cat(dists), torch.cat(idx)
+        if kk < k:  # fewer points than k: pad as knn_brute does
+            pad = k - kk
+            v = torch.cat([v, v.new_full((v.shape[0], pad), float("inf"))], 1)
+            i = torch.cat([i, i.new_full((i.shape[0], pad), -1)], 1)
+        return KNNResult(v, i)
 
     def all_knn(self, k: int) -> KNNResult:
         n = self.points.shape[0]
@@ -81,6 +113,8 @@ class Neighbours:
             )
         if self.index is not None:
             return self.index.all_knn(k)
+        if self.small:
+            return self._blocked(self.points, k, skip_self=True)
         return knn_brute(self.points, k)
 
     def query(self, queries: torch.Tensor, k: int, with_dists: bool = False):
@@ -91,6 +125,8 @@ class Neighbours:
             res = KNNResult(inf, idx)
         elif self.index is not None:
             res = self.index.query(queries, k)
+        elif self.small:
+            res = self._blocked(queries, k, skip_self=False)
         else:
             res = knn_brute(self.points, k, queries)
         return res if with_dists else res.idx
