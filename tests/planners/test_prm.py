@@ -93,6 +93,37 @@ def test_determinism_for_a_seed():
     assert not torch.equal(other.roadmap["milestones"][:100], a_map[:100])
 
 
+def test_a_time_limit_that_is_not_reached_leaves_the_answer_unchanged():
+    # rounds are sized by the sample budget, smoothing runs in full: the limit only cuts short
+    centres, radii = random_discs(25, seed=4)
+    valid = discs_validity(centres, radii, margin=RES / 2)
+    space = unit_square()
+    start = torch.tensor([[0.05, 0.05], [0.05, 0.95]])
+    goal = torch.tensor([[0.95, 0.95], [0.95, 0.05]])
+    base = {"knn": "exact", "num_samples": 300, "max_samples": 1200, "seed": 3}
+    free = PRM(valid, PRMConfig(**base, time_limit=None), space=space).plan(start, goal)
+    limited = PRM(valid, PRMConfig(**base, time_limit=600.0), space=space).plan(start, goal)
+    assert bool(free.success.all())
+    assert torch.equal(free.path, limited.path) and torch.equal(free.cost, limited.cost)
+    assert free.info["samples"] == limited.info["samples"]
+
+
+def test_knn_auto_is_exact_on_small_roadmaps():
+    centres, radii = random_discs(20, seed=8)
+    valid = discs_validity(centres, radii, margin=RES / 2)
+    space = unit_square()
+    start, goal = torch.tensor([0.05, 0.05]), torch.tensor([0.95, 0.95])
+    runs = {}
+    for knn in ("auto", "exact"):
+        cfg = PRMConfig(knn=knn, num_samples=600, max_samples=600, seed=1, time_limit=None)
+        prm = PRM(valid, cfg, space=space)
+        runs[knn] = (prm.plan(start, goal), prm.roadmap)
+    (ra, ma), (re, me) = runs["auto"], runs["exact"]
+    assert ra.info["knn"] == "exact"
+    assert torch.equal(ma["edges"], me["edges"])
+    assert torch.equal(ra.path, re.path)
+
+
 def test_batched_queries_share_one_roadmap():
     centres, radii = random_discs(25, seed=5)
     plan_world, true_world = (

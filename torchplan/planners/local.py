@@ -414,9 +414,10 @@ def shortcut_paths(
     Args:
         path: (Q, L, dof) valid paths padded by repeating the last state; lengths (Q,).
         problem: (Q,) int64 problem of each path (stacked worlds) or None.
-        certify: a certifier: the finalists must be certified (the coarse screen stays a
-            resolution check; it only rejects). Pieces of a certified motion are certified, so
-            certified paths stay certified.
+        certify: a certifier, for certified input paths: the shortcuts are checked at the
+            resolution, the shortened paths certified in one batch, and a path whose result is
+            not certified falls back to its latest certified version (its input at worst), so
+            certified paths stay certified at the cost of one or two certifier calls.
         check: validate the arguments; False skips that.
 
     Returns:
@@ -446,19 +447,77 @@ def shortcut_paths(
         _real(min_gain, f"{name}(min_gain)", positive=False)
         _real(coarse, f"{name}(coarse)")
     q, l, _ = path.shape
-    device, dtype = path.device, path.dtype
     if q == 0 or rounds <= 0 or l < 3:
         return path, lengths
+    kw = {"batch_size": batch_size, "deadline": deadline, "stats": stats}
+    steps = {"patience": patience, "min_gain": min_gain, "coarse": coarse, "finalists": finalists}
+    draw = (rounds, attempts, seed)
+    # shortcuts are checked at the resolution; with a certifier the result is certified in
+    # one batch, and a path it rejects falls back to its latest certified version
+    out, out_len, history = _shortcut_rounds(
+        space, validate, path, lengths, resolution, problem, draw, kw, steps, certify is not None
+    )
+    if certify is None:
+        return out, out_len
+    ok = _paths_certified(certify, out, out_len, problem, kw)
+    if bool(ok.all()):
+        return out, out_len
+    bad = (~ok).nonzero().squeeze(1)
+    versions = [(path, lengths), *history[:-1]]  # the input and every round's result but the last
+    width = max(v[0].shape[1] for v in versions)
+    v_path = torch.stack([_pad_to(v[0][bad], v[1][bad], width) for v in versions])  # (V, B, W, d)
+    v_len = torch.stack([v[1][bad] for v in versions])  # (V, B)
+    n_v, n_b = v_len.shape
+    v_ok = _paths_certified(
+        certify,
+        v_path.reshape(n_v * n_b, width, -1),
+        v_len.reshape(-1),
+        None if problem is None else problem[bad].repeat(n_v),
+        kw,
+    ).view(n_v, n_b)
+    v_ok[0] = True  # the input stands when no shortened version is certified
+    latest = (torch.arange(n_v, device=path.device)[:, None] * v_ok).amax(0)  # (B,)
+    cols = torch.arange(n_b, device=path.device)
+    width = max(width, out.shape[1])
+    out = _pad_to(out, out_len, width)
+    out[bad] = _pad_to(v_path[latest, cols], v_len[latest, cols], width)
+    out_len[bad] = v_len[latest, cols]
+    return out[:, : int(out_len.max())], out_len
+
+
+def _paths_certified(certify, path, lengths, problem, kw) -> torch.Tensor:
+    """(Q,) bool: every segment of each padded path (Q, L, dof) is certified."""
+    q, l = path.shape[:2]
+    j = torch.arange(l - 1, device=path.device)[None, :]
+    row, seg = (j < (lengths[:, None] - 1)).nonzero(as_tuple=True)
+    ok = torch.ones(q, dtype=torch.bool, device=path.device)
+    if row.numel() == 0:
+        return ok
+    valid = certify(
+        path[row, seg], path[row, seg + 1], problem=None if problem is None else problem[row], **kw
+    )[0]
+    return ok.index_put_((row[~valid],), torch.zeros_like(row[~valid], dtype=torch.bool))
+
+
+def _shortcut_rounds(
+    space, validate, path, lengths, resolution, problem, draw, kw, steps, keep: bool
+):
+    """The rounds of :func:`shortcut_paths` (``draw``: rounds, attempts, seed), shortcuts
+    checked at the resolution. Returns the paths, their lengths and, with ``keep``, the
+    (paths, lengths) after each round that changed them."""
+    rounds, attempts, seed = draw
+    q, l, _ = path.shape
+    device, dtype = path.device, path.dtype
     width = l + rounds  # a corner cut adds at most one waypoint
     path = _pad_to(path, lengths, width)
     counter = torch.arange(q * attempts, device=device)
     snapped = (torch.arange(attempts, device=device) % 2 == 0)[None, :]
     stale = torch.zeros(q, dtype=torch.int64, device=device)
-    kw = {"batch_size": batch_size, "deadline": deadline, "stats": stats}
+    history = []
     for rnd in range(rounds):
         u = hash_uniform(seed, counter + rnd * q * attempts, 3, stream=7, dtype=dtype)
         tries = _draw_shortcuts(space, path, lengths, u.reshape(q, attempts, 3), snapped)
-        cand = (tries.useful & (stale < patience)[:, None]).nonzero()
+        cand = (tries.useful & (stale < steps["patience"])[:, None]).nonzero()
         if cand.shape[0] == 0:
             break
         best_gain, best = _best_valid_shortcuts(
@@ -468,19 +527,21 @@ def shortcut_paths(
             cand,
             resolution,
             problem=problem,
-            coarse=coarse,
-            finalists=finalists,
-            certify=certify,
+            coarse=steps["coarse"],
+            finalists=steps["finalists"],
+            certify=None,
             kw=kw,
         )
         apply = best_gain > 0
-        small = best_gain <= min_gain * tries.total[:, 0]
+        small = best_gain <= steps["min_gain"] * tries.total[:, 0]
         stale = torch.where(small, stale + 1, torch.zeros_like(stale))
         if not bool(apply.any()):
             continue
         path, lengths = _apply_shortcuts(path, lengths, tries, best, apply)
+        if keep:
+            history.append((path, lengths))
     l_max = int(lengths.max())
-    return path[:, :l_max], lengths
+    return path[:, :l_max], lengths, history
 
 
 class _Shortcuts(NamedTuple):

@@ -191,21 +191,16 @@ def _grow_and_search(
             else:
                 queries.check_connections(timer, deadline)
             budget = cfg.sample_budget - maps.samples_drawn
-            # the last roadmap (no samples left, or no time to grow again) is searched until
-            # no path is left on it
-            count = min(maps.samples_drawn, budget)
-            last = budget <= 0 or maps.fitting_count(deadline, count) < count
+            # the last roadmap (no samples left) is searched until no path is left on it; the
+            # rounds are sized by the sample budget alone, so a seed gives one result
+            last = budget <= 0
             queries.search_round(timer, deadline, None if last else cfg.round_iterations)
-            if not bool(queries.open().any()):
-                break
-            if budget <= 0:
+            if not bool(queries.open().any()) or last:
                 break
             if deadline is not None and time.perf_counter() > deadline:
                 raise BudgetExceeded
-            fit = maps.fitting_count(deadline, count)
-            if fit < min(count, 256):
-                raise BudgetExceeded  # too little time left to grow the roadmap usefully
-            maps.grow(fit, timer, deadline, focus=queries.focus(), trees=queries.trees())
+            count = min(maps.samples_drawn, budget)
+            maps.grow(count, timer, deadline, focus=queries.focus(), trees=queries.trees())
     except BudgetExceeded:
         if maps.graph is None or maps.graph.num_vertices != maps.num_problems * maps.num_milestones:
             maps.build_graph()  # a growth step was cut short: keep the roadmap consistent
@@ -229,27 +224,26 @@ def _assemble_paths(
     fb = torch.cat([s.query for s in solved])
     path = torch.cat([_pad_rows(s.path, s.length, width) for s in solved])
     length = torch.cat([s.length for s in solved])
+    # smoothing is bounded work: it runs in full once started (a path then does not depend on
+    # how close the limit was), and is skipped when the limit has passed already
+    late = deadline is not None and time.perf_counter() > deadline
     with timer("smoothing"):
-        try:
-            if cfg.shortcut_rounds > 0:
-                path, length = shortcut_paths(
-                    space,
-                    maps.validity,
-                    path,
-                    length,
-                    maps.resolution,
-                    problem=fp if maps.validity.stacked else None,
-                    rounds=cfg.shortcut_rounds,
-                    attempts=cfg.shortcut_attempts,
-                    seed=cfg.seed,
-                    batch_size=cfg.batch_size,
-                    deadline=deadline,
-                    stats=maps.stats,
-                    certify=maps.certify,
-                    check=False,
-                )
-        except BudgetExceeded:
-            pass  # the unshortened paths stay valid
+        if cfg.shortcut_rounds > 0 and not late:
+            path, length = shortcut_paths(
+                space,
+                maps.validity,
+                path,
+                length,
+                maps.resolution,
+                problem=fp if maps.validity.stacked else None,
+                rounds=cfg.shortcut_rounds,
+                attempts=cfg.shortcut_attempts,
+                seed=cfg.seed,
+                batch_size=cfg.batch_size,
+                stats=maps.stats,
+                certify=maps.certify,
+                check=False,
+            )
         if cfg.path_resolution is not None:
             path, length = interpolate_path(space, path, length, cfg.path_resolution, check=False)
     width = path.shape[1]

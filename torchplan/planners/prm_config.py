@@ -76,11 +76,12 @@ class PRMConfig:
             edges.
         seed: seed of the sampling (samples are a pure function of seed and sample number).
         max_samples: total sample budget over all rounds; None = 32 x num_samples.
-        time_limit: seconds per ``plan`` / ``plan_batch`` call (> 0), None for no limit. Checked
-            between batches of work, so a call may overrun by one batch; a growth round that
-            would not end in time is made smaller (from the last round's cost), so near the
-            limit the roadmap depends on timing. With None, results are a pure function of
-            the seed.
+        time_limit: seconds per ``plan`` / ``plan_batch`` call (> 0), None for no limit. It
+            only cuts a call short: checked between batches of work (a call may overrun by one
+            batch, or by one growth round's sampling, collision and kNN work), it ends the call
+            with ``TIME_LIMIT`` (paths found by then are kept, their smoothing may be cut).
+            Rounds are sized by ``num_samples`` and ``max_samples`` alone, so a call that ends
+            in time gives the same answer for a seed with or without a limit.
         knn: how milestones find their neighbours: "exact" (``knn_brute``), "lsh"
             (``torchplan.knn.LSHIndex`` with one table, tiles of 32 queries and windows of 64
             points: a roadmap needs near neighbours, not exactly the nearest), "auto" (an

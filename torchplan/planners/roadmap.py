@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 import torch
 
+from torchplan.errors import BudgetExceeded
 from torchplan.knn import KNNResult, LSHConfig, LSHIndex, knn_brute
 from torchplan.planners.certify import MotionCertifier
 from torchplan.planners.graph import Graph, graph_from_edges
@@ -151,7 +152,6 @@ class Roadmaps:
         device, dtype = space.device, space.dtype
         self.samples_drawn = 0
         self.focus_drawn = 0
-        self.grow_rate: float | None = None  # seconds per sample of the last growth
         self.rounds = 0
         self.milestones = torch.empty(0, space.dof, dtype=dtype, device=device)
         self.member = torch.empty(self.num_problems, 0, dtype=torch.bool, device=device)
@@ -205,7 +205,8 @@ class Roadmaps:
         ``config.tree_samples`` more each are grown (see :class:`PRMConfig`).
         """
         space, device = self.space, self.space.device
-        t0 = time.perf_counter()
+        if deadline is not None and time.perf_counter() > deadline:
+            raise BudgetExceeded  # before anything changes: the roadmap stays as it was
         with timer("sampling"):
             index = torch.arange(self.samples_drawn, self.samples_drawn + count, device=device)
             q = space.sample(index, self.config.seed)
@@ -254,16 +255,6 @@ class Roadmaps:
             self.check_unknown_edges(timer, deadline)
         with timer("graph"):
             self.build_graph()
-        self.grow_rate = (time.perf_counter() - t0) / max(self.samples_drawn, 1)
-
-    def fitting_count(self, deadline: float | None, count: int) -> int:
-        """The most samples, up to ``count``, whose growth likely ends before ``deadline``:
-        from the last growth's seconds per sample drawn so far, times the samples after this
-        one (relinking redoes the kNN of every milestone), with a 1.25x margin."""
-        if deadline is None or self.grow_rate is None:
-            return count
-        avail = (deadline - time.perf_counter()) / (1.25 * self.grow_rate) - self.samples_drawn
-        return int(min(max(avail, 0), count))
 
     def _step_range(self) -> tuple[float, float]:
         """Log of the smallest and largest step of focus and tree samples."""
