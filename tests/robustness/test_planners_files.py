@@ -281,3 +281,10 @@ def test_randomly_tampered_roadmaps_are_refused_or_safe(tmp_path):
         assert not bool(r.success) and not _crosses(r, closed_wall)
 
     check()
+
+
+def test_a_roadmap_of_another_space_names_the_file(saved):
+    """A 2-D roadmap loaded for a 6-dof checker: the file is named, not a bare error."""
+    with pytest.raises(InputError, match="dof") as info:
+        PRM.load(saved, _bar_checker(WALL))
+    assert str(saved) in str(info.value)

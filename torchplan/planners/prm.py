@@ -436,7 +436,10 @@ class PRM:
             except (TypeError, ValueError) as exc:
                 raise InputError(f"{name}: bad space: {exc}") from exc
         check_roadmap(state["roadmap"], space.dof, name)
-        prm = cls(checker_or_validity, config, space=space)
+        try:
+            prm = cls(checker_or_validity, config, space=space)
+        except InputError as exc:  # the file's space or config does not fit this checker
+            raise InputError(f"{name}: {exc}") from exc
         saved = state.get("fingerprint") if version >= 2 else None
         here = fingerprint(checker_or_validity)
         same = True
