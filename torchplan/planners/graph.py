@@ -341,6 +341,11 @@ class GraphSearch:
             else None
         )
         self.degree = graph.indptr[1:] - graph.indptr[:-1]
+        # where each (row, vertex) finds its goal bound in goal_best.reshape(-1)
+        at = torch.arange(self.r_count * self.v_count, device=device)
+        self.bound_at = (
+            at // max(self.v_count, 1) * self.groups + self.group[at % max(self.v_count, 1)]
+        )
         # the largest out-degree sizes the sweeps' (frontier, degree) blocks: one sync here
         # instead of one per sweep for the exact count of entries
         self.d_max = int(self.degree.max()) if self.v_count else 0
@@ -363,17 +368,15 @@ class GraphSearch:
 
     def _init_cost(self) -> torch.Tensor:
         """(R * V,) cheapest start cost of every vertex (inf for non-sources)."""
-        flat = torch.full(
-            (self.r_count * self.v_count,),
-            float("inf"),
-            dtype=self.dist.dtype,
-            device=self.dist.device,
-        )
+        n = self.r_count * self.v_count
+        # one spare slot at the end takes the sources that are absent: no mask to compact
+        flat = torch.full((n + 1,), float("inf"), dtype=self.dist.dtype, device=self.dist.device)
         rows = torch.arange(self.r_count, device=flat.device)[:, None].expand_as(self.sources)
         ok = (self.sources >= 0) & torch.isfinite(self.source_cost)
-        at = (rows * self.v_count + self.sources.clamp(min=0))[ok]
-        flat.scatter_reduce_(0, at, self.source_cost[ok].to(flat.dtype), "amin")
-        return flat
+        at = torch.where(ok, rows * self.v_count + self.sources.clamp(min=0), n)
+        cost = self.source_cost.to(flat.dtype).masked_fill(~ok, float("inf"))
+        flat.scatter_reduce_(0, at.reshape(-1), cost.reshape(-1), "amin")
+        return flat[:n]
 
     def _goals(self) -> None:
         if self.targets is None:
@@ -391,6 +394,24 @@ class GraphSearch:
     def result(self) -> SearchResult:
         return SearchResult(self.dist, self.pred, self.goal_best, self.goal_slot, self.sweeps)
 
+    def _expanding(self, flat: torch.Tensor) -> torch.Tensor:
+        """(R * V,) bool: the queued vertices that expand in the next sweep: with targets,
+        those whose cost (plus heuristic) can still beat their goal (the rest stay queued);
+        with ``delta``, those within ``delta`` of their row's least such cost."""
+        queue = self.dirty
+        if self.targets is None and self.delta is None:
+            return queue
+        f = flat
+        if self.targets is not None:
+            if self.h_flat is not None:
+                f = f + self.h_flat
+            queue = queue & (f < self.goal_best.reshape(-1)[self.bound_at])
+        if self.delta is not None:
+            live = f.masked_fill(~queue, float("inf")).view(self.r_count, self.v_count)
+            fmin = live.amin(1, keepdim=True)
+            queue = queue & (live <= fmin + self.delta).view(-1)
+        return queue
+
     def run(self, max_sweeps: int | None = None) -> SearchResult:
         """Sweep until no queued vertex can improve anything; returns the current result."""
         if self.check:
@@ -398,30 +419,10 @@ class GraphSearch:
         flat, v_count = self.dist.view(-1), self.v_count
         limit = max_sweeps if max_sweeps is not None else max(v_count, 1)
         done = 0
-        while done < limit:  # two host syncs per sweep: the queue, and what of it expands
-            idx = self.dirty.nonzero().squeeze(1)
+        while done < limit:  # one host sync per sweep: the vertices that expand
+            idx = self._expanding(flat).nonzero().squeeze(1)
             if idx.numel() == 0:
                 break
-            keep = None
-            if self.targets is not None:  # keep, but skip, what cannot beat its goal yet
-                f = flat[idx]
-                if self.h_flat is not None:
-                    f = f + self.h_flat[idx]
-                row = idx // v_count
-                bound = self.goal_best.reshape(-1)[row * self.groups + self.group[idx % v_count]]
-                keep = f < bound
-            if self.delta is not None:
-                f = flat[idx] if keep is None else f
-                row = idx // v_count
-                live = f if keep is None else f.masked_fill(~keep, float("inf"))
-                fmin = torch.full((self.r_count,), float("inf"), dtype=f.dtype, device=f.device)
-                fmin.scatter_reduce_(0, row, live, "amin")
-                near = live <= fmin[row] + self.delta
-                keep = near if keep is None else keep & near
-            if keep is not None:
-                idx = idx[keep]
-                if idx.numel() == 0:
-                    break
             self.dirty[idx] = False
             done += 1
             _relax_frontier(
@@ -511,9 +512,7 @@ class GraphSearch:
     def _subtrees(self, roots: torch.Tensor) -> torch.Tensor:
         """(R * V,) bool: ``roots`` and every vertex whose predecessor chain reaches one."""
         pred, v_count = self.pred.view(-1), self.v_count
-        row_base = (
-            torch.arange(self.r_count, device=pred.device).repeat_interleave(v_count) * v_count
-        )
+        row_base = torch.arange(pred.shape[0], device=pred.device) // v_count * v_count
         parent = torch.where(pred >= 0, row_base + self.graph.src[pred.clamp(min=0)], -1)
         flag = roots.clone()
         anc = parent

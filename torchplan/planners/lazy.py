@@ -268,8 +268,8 @@ class Queries:
         e_ids = edge_ids.clamp(min=0)
         e_ok = (maps.state[e_ids] == VALID) & ~maps.unproven(e_ids)
         g_ok &= (e_ok | (edge_ids < 0)).all(1)
-        if bool(g_ok.any()):
-            sel = g_ok.nonzero().squeeze(1)
+        sel = g_ok.nonzero().squeeze(1)
+        if sel.numel() > 0:
             self._record(fp[sel], fb[sel], via_graph[sel], verts[sel], nv[sel])
 
     def _around(self, verts: torch.Tensor, edge_ids: torch.Tensor) -> torch.Tensor | None:
@@ -282,17 +282,16 @@ class Queries:
         graph = maps.graph
         # path order: column by column, so every path gets its first vertices' edges
         v = verts.T.reshape(-1)
-        v = v[v >= 0]
-        _, entry = out_entries(graph, v)
+        at = v.clamp(min=0)
+        degree = torch.where(v >= 0, graph.indptr[at + 1] - graph.indptr[at], 0)  # pads: none
+        _, entry = out_entries(graph, at, degree)
         if entry.numel() == 0:
             return None
         eid = graph.edge_id[entry]
         keep = (maps.state[eid] == UNKNOWN) & ((maps.proven[eid] & SCREENED) == 0)
         keep &= torch.isfinite(graph.weight[entry])
+        keep &= ~torch.isin(eid, edge_ids.reshape(-1))  # not on a path (pads are -1: no match)
         eid = eid[keep]
-        on_path = edge_ids[edge_ids >= 0]
-        if on_path.numel() > 0:
-            eid = eid[~torch.isin(eid, on_path)]
         # first occurrence of each edge, in path order
         uniq, inverse = torch.unique(eid, return_inverse=True)
         first = torch.full_like(uniq, eid.numel()).scatter_reduce_(
@@ -310,7 +309,7 @@ class Queries:
         if extra is None or extra.numel() == 0:
             return None
         ok = maps.check_edges(extra, coarse * maps.resolution, deadline)
-        maps.proven[extra[ok]] |= SCREENED
+        maps.proven[extra] |= torch.where(ok, SCREENED, 0).to(maps.proven.dtype)  # unique
         bad = extra[~ok]
         return maps.set_edge_states(bad, torch.zeros_like(bad, dtype=torch.bool))
 

@@ -227,7 +227,10 @@ def _check(space, validate, q0, q1, resolution, problem, group, batch_size, dead
     """Core of the motion checks: returns (no failure found, every step checked) per motion."""
     e_count = q0.shape[0]
     device = q0.device
-    valid = torch.ones(e_count, dtype=torch.bool, device=device)
+    # one spare slot at the end of ``valid`` and ``alive`` takes the writes of valid states,
+    # so the blocked ones need not be compacted first
+    valid_slots = torch.ones(e_count + 1, dtype=torch.bool, device=device)
+    valid = valid_slots[:e_count]
     if e_count == 0:
         return valid, valid.clone()
     n, checkable = _steps(space, q0, q1, resolution)
@@ -240,7 +243,8 @@ def _check(space, validate, q0, q1, resolution, problem, group, batch_size, dead
     seen = torch.zeros(e_count, dtype=torch.int64, device=device)
     alive = None
     if group is not None:
-        alive = torch.ones(int(group.max()) + 1, dtype=torch.bool, device=device)
+        g_count = int(group.max()) + 1
+        alive = torch.ones(g_count + 1, dtype=torch.bool, device=device)
     first = csum - inner  # global offset of each motion's first inner step
     pair_budget = max(8 * batch_size, 1)
     if total <= pair_budget:
@@ -253,7 +257,7 @@ def _check(space, validate, q0, q1, resolution, problem, group, batch_size, dead
         if b <= a:
             continue
         cnt = inner[a:b]
-        m = int(cnt.sum())
+        m = total if len(cuts) == 2 else int(cnt.sum())
         if m == 0:
             continue
         edge = torch.repeat_interleave(torch.arange(a, b, device=device), cnt, output_size=m)
@@ -270,7 +274,8 @@ def _check(space, validate, q0, q1, resolution, problem, group, batch_size, dead
             sel = order[s : s + size]
             e_sel = edge[sel]
             keep = valid[e_sel] if alive is None else valid[e_sel] & alive[group[e_sel]]
-            e_sel, st = e_sel[keep], step[sel][keep]
+            live = keep.nonzero().squeeze(1)
+            e_sel, st = e_sel[live], step[sel][live]
             if e_sel.numel() == 0:
                 continue
             if deadline is not None and time.perf_counter() > deadline:
@@ -279,12 +284,11 @@ def _check(space, validate, q0, q1, resolution, problem, group, batch_size, dead
             states = space.interpolate(q0[e_sel], q1[e_sel], t)
             ok = validate(states, None if problem is None else problem[e_sel])
             ok = ok & torch.isfinite(states).all(-1)  # a non-finite state is never valid
-            bad = e_sel[~ok]
-            valid[bad] = False
+            valid_slots[torch.where(ok, e_count, e_sel)] = False
             if stats is not None and "blocked_states" in stats:  # where collisions were found
                 stats["blocked_states"].append(states[~ok])
             if alive is not None:
-                alive[group[bad]] = False
+                alive[torch.where(ok, g_count, group[e_sel])] = False
             seen.index_add_(0, e_sel, torch.ones_like(e_sel))
             checked += e_sel.numel()
     if stats is not None:

@@ -516,7 +516,7 @@ class Roadmaps:
             self.proven[edges[ok]] = PROVEN
         if self.graph is None:
             return None
-        blocked = self.entry_of[edges[~ok]].reshape(-1)
+        blocked = self.entry_of[edges].masked_fill(ok[:, None], -1).reshape(-1)
         blocked = blocked[blocked >= 0]
         self.graph.weight[blocked] = float("inf")
         return blocked
