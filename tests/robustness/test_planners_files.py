@@ -288,3 +288,18 @@ def test_a_roadmap_of_another_space_names_the_file(saved):
     with pytest.raises(InputError, match="dof") as info:
         PRM.load(saved, _bar_checker(WALL))
     assert str(saved) in str(info.value)
+
+
+def test_planners_made_from_one_state_do_not_share_their_marks():
+    """A planner rebuilt from another's state (another world) records its checks in its own
+    tensors: the first planner's edge marks do not change."""
+    a = PRM(closed_wall, _config(lazy=True), space=_space())
+    a.build()
+    before = a.roadmap["state"].clone()
+    b = PRM.from_state_dict(a.state_dict(), free)
+    assert bool(b.plan(START, GOAL).success)
+    b.verify()
+    assert torch.equal(a.roadmap["state"], before)
+    c = a.to()
+    c.plan(START, GOAL)
+    assert torch.equal(a.roadmap["state"], before)

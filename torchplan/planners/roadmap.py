@@ -548,6 +548,9 @@ class Roadmaps:
         world) also drops its blocked-edge marks, screens and witnesses.
         """
         device, dtype = self.space.device, self.space.dtype
+        # copies: the planner updates its marks in place, and another planner (or the caller)
+        # may hold the same tensors
+        state = {k: v.clone() if isinstance(v, torch.Tensor) else v for k, v in state.items()}
         self.samples_drawn = int(state["samples_drawn"])
         self.focus_drawn = int(state.get("focus_drawn", 0))
         self.rounds = int(state["rounds"])
