@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -56,6 +57,7 @@ __all__ = [
 
 # clearances are lowered by this much (m) to absorb float rounding of the distances
 _SLACK = 1e-5
+_FAR = 1e30  # the clearance (m) of a sphere in an empty world
 
 
 class MotionBound:
@@ -96,9 +98,29 @@ class MotionBound:
         return delta @ coeff
 
 
+# per robot (weakly held): what its motion bounds and clearance blocks are made of, which
+# depends on the robot alone and so is shared by every planner built for it
+_PER_ROBOT: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _robot_cache(robot) -> dict:
+    try:
+        return _PER_ROBOT.setdefault(robot, {})
+    except TypeError:  # not weakly referable: nothing is kept
+        return {}
+
+
 def self_pair_blocks(robot, self_collision: bool = True) -> list[tuple[np.ndarray, np.ndarray]]:
     """The robot's self-collision pairs grouped by link pair: a list of (first, second) sphere
     index arrays, one per link pair (the clearance constraints after the spheres)."""
+    cache = _robot_cache(robot)
+    key = ("blocks", bool(self_collision))
+    if key not in cache:
+        cache[key] = _self_pair_blocks(robot, self_collision)
+    return cache[key]
+
+
+def _self_pair_blocks(robot, self_collision: bool) -> list[tuple[np.ndarray, np.ndarray]]:
     pairs = getattr(robot, "self_collision_pairs", None)
     if pairs is None or not self_collision or pairs.shape[0] == 0:
         return []
@@ -143,6 +165,15 @@ def motion_bound(robot, space: ConfigSpace, *, self_collision: bool = True) -> M
         return MotionBound("se3", coeff.to(device=device, dtype=dtype))
     if not isinstance(space, BoxSpace) or space.dof != robot.dof:
         return None
+    cache = _robot_cache(robot)
+    key = ("joint_bound", bool(self_collision))
+    if key not in cache:
+        cache[key] = _joint_coeff(robot, self_collision)
+    return MotionBound("joint", torch.as_tensor(cache[key], dtype=dtype, device=device))
+
+
+def _joint_coeff(robot, self_collision: bool) -> np.ndarray:
+    """(dof, C) float64 joint-space bound coefficients of :func:`motion_bound`."""
     contrib, link_dof, moving = robot.sphere_lever_arms()
     dof = robot.dof
     n_spheres = contrib.shape[0]
@@ -164,7 +195,7 @@ def motion_bound(robot, space: ConfigSpace, *, self_collision: bool = True) -> M
         columns.append(block.max(axis=1, keepdims=True))  # max per dof bounds the max of sums
     coeff = np.concatenate(columns, axis=1)
     assert coeff.shape == (dof, n_spheres + len(columns) - 1)
-    return MotionBound("joint", torch.as_tensor(coeff, dtype=dtype, device=device))
+    return coeff
 
 
 class SphereClearance:
@@ -208,7 +239,8 @@ class SphereClearance:
             centres = spheres[..., :3]
             s = spheres.shape[1]
             if self.world.is_empty:
-                out[:, :s] = float("inf")
+                # finite: a non-finite clearance counts as a collision
+                out[:, :s] = min(_FAR, torch.finfo(q.dtype).max / 16)
             elif not self.stacked:
                 out[:, :s] = self.world.packed_distance(centres.reshape(1, -1, 3)).view(m, s)
             else:
@@ -232,10 +264,12 @@ Clearance = Callable[[torch.Tensor, "torch.Tensor | None"], torch.Tensor]
 
 
 def _radius(d: torch.Tensor, bound: torch.Tensor) -> torch.Tensor:
-    """Certified half-width in t: min over constraints of d / L (inf where L = 0); <= 0 when a
-    constraint is violated."""
-    r = torch.where(bound > 0, d / bound.clamp(min=1e-30), torch.where(d > 0, math.inf, -1.0))
-    return r.amin(-1)
+    """Certified half-width in t: min over constraints of d / L (inf where L = 0); -1 when a
+    constraint is violated or a clearance or bound is not a finite number (NaN and inf are
+    never free)."""
+    fine = (d > 0) & torch.isfinite(d) & (bound >= 0) & torch.isfinite(bound)
+    r = torch.where(bound > 0, d / bound.clamp(min=1e-30), math.inf)
+    return torch.where(fine, r, -1.0).amin(-1)
 
 
 def certify_motions(
@@ -361,7 +395,7 @@ class _Cover:
         """Every motion's whole interval [0, 1], from its endpoints' clearances (E, C)."""
         e_count, device, dtype = d0.shape[0], self.q0.device, self.q0.dtype
         r0, r1 = _radius(d0, self.lip), _radius(d1, self.lip)
-        self.bad |= (r0 <= 0) | (r1 <= 0)
+        self.bad |= ~(r0 > 0) | ~(r1 > 0)
         if self.alive is not None:
             self.alive[self.group[self.bad]] = False
         zeros = torch.zeros(e_count, dtype=dtype, device=device)
@@ -407,7 +441,7 @@ class _Cover:
         e_new = ie[owner]
         states = self.space.interpolate(self.q0[e_new], self.q1[e_new], t)
         r_new = _radius(self.evaluate(states, e_new), self.lip[e_new])
-        hit = r_new <= 0
+        hit = ~(r_new > 0)
         self.bad[e_new[hit]] = True
         if self.alive is not None:
             self.alive[self.group[e_new[hit]]] = False

@@ -20,7 +20,7 @@ expanded, which trades more sweeps for fewer re-expansions.
 
 from __future__ import annotations
 
-import itertools
+import math
 from typing import NamedTuple
 
 import torch
@@ -32,6 +32,7 @@ __all__ = [
     "Graph",
     "GraphSearch",
     "SearchResult",
+    "check_graph",
     "extract_paths",
     "graph_from_edges",
     "out_entries",
@@ -75,19 +76,32 @@ def graph_from_edges(
     weight: torch.Tensor,
     *,
     symmetric: bool = True,
+    check: bool = True,
 ) -> Graph:
     """Build a CSR graph from an edge list.
 
     Args:
         num_vertices: V.
         u, v: (E,) int64 endpoints in [0, V).
-        weight: (E,) positive lengths.
+        weight: (E,) lengths >= 0 (``inf``: blocked; NaN is refused).
         symmetric: add every edge in both directions (an undirected roadmap); then entry
             ``edge_id`` is the index into ``u, v`` the entry came from.
+        check: validate the arguments (InputError naming the bad one); False skips that.
 
     Returns:
         Graph with entries sorted by tail (and by head within a tail).
     """
+    if check:
+        name = "graph_from_edges"
+        if isinstance(num_vertices, bool) or not isinstance(num_vertices, int) or num_vertices < 0:
+            raise InputError(f"{name}(num_vertices): expected an int >= 0, got {num_vertices!r}")
+        check_tensor(u, f"{name}(u)", shape=("E",), dtype=torch.int64)
+        check_tensor(v, f"{name}(v)", shape=(u.shape[0],), dtype=torch.int64)
+        check_tensor(weight, f"{name}(weight)", shape=(u.shape[0],), floating=True)
+        _same_device(u.device, f"{name}", v=v, weight=weight)
+        _in_range(u, f"{name}(u)", 0, num_vertices)
+        _in_range(v, f"{name}(v)", 0, num_vertices)
+        _check_lengths(weight, f"{name}(weight)")
     if symmetric:
         eid = torch.arange(u.shape[0], device=u.device)
         src, dst = torch.cat([u, v]), torch.cat([v, u])
@@ -151,10 +165,77 @@ def _goal_costs(flat, targets, target_cost, direct_cost, num_vertices):
     return best, slot
 
 
-def _check_search_args(graph, sources, source_cost, targets, target_cost, name):
+def _same_device(device, name: str, **tensors) -> None:
+    for label, t in tensors.items():
+        if t is not None and t.device != device:
+            raise InputError(f"{name}({label}): expected a tensor on {device}, got {describe(t)}")
+
+
+def _in_range(x: torch.Tensor, name: str, low: int, high: int) -> None:
+    """Values of the int tensor ``x`` in [low, high) (one host sync)."""
+    if x.numel() == 0:
+        return
+    lo, hi = int(x.min()), int(x.max())
+    if lo < low or hi >= high:
+        raise InputError(f"{name}: expected values in [{low}, {high}), got [{lo}, {hi}]")
+
+
+def _check_lengths(w: torch.Tensor, name: str) -> None:
+    """Lengths and costs: >= 0 (inf allowed: blocked); NaN and negative values refused."""
+    if w.numel() and not bool((w >= 0).all()):
+        bad = int((~(w >= 0)).sum())
+        raise InputError(f"{name}: expected values >= 0 (inf: blocked), got {bad} NaN or negative")
+
+
+def _check_costs(c: torch.Tensor | None, name: str, shape: tuple, device) -> None:
+    """Start, target and direct costs: floating, of ``shape``, no NaN (inf disables)."""
+    if c is None:
+        return
+    check_tensor(c, name, shape=shape, floating=True)
+    if c.device != device:
+        raise InputError(f"{name}: expected a tensor on {device}, got {describe(c)}")
+    if c.numel() and bool(torch.isnan(c).any()):
+        raise InputError(f"{name}: expected numbers (inf disables one), got NaN in {describe(c)}")
+
+
+def check_graph(graph: object, name: str) -> Graph:
+    """``graph`` if it is a well-formed :class:`Graph` (CSR arrays that agree, heads in range,
+    weights >= 0 or inf), else an InputError naming ``name`` and the fault."""
+    if not isinstance(graph, Graph):
+        raise InputError(f"{name}: expected a Graph (see graph_from_edges), got {describe(graph)}")
+    check_tensor(graph.indptr, f"{name}.indptr", shape=("V+1",), dtype=torch.int64)
+    if graph.indptr.shape[0] < 1:
+        raise InputError(f"{name}.indptr: expected at least one value (V + 1), got none")
+    a = graph.dst.shape[0]
+    for label in ("src", "dst", "edge_id"):
+        check_tensor(getattr(graph, label), f"{name}.{label}", shape=(a,), dtype=torch.int64)
+    check_tensor(graph.weight, f"{name}.weight", shape=(a,), floating=True)
+    device = graph.indptr.device
+    _same_device(device, name, src=graph.src, dst=graph.dst, weight=graph.weight)
+    v = graph.num_vertices
+    degree = graph.indptr[1:] - graph.indptr[:-1]
+    if int(graph.indptr[0]) != 0 or int(graph.indptr[-1]) != a or bool((degree < 0).any()):
+        raise InputError(
+            f"{name}.indptr: expected non-decreasing offsets from 0 to {a} (the entries)"
+        )
+    tails = torch.repeat_interleave(torch.arange(v, device=device), degree, output_size=a)
+    if not torch.equal(tails, graph.src):
+        raise InputError(f"{name}.src: expected the tail of each entry, as indptr orders them")
+    _in_range(graph.dst, f"{name}.dst", 0, v)
+    _check_lengths(graph.weight, f"{name}.weight")
+    return graph
+
+
+def _check_search_args(graph, sources, source_cost, targets, target_cost, name, check=True):
+    if check:
+        check_graph(graph, f"{name}(graph)")
     check_tensor(sources, f"{name}(sources)", shape=("R", "S"), dtype=torch.int64)
     r_count = sources.shape[0]
     device, dtype = graph.weight.device, graph.weight.dtype
+    if check:
+        _same_device(device, name, sources=sources)
+        _in_range(sources, f"{name}(sources)", -1, graph.num_vertices)
+        _check_costs(source_cost, f"{name}(source_cost)", tuple(sources.shape), device)
     if source_cost is None:
         source_cost = torch.zeros(sources.shape, dtype=dtype, device=device)
     if source_cost.shape != sources.shape:
@@ -164,9 +245,46 @@ def _check_search_args(graph, sources, source_cost, targets, target_cost, name):
         )
     if targets is not None:
         check_tensor(targets, f"{name}(targets)", shape=(r_count, "G", "T"), dtype=torch.int64)
+        if check:
+            _same_device(device, name, targets=targets)
+            _in_range(targets, f"{name}(targets)", -1, graph.num_vertices)
+            _check_costs(target_cost, f"{name}(target_cost)", tuple(targets.shape), device)
         if target_cost is None:
             target_cost = torch.zeros(targets.shape, dtype=dtype, device=device)
     return source_cost, target_cost
+
+
+def _check_search_extras(graph, sources, targets, direct_cost, vertex_group, heuristic, name):
+    """The optional arguments of a search: shapes, ranges, no NaN."""
+    r_count, v_count = sources.shape[0], graph.num_vertices
+    groups = 1 if targets is None else targets.shape[1]
+    device = graph.weight.device
+    if targets is None and direct_cost is not None:
+        raise InputError(f"{name}(direct_cost): needs targets (a direct cost per target set)")
+    _check_costs(direct_cost, f"{name}(direct_cost)", (r_count, groups), device)
+    if vertex_group is not None:
+        check_tensor(vertex_group, f"{name}(vertex_group)", shape=(v_count,), dtype=torch.int64)
+        _same_device(device, name, vertex_group=vertex_group)
+        _in_range(vertex_group, f"{name}(vertex_group)", 0, groups)
+    if heuristic is not None:
+        check_tensor(heuristic, f"{name}(heuristic)", shape=(r_count, v_count), floating=True)
+        _same_device(device, name, heuristic=heuristic)
+        _check_lengths(heuristic, f"{name}(heuristic)")
+
+
+def _check_sweep_args(delta, max_pairs, max_sweeps, name) -> None:
+    if delta is not None and (
+        isinstance(delta, bool)
+        or not isinstance(delta, (int, float))
+        or not (math.isfinite(delta) and delta > 0)
+    ):
+        raise InputError(f"{name}(delta): expected a positive finite number or None, got {delta!r}")
+    if isinstance(max_pairs, bool) or not isinstance(max_pairs, int) or max_pairs < 1:
+        raise InputError(f"{name}(max_pairs): expected a positive int, got {max_pairs!r}")
+    if max_sweeps is not None and (
+        isinstance(max_sweeps, bool) or not isinstance(max_sweeps, int) or max_sweeps < 0
+    ):
+        raise InputError(f"{name}(max_sweeps): expected an int >= 0 or None, got {max_sweeps!r}")
 
 
 class GraphSearch:
@@ -178,7 +296,8 @@ class GraphSearch:
     or a dearer source lose their distance, and their unaffected neighbours are queued again.
     Vertices pruned by the target bound stay queued, so they are expanded once the bound rises.
     This is what makes lazy PRM's search-check-search loop cheap. :meth:`update` assumes a
-    symmetric graph (every entry has its reverse), as roadmaps are.
+    symmetric graph (every entry has its reverse), as roadmaps are. ``check=False`` skips the
+    validation of the arguments (here and in :meth:`update`, :meth:`run`).
     """
 
     def __init__(
@@ -194,10 +313,17 @@ class GraphSearch:
         heuristic: torch.Tensor | None = None,
         delta: float | None = None,
         max_pairs: int = 1 << 22,
+        check: bool = True,
     ) -> None:
         source_cost, target_cost = _check_search_args(
-            graph, sources, source_cost, targets, target_cost, "GraphSearch"
+            graph, sources, source_cost, targets, target_cost, "GraphSearch", check
         )
+        if check:
+            _check_search_extras(
+                graph, sources, targets, direct_cost, vertex_group, heuristic, "GraphSearch"
+            )
+            _check_sweep_args(delta, max_pairs, None, "GraphSearch")
+        self.check = check
         self.graph, self.sources, self.targets = graph, sources, targets
         self.source_cost, self.target_cost, self.direct_cost = source_cost, target_cost, direct_cost
         self.delta, self.max_pairs = delta, max_pairs
@@ -215,12 +341,24 @@ class GraphSearch:
             else None
         )
         self.degree = graph.indptr[1:] - graph.indptr[:-1]
+        # where each (row, vertex) finds its goal bound in goal_best.reshape(-1)
+        at = torch.arange(self.r_count * self.v_count, device=device)
+        self.bound_at = (
+            at // max(self.v_count, 1) * self.groups + self.group[at % max(self.v_count, 1)]
+        )
+        # the largest out-degree sizes the sweeps' (frontier, degree) blocks: one sync here
+        # instead of one per sweep for the exact count of entries
+        self.d_max = int(self.degree.max()) if self.v_count else 0
         n = self.r_count * self.v_count
         self.dist = torch.full(
             (self.r_count, self.v_count), float("inf"), dtype=dtype, device=device
         )
-        self.pred = torch.full((self.r_count, self.v_count), -1, dtype=torch.int64, device=device)
-        self.dirty = torch.zeros(n, dtype=torch.bool, device=device)
+        # predecessors and queue flags carry one spare slot at the end: writes that must not
+        # land anywhere go there, so no mask has to be compacted first
+        self.pred_slots = torch.full((n + 1,), -1, dtype=torch.int64, device=device)
+        self.dirty_slots = torch.zeros(n + 1, dtype=torch.bool, device=device)
+        self.pred = self.pred_slots[:n].view(self.r_count, self.v_count)
+        self.dirty = self.dirty_slots[:n]
         self.sweeps = 0
         init = self._init_cost()
         seed = torch.isfinite(init)
@@ -230,17 +368,15 @@ class GraphSearch:
 
     def _init_cost(self) -> torch.Tensor:
         """(R * V,) cheapest start cost of every vertex (inf for non-sources)."""
-        flat = torch.full(
-            (self.r_count * self.v_count,),
-            float("inf"),
-            dtype=self.dist.dtype,
-            device=self.dist.device,
-        )
+        n = self.r_count * self.v_count
+        # one spare slot at the end takes the sources that are absent: no mask to compact
+        flat = torch.full((n + 1,), float("inf"), dtype=self.dist.dtype, device=self.dist.device)
         rows = torch.arange(self.r_count, device=flat.device)[:, None].expand_as(self.sources)
         ok = (self.sources >= 0) & torch.isfinite(self.source_cost)
-        at = (rows * self.v_count + self.sources.clamp(min=0))[ok]
-        flat.scatter_reduce_(0, at, self.source_cost[ok].to(flat.dtype), "amin")
-        return flat
+        at = torch.where(ok, rows * self.v_count + self.sources.clamp(min=0), n)
+        cost = self.source_cost.to(flat.dtype).masked_fill(~ok, float("inf"))
+        flat.scatter_reduce_(0, at.reshape(-1), cost.reshape(-1), "amin")
+        return flat[:n]
 
     def _goals(self) -> None:
         if self.targets is None:
@@ -258,39 +394,45 @@ class GraphSearch:
     def result(self) -> SearchResult:
         return SearchResult(self.dist, self.pred, self.goal_best, self.goal_slot, self.sweeps)
 
+    def _expanding(self, flat: torch.Tensor) -> torch.Tensor:
+        """(R * V,) bool: the queued vertices that expand in the next sweep: with targets,
+        those whose cost (plus heuristic) can still beat their goal (the rest stay queued);
+        with ``delta``, those within ``delta`` of their row's least such cost."""
+        queue = self.dirty
+        if self.targets is None and self.delta is None:
+            return queue
+        f = flat
+        if self.targets is not None:
+            if self.h_flat is not None:
+                f = f + self.h_flat
+            queue = queue & (f < self.goal_best.reshape(-1)[self.bound_at])
+        if self.delta is not None:
+            live = f.masked_fill(~queue, float("inf")).view(self.r_count, self.v_count)
+            fmin = live.amin(1, keepdim=True)
+            queue = queue & (live <= fmin + self.delta).view(-1)
+        return queue
+
     def run(self, max_sweeps: int | None = None) -> SearchResult:
         """Sweep until no queued vertex can improve anything; returns the current result."""
+        if self.check:
+            _check_sweep_args(None, 1, max_sweeps, "GraphSearch.run")
         flat, v_count = self.dist.view(-1), self.v_count
         limit = max_sweeps if max_sweeps is not None else max(v_count, 1)
         done = 0
-        while done < limit:
-            idx = self.dirty.nonzero().squeeze(1)
+        while done < limit:  # one host sync per sweep: the vertices that expand
+            idx = self._expanding(flat).nonzero().squeeze(1)
             if idx.numel() == 0:
                 break
-            f = flat[idx]
-            if self.targets is not None:  # keep, but skip, what cannot beat its goal yet
-                if self.h_flat is not None:
-                    f = f + self.h_flat[idx]
-                row = idx // v_count
-                bound = self.goal_best.reshape(-1)[row * self.groups + self.group[idx % v_count]]
-                alive = f < bound
-                idx, f = idx[alive], f[alive]
-                if idx.numel() == 0:
-                    break
-            if self.delta is not None:
-                row = idx // v_count
-                fmin = torch.full((self.r_count,), float("inf"), dtype=f.dtype, device=f.device)
-                fmin.scatter_reduce_(0, row, f, "amin")
-                idx = idx[f <= fmin[row] + self.delta]
             self.dirty[idx] = False
             done += 1
             _relax_frontier(
                 self.graph,
                 flat,
-                self.pred.view(-1),
-                self.dirty,
+                self.pred_slots,
+                self.dirty_slots,
                 idx,
                 self.degree,
+                self.d_max,
                 v_count,
                 self.max_pairs,
             )
@@ -316,6 +458,20 @@ class GraphSearch:
             source_cost, target_cost, direct_cost: new costs, shaped as at construction.
         """
         graph, v_count = self.graph, self.v_count
+        if self.check:
+            name, a_count, device = "GraphSearch.update", graph.num_entries, graph.weight.device
+            for label, entries in (("blocked", blocked), ("raised", raised)):
+                if entries is not None:
+                    check_tensor(entries, f"{name}({label})", shape=("K",), dtype=torch.int64)
+                    _same_device(device, name, **{label: entries})
+                    _in_range(entries, f"{name}({label})", 0, a_count)
+            _check_costs(source_cost, f"{name}(source_cost)", tuple(self.sources.shape), device)
+            if self.targets is not None:
+                shape = tuple(self.targets.shape)
+                _check_costs(target_cost, f"{name}(target_cost)", shape, device)
+                _check_costs(direct_cost, f"{name}(direct_cost)", shape[:2], device)
+            elif target_cost is not None or direct_cost is not None:
+                raise InputError(f"{name}: target and direct costs need a search with targets")
         if source_cost is not None:
             self.source_cost = source_cost
         if target_cost is not None:
@@ -334,29 +490,29 @@ class GraphSearch:
             lost |= (pred >= 0) & cut[pred.clamp(min=0)]
         if bool(lost.any()):
             affected = self._subtrees(lost)
-            dist[affected] = float("inf")
-            pred[affected] = -1
-            self.dirty[affected] = False
+            dist.masked_fill_(affected, float("inf"))
+            pred.masked_fill_(affected, -1)
+            self.dirty.masked_fill_(affected, False)
             # unaffected neighbours of the affected vertices relax into them again
             idx = affected.nonzero().squeeze(1)
-            u = idx % v_count
-            owner, entry = out_entries(graph, u, self.degree[u])
-            if entry.numel() > 0:
-                nb = (idx // v_count)[owner] * v_count + graph.dst[entry]
-                nb = nb[~affected[nb] & torch.isfinite(dist[nb])]
-                self.dirty[nb] = True
+            if idx.numel() and self.d_max:
+                u = idx % v_count
+                slot = torch.arange(self.d_max, device=idx.device)
+                used = slot[None, :] < self.degree[u][:, None]
+                entry = (graph.indptr[u][:, None] + slot[None, :]).clamp(max=graph.num_entries - 1)
+                nb = (idx // v_count)[:, None] * v_count + graph.dst[entry]
+                wake = used & ~affected[nb] & torch.isfinite(dist[nb])
+                self.dirty_slots[torch.where(wake, nb, dist.shape[0]).reshape(-1)] = True
         seed = torch.isfinite(init) & (init < dist)
-        dist[seed] = init[seed]
-        pred[seed] = -1
-        self.dirty[seed] = True
+        torch.where(seed, init, dist, out=dist)
+        pred.masked_fill_(seed, -1)
+        self.dirty |= seed
         self._goals()
 
     def _subtrees(self, roots: torch.Tensor) -> torch.Tensor:
         """(R * V,) bool: ``roots`` and every vertex whose predecessor chain reaches one."""
         pred, v_count = self.pred.view(-1), self.v_count
-        row_base = (
-            torch.arange(self.r_count, device=pred.device).repeat_interleave(v_count) * v_count
-        )
+        row_base = torch.arange(pred.shape[0], device=pred.device) // v_count * v_count
         parent = torch.where(pred >= 0, row_base + self.graph.src[pred.clamp(min=0)], -1)
         flag = roots.clone()
         anc = parent
@@ -385,6 +541,7 @@ def shortest_paths(
     delta: float | None = None,
     max_pairs: int = 1 << 22,
     max_sweeps: int | None = None,
+    check: bool = True,
 ) -> SearchResult:
     """Batched shortest paths by relaxation sweeps (see the module docstring).
 
@@ -405,14 +562,20 @@ def shortest_paths(
         max_pairs: budget of (row, edge) pairs relaxed at once (memory bound).
         max_sweeps: stop after this many sweeps (default: no limit; Bellman-Ford needs at most
             V - 1).
+        check: validate the arguments (InputError naming the bad one); False skips that.
 
     Returns:
         SearchResult.
     """
+    if check:
+        name = "shortest_paths"
+        _check_search_args(graph, sources, source_cost, targets, target_cost, name)
+        _check_search_extras(graph, sources, targets, direct_cost, vertex_group, heuristic, name)
+        _check_sweep_args(delta, max_pairs, max_sweeps, name)
     device = graph.weight.device
     if mode == "auto":
         mode = "dense" if device.type == "cuda" else "frontier"
-    if mode not in ("frontier", "dense"):
+    if not isinstance(mode, str) or mode not in ("frontier", "dense"):
         raise InputError(
             f"shortest_paths(mode): expected 'auto', 'frontier' or 'dense', got {mode!r}"
         )
@@ -428,10 +591,11 @@ def shortest_paths(
             heuristic=heuristic,
             delta=delta,
             max_pairs=max_pairs,
+            check=False,
         )
         return search.run(max_sweeps)
     source_cost, target_cost = _check_search_args(
-        graph, sources, source_cost, targets, target_cost, "shortest_paths"
+        graph, sources, source_cost, targets, target_cost, "shortest_paths", False
     )
     r_count, v_count = sources.shape[0], graph.num_vertices
     dtype = graph.weight.dtype
@@ -464,39 +628,33 @@ def shortest_paths(
     return SearchResult(dist, pred, goal_best, goal_slot, sweeps)
 
 
-def _relax_frontier(graph, flat, pflat, dirty, idx, degree, v_count, max_pairs):
-    """Relax the out-edges of the (row, vertex) pairs ``idx`` (flat indices), in chunks."""
-    u = idx % v_count
-    deg = degree[u]
-    csum = torch.cumsum(deg, 0)
-    total = int(csum[-1]) if csum.numel() else 0
-    if total == 0:
+def _relax_frontier(graph, flat, pred_slots, dirty_slots, idx, degree, d_max, v_count, max_pairs):
+    """Relax the out-edges of the (row, vertex) pairs ``idx`` (flat indices), in blocks of
+    (vertices, ``d_max``) entry slots of at most ``max_pairs``; no host sync.
+
+    Slots past a vertex's degree, and candidates that improve nothing, write their
+    predecessor and queue flag into the spare last slot of ``pred_slots`` / ``dirty_slots``.
+    """
+    if d_max == 0 or idx.numel() == 0:
         return
-    # chunk boundaries in the frontier so that each chunk relaxes <= max_pairs entries
-    if total <= max_pairs:
-        bounds = [0, idx.numel()]
-    else:
-        cuts = torch.arange(max_pairs, total, max_pairs, device=idx.device)
-        inner = torch.searchsorted(csum, cuts, right=True).tolist()
-        bounds = sorted({0, *inner, idx.numel()})
-    for a, b in itertools.pairwise(bounds):
-        if b <= a:
-            continue
-        part = idx[a:b]
-        owner, entry = out_entries(graph, u[a:b], deg[a:b])
-        if entry.numel() == 0:
-            continue
-        cand = flat[part][owner] + graph.weight[entry]
-        target = (part // v_count)[owner] * v_count + graph.dst[entry]
-        better = cand < flat[target]
-        cand, target, entry = cand[better], target[better], entry[better]
-        if cand.numel() == 0:
-            continue
-        flat.scatter_reduce_(0, target, cand, "amin")
-        win = cand == flat[target]
-        target, entry = target[win], entry[win]
-        pflat.scatter_reduce_(0, target, entry, "amin", include_self=False)
-        dirty[target] = True
+    spare = flat.shape[0]
+    last = graph.num_entries - 1
+    slot = torch.arange(d_max, device=idx.device)
+    step = max(1, max_pairs // d_max)
+    for a in range(0, idx.numel(), step):
+        part = idx[a : a + step]
+        u = part % v_count
+        used = slot[None, :] < degree[u][:, None]  # (n, d_max)
+        entry = (graph.indptr[u][:, None] + slot[None, :]).clamp(max=last)
+        cand = flat[part][:, None] + graph.weight[entry]
+        target = (part // v_count)[:, None] * v_count + graph.dst[entry]
+        better = used & (cand < flat[target])
+        cand = cand.masked_fill(~better, float("inf"))
+        flat.scatter_reduce_(0, target.reshape(-1), cand.reshape(-1), "amin")
+        win = better & (cand == flat[target])
+        sink = torch.where(win, target, spare).reshape(-1)
+        pred_slots.scatter_reduce_(0, sink, entry.reshape(-1), "amin", include_self=False)
+        dirty_slots[sink] = True
 
 
 def _dense_sweeps(graph, dist, pred, goals, group, h_flat, has_targets, limit):
@@ -529,7 +687,12 @@ def _dense_sweeps(graph, dist, pred, goals, group, h_flat, has_targets, limit):
 
 
 def extract_paths(
-    graph: Graph, pred: torch.Tensor, rows: torch.Tensor, ends: torch.Tensor
+    graph: Graph,
+    pred: torch.Tensor,
+    rows: torch.Tensor,
+    ends: torch.Tensor,
+    *,
+    check: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Follow predecessors back from ``ends`` to the sources.
 
@@ -538,32 +701,44 @@ def extract_paths(
         pred: (R, V) from :func:`shortest_paths`.
         rows: (Q,) int64 row of each path.
         ends: (Q,) int64 last vertex of each path (-1: an empty path).
+        check: validate the arguments (InputError naming the bad one); False skips that.
 
     Returns:
         vertices (Q, H) int64 from source to end, padded with -1 after ``lengths``;
         entries (Q, H - 1) int64 the graph entry of each hop, padded with -1;
         lengths (Q,) int64 number of vertices.
     """
+    if check:
+        name = "extract_paths"
+        check_graph(graph, f"{name}(graph)")
+        check_tensor(pred, f"{name}(pred)", shape=("R", graph.num_vertices), dtype=torch.int64)
+        check_tensor(rows, f"{name}(rows)", shape=("Q",), dtype=torch.int64)
+        check_tensor(ends, f"{name}(ends)", shape=(rows.shape[0],), dtype=torch.int64)
+        _same_device(graph.weight.device, name, pred=pred, rows=rows, ends=ends)
+        _in_range(pred, f"{name}(pred)", -1, graph.num_entries)
+        _in_range(rows, f"{name}(rows)", 0, pred.shape[0])
+        _in_range(ends, f"{name}(ends)", -1, graph.num_vertices)
     q = ends.shape[0]
     device = ends.device
     if q == 0:
         empty = torch.empty(0, 1, dtype=torch.int64, device=device)
         return empty, empty[:, :0], torch.empty(0, dtype=torch.int64, device=device)
     v_count = graph.num_vertices
+    tails = graph.src if graph.num_entries else graph.src.new_full((1,), -1)  # gather-safe
     chain, hops = [ends], []
     cur = ends
     step = 0
     while True:
         e = torch.where(cur >= 0, pred.view(-1)[(rows * v_count + cur.clamp(min=0))], -1)
-        cur = torch.where(e >= 0, graph.src[e.clamp(min=0)], -1)
+        cur = torch.where(e >= 0, tails[e.clamp(min=0)], -1)
         hops.append(e)
         chain.append(cur)
         step += 1
         if step % 16 == 0 or step > v_count:
             if not bool((cur >= 0).any()):
                 break
-            if step > v_count:  # pragma: no cover - a predecessor cycle would be a bug
-                raise RuntimeError("extract_paths: predecessor chain longer than the graph")
+            if step > v_count:  # a search never leaves a cycle; a given pred may hold one
+                raise InputError("extract_paths(pred): a predecessor chain runs in a cycle")
     back = torch.stack(chain, 1)  # end first
     back_e = torch.stack(hops, 1)
     lengths = (back >= 0).sum(1)

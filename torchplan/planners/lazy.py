@@ -190,6 +190,7 @@ class Queries:
                 batch_size=maps.config.batch_size,
                 deadline=deadline,
                 stats=maps.stats,
+                check=False,
             )
         self.conn_state[pp[~ok], qq[~ok], jj[~ok]] = INVALID
 
@@ -216,6 +217,7 @@ class Queries:
                 deadline=deadline,
                 stats=maps.stats,
                 certify=maps.certify,
+                check=False,
             )
         n = pp.shape[0]
         self.conn_state[pp, qq, jj] = torch.where(ok[:n], VALID, INVALID).to(torch.int8)
@@ -266,8 +268,8 @@ class Queries:
         e_ids = edge_ids.clamp(min=0)
         e_ok = (maps.state[e_ids] == VALID) & ~maps.unproven(e_ids)
         g_ok &= (e_ok | (edge_ids < 0)).all(1)
-        if bool(g_ok.any()):
-            sel = g_ok.nonzero().squeeze(1)
+        sel = g_ok.nonzero().squeeze(1)
+        if sel.numel() > 0:
             self._record(fp[sel], fb[sel], via_graph[sel], verts[sel], nv[sel])
 
     def _around(self, verts: torch.Tensor, edge_ids: torch.Tensor) -> torch.Tensor | None:
@@ -280,17 +282,16 @@ class Queries:
         graph = maps.graph
         # path order: column by column, so every path gets its first vertices' edges
         v = verts.T.reshape(-1)
-        v = v[v >= 0]
-        _, entry = out_entries(graph, v)
+        at = v.clamp(min=0)
+        degree = torch.where(v >= 0, graph.indptr[at + 1] - graph.indptr[at], 0)  # pads: none
+        _, entry = out_entries(graph, at, degree)
         if entry.numel() == 0:
             return None
         eid = graph.edge_id[entry]
         keep = (maps.state[eid] == UNKNOWN) & ((maps.proven[eid] & SCREENED) == 0)
         keep &= torch.isfinite(graph.weight[entry])
+        keep &= ~torch.isin(eid, edge_ids.reshape(-1))  # not on a path (pads are -1: no match)
         eid = eid[keep]
-        on_path = edge_ids[edge_ids >= 0]
-        if on_path.numel() > 0:
-            eid = eid[~torch.isin(eid, on_path)]
         # first occurrence of each edge, in path order
         uniq, inverse = torch.unique(eid, return_inverse=True)
         first = torch.full_like(uniq, eid.numel()).scatter_reduce_(
@@ -308,7 +309,7 @@ class Queries:
         if extra is None or extra.numel() == 0:
             return None
         ok = maps.check_edges(extra, coarse * maps.resolution, deadline)
-        maps.proven[extra[ok]] |= SCREENED
+        maps.proven[extra] |= torch.where(ok, SCREENED, 0).to(maps.proven.dtype)  # unique
         bad = extra[~ok]
         return maps.set_edge_states(bad, torch.zeros_like(bad, dtype=torch.bool))
 
@@ -373,6 +374,7 @@ class Queries:
             deadline=deadline,
             stats=maps.stats,
             certify=maps.certify,
+            check=False,
         )
         state = torch.where(ok, VALID, INVALID).to(torch.int8)
         state = torch.where(decided, state, torch.full_like(state, UNKNOWN))
@@ -462,7 +464,7 @@ class _RoundSearch:
         via_graph = slot >= 0
         end = torch.where(via_graph, ends.targets[fb, fp, slot.clamp(min=0)], -1)
         if res is not None:
-            verts, entries, nv = extract_paths(self.maps.graph, res.pred, fb, end)
+            verts, entries, nv = extract_paths(self.maps.graph, res.pred, fb, end, check=False)
             edge_ids = torch.where(entries >= 0, self.maps.graph.edge_id[entries.clamp(min=0)], -1)
         else:
             verts = torch.full((fp.numel(), 1), -1, dtype=torch.int64, device=fp.device)
@@ -504,6 +506,7 @@ class _RoundSearch:
                 ends.source_cost,
                 heuristic=self.heuristic,
                 mode="dense",
+                check=False,
                 **common,
             )
         if self.search is None:
@@ -516,6 +519,7 @@ class _RoundSearch:
                 ends.source_cost,
                 heuristic=self.heuristic,
                 delta=delta,
+                check=False,
                 **common,
             )
         else:  # repair the last search: blocked edges, dearer links

@@ -14,22 +14,35 @@ planners wrap the user's function (or a checker over stacked worlds) into that f
 A *certifier* (``torchplan.planners.certify.MotionCertifier``), when given, replaces the
 resolution check: it proves each accepted motion collision-free at every point (clearances and
 bounds on how fast the robot's spheres move), so nothing can hide between checked states.
+
+A motion whose length is not finite, or that would need more than :data:`MAX_STEPS` states at
+the resolution, is blocked: what cannot be checked is never called free. The public functions
+validate their arguments (``check=False`` skips that, for callers that did already).
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 import time
 from collections.abc import Callable
 from typing import NamedTuple
 
 import torch
 
-from torchplan.errors import BudgetExceeded
+from torchplan.errors import (
+    BudgetExceeded,
+    InputError,
+    check_finite,
+    check_positive_int,
+    check_tensor,
+    describe,
+)
 from torchplan.planners.sampling import hash_uniform
 from torchplan.planners.space import ConfigSpace
 
 __all__ = [
+    "MAX_STEPS",
     "BudgetExceeded",
     "check_motion_groups",
     "check_motions",
@@ -44,11 +57,83 @@ Certify = Callable[..., "tuple[torch.Tensor, torch.Tensor]"]
 
 
 _ONE_CALL = 1024  # up to this many states, a motion batch is checked in a single call
+MAX_STEPS = 1 << 24
+"""Most steps of one motion at the resolution; a longer motion is blocked, not checked."""
+_MAX_DENSE = 1 << 24  # most states a densified batch of paths may hold
 
 
-def _steps(space: ConfigSpace, q0, q1, resolution):
-    d = space.distance(q0, q1)
-    return torch.ceil(d / resolution).clamp(min=1).to(torch.int64)
+def _steps(space: ConfigSpace, q0, q1, resolution) -> tuple[torch.Tensor, torch.Tensor]:
+    """Steps of each motion at the resolution (in [1, MAX_STEPS]) and whether it can be
+    checked: a finite length of at most MAX_STEPS steps (NaN and inf lengths cannot)."""
+    ratio = space.distance(q0, q1) / resolution
+    ok = ratio <= MAX_STEPS  # False for NaN
+    n = torch.ceil(ratio.masked_fill(~ok, 1.0)).clamp(min=1).to(torch.int64)
+    return n, ok
+
+
+def _real(value, name: str, *, positive: bool = True) -> float:
+    """``value`` as a float if it is a finite real number (> 0 with ``positive``, else >= 0)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"{name}: expected a finite number, got {value!r}")
+    value = float(value)
+    if not (math.isfinite(value) and (value > 0 if positive else value >= 0)):
+        expected = "a positive finite number" if positive else "a finite number >= 0"
+        raise InputError(f"{name}: expected {expected}, got {value!r}")
+    return value
+
+
+def _count(value, name: str, least: int = 0) -> int:
+    """``value`` if it is an int >= ``least``."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < least:
+        raise InputError(f"{name}: expected an int >= {least}, got {value!r}")
+    return value
+
+
+def _check_states(space, q: object, name: str, lead: tuple) -> torch.Tensor:
+    """``q``: a finite floating tensor of shape ``(*lead, dof)`` on the space's device."""
+    if not isinstance(space, ConfigSpace):
+        raise InputError(f"{name}: expected a ConfigSpace as space, got {describe(space)}")
+    check_tensor(q, name, shape=(*lead, space.dof), floating=True)
+    if q.device != space.device:
+        raise InputError(f"{name}: expected a tensor on {space.device}, got {describe(q)}")
+    return check_finite(q, name)
+
+
+def _check_index(x: object, name: str, size: int, upper: int | None) -> torch.Tensor | None:
+    """None, or an int64 (size,) tensor with values in [0, upper) (any >= 0 if upper is None)."""
+    if x is None:
+        return None
+    check_tensor(x, name, shape=(size,), dtype=torch.int64)
+    if x.numel() and (int(x.min()) < 0 or (upper is not None and int(x.max()) >= upper)):
+        top = "" if upper is None else f", < {upper}"
+        raise InputError(f"{name}: expected values >= 0{top}, got [{int(x.min())}, {int(x.max())}]")
+    return x
+
+
+def _check_motion_args(space, validate, q0, q1, resolution, problem, group, batch_size, name):
+    if not callable(validate):
+        raise InputError(f"{name}(validate): expected a function, got {describe(validate)}")
+    _check_states(space, q0, f"{name}(q0)", ("E",))
+    _check_states(space, q1, f"{name}(q1)", (q0.shape[0],))
+    _real(resolution, f"{name}(resolution)")
+    check_positive_int(batch_size, f"{name}(batch_size)")
+    _check_index(problem, f"{name}(problem)", q0.shape[0], None)
+    _check_index(group, f"{name}(group)", q0.shape[0], None)
+
+
+def _check_paths(space, path, lengths, name: str) -> None:
+    """Padded paths (Q, L, dof), finite, with lengths (Q,) int64 in [0, L]."""
+    _check_states(space, path, f"{name}(path)", ("Q", "L"))
+    check_tensor(lengths, f"{name}(lengths)", shape=(path.shape[0],), dtype=torch.int64)
+    if lengths.device != path.device:
+        raise InputError(
+            f"{name}(lengths): expected a tensor on {path.device}, got {describe(lengths)}"
+        )
+    if lengths.numel() and (int(lengths.min()) < 0 or int(lengths.max()) > path.shape[1]):
+        raise InputError(
+            f"{name}(lengths): expected values in [0, {path.shape[1]}] (the paths' width), got "
+            f"[{int(lengths.min())}, {int(lengths.max())}]"
+        )
 
 
 def check_motions(
@@ -63,6 +148,7 @@ def check_motions(
     deadline: float | None = None,
     stats: dict | None = None,
     certify: Certify | None = None,
+    check: bool = True,
 ) -> torch.Tensor:
     """Whether each motion q0[e] -> q1[e] is valid (endpoints excluded, they are not checked).
 
@@ -79,10 +165,15 @@ def check_motions(
             appended to it.
         certify: a certifier; then a motion is valid when it is certified (``resolution`` is
             not used, and the endpoints' clearances are part of the certificate).
+        check: validate the arguments (InputError naming the bad one); False skips that.
 
     Returns:
         (E,) bool.
     """
+    if check:
+        _check_motion_args(
+            space, validate, q0, q1, resolution, problem, None, batch_size, "check_motions"
+        )
     if certify is not None:
         kw = {"batch_size": batch_size, "deadline": deadline, "stats": stats}
         return certify(q0, q1, problem=problem, **kw)[0]
@@ -105,6 +196,7 @@ def check_motion_groups(
     deadline: float | None = None,
     stats: dict | None = None,
     certify: Certify | None = None,
+    check: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Like :func:`check_motions`, but a group of motions is given up at its first failure.
 
@@ -118,6 +210,10 @@ def check_motion_groups(
         valid (E,) bool (checked in full and valid) and decided (E,) bool (found blocked, or
         checked in full); ``decided & ~valid`` is blocked, ``~decided`` unknown.
     """
+    if check:
+        _check_motion_args(
+            space, validate, q0, q1, resolution, problem, group, batch_size, "check_motion_groups"
+        )
     if certify is not None:
         kw = {"batch_size": batch_size, "deadline": deadline, "stats": stats}
         return certify(q0, q1, problem=problem, group=group, **kw)
@@ -131,19 +227,24 @@ def _check(space, validate, q0, q1, resolution, problem, group, batch_size, dead
     """Core of the motion checks: returns (no failure found, every step checked) per motion."""
     e_count = q0.shape[0]
     device = q0.device
-    valid = torch.ones(e_count, dtype=torch.bool, device=device)
+    # one spare slot at the end of ``valid`` and ``alive`` takes the writes of valid states,
+    # so the blocked ones need not be compacted first
+    valid_slots = torch.ones(e_count + 1, dtype=torch.bool, device=device)
+    valid = valid_slots[:e_count]
     if e_count == 0:
         return valid, valid.clone()
-    n = _steps(space, q0, q1, resolution)
-    inner = n - 1
+    n, checkable = _steps(space, q0, q1, resolution)
+    valid &= checkable  # a motion that cannot be checked is blocked
+    inner = torch.where(checkable, n - 1, 0)
     csum = torch.cumsum(inner, 0)
     total = int(csum[-1])
     if total == 0:
-        return valid, valid.clone()
+        return valid, valid | ~checkable
     seen = torch.zeros(e_count, dtype=torch.int64, device=device)
     alive = None
     if group is not None:
-        alive = torch.ones(int(group.max()) + 1, dtype=torch.bool, device=device)
+        g_count = int(group.max()) + 1
+        alive = torch.ones(g_count + 1, dtype=torch.bool, device=device)
     first = csum - inner  # global offset of each motion's first inner step
     pair_budget = max(8 * batch_size, 1)
     if total <= pair_budget:
@@ -156,7 +257,7 @@ def _check(space, validate, q0, q1, resolution, problem, group, batch_size, dead
         if b <= a:
             continue
         cnt = inner[a:b]
-        m = int(cnt.sum())
+        m = total if len(cuts) == 2 else int(cnt.sum())
         if m == 0:
             continue
         edge = torch.repeat_interleave(torch.arange(a, b, device=device), cnt, output_size=m)
@@ -173,7 +274,8 @@ def _check(space, validate, q0, q1, resolution, problem, group, batch_size, dead
             sel = order[s : s + size]
             e_sel = edge[sel]
             keep = valid[e_sel] if alive is None else valid[e_sel] & alive[group[e_sel]]
-            e_sel, st = e_sel[keep], step[sel][keep]
+            live = keep.nonzero().squeeze(1)
+            e_sel, st = e_sel[live], step[sel][live]
             if e_sel.numel() == 0:
                 continue
             if deadline is not None and time.perf_counter() > deadline:
@@ -181,21 +283,25 @@ def _check(space, validate, q0, q1, resolution, problem, group, batch_size, dead
             t = st.to(q0.dtype) / n[e_sel].to(q0.dtype)
             states = space.interpolate(q0[e_sel], q1[e_sel], t)
             ok = validate(states, None if problem is None else problem[e_sel])
-            bad = e_sel[~ok]
-            valid[bad] = False
+            ok = ok & torch.isfinite(states).all(-1)  # a non-finite state is never valid
+            valid_slots[torch.where(ok, e_count, e_sel)] = False
             if stats is not None and "blocked_states" in stats:  # where collisions were found
                 stats["blocked_states"].append(states[~ok])
             if alive is not None:
-                alive[group[bad]] = False
+                alive[torch.where(ok, g_count, group[e_sel])] = False
             seen.index_add_(0, e_sel, torch.ones_like(e_sel))
             checked += e_sel.numel()
     if stats is not None:
         stats["states"] = stats.get("states", 0) + checked
-    return valid, seen == inner
+    return valid, (seen == inner) | ~checkable
 
 
-def path_cost(space: ConfigSpace, path: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+def path_cost(
+    space: ConfigSpace, path: torch.Tensor, lengths: torch.Tensor, *, check: bool = True
+) -> torch.Tensor:
     """Length of padded paths: path (Q, L, dof), lengths (Q,) -> (Q,) (0 for fewer than 2)."""
+    if check:
+        _check_paths(space, path, lengths, "path_cost")
     if path.shape[1] < 2:
         return torch.zeros(path.shape[0], dtype=path.dtype, device=path.device)
     seg = space.distance(path[:, :-1], path[:, 1:])
@@ -212,29 +318,45 @@ def _pad_to(path: torch.Tensor, lengths: torch.Tensor, width: int) -> torch.Tens
 
 
 def interpolate_path(
-    space: ConfigSpace, path: torch.Tensor, lengths: torch.Tensor, resolution: float
+    space: ConfigSpace,
+    path: torch.Tensor,
+    lengths: torch.Tensor,
+    resolution: float,
+    *,
+    check: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Insert states so that consecutive ones are at most ``resolution`` apart.
 
     Args:
         path: (Q, L, dof) waypoints, each row padded after ``lengths`` by its last state.
         lengths: (Q,) int64 waypoint counts.
+        check: validate the arguments; False skips that.
 
     Returns:
-        (Q, L', dof) densified paths (padded the same way) and their (Q,) lengths.
+        (Q, L', dof) densified paths (padded the same way) and their (Q,) lengths. An
+        InputError when the result would hold more than 2**24 states (too fine a resolution).
     """
+    if check:
+        _check_paths(space, path, lengths, "interpolate_path")
+        _real(resolution, "interpolate_path(resolution)")
     q, l, dof = path.shape
     if l < 2 or q == 0:
         return path, lengths
     a, b = path[:, :-1], path[:, 1:]
-    n = _steps(space, a, b, resolution)
+    n, fits = _steps(space, a, b, resolution)
     j = torch.arange(l - 1, device=path.device)[None, :]
-    n = torch.where(j < (lengths[:, None] - 1), n, torch.zeros_like(n))  # (Q, L-1)
-    new_len = n.sum(1) + (lengths > 0).to(torch.int64)
-    width = int(new_len.max())
+    used = j < (lengths[:, None] - 1)
+    n = torch.where(used, n, torch.zeros_like(n))  # (Q, L-1)
     # every output state: (row, segment, step within segment), plus each row's final waypoint
     flat_n = n.reshape(-1)
-    total = int(flat_n.sum())
+    total = int(torch.where(used & ~fits, _MAX_DENSE + 1, n).sum())
+    if total > _MAX_DENSE:
+        raise InputError(
+            f"interpolate_path(resolution): {resolution!r} would make more than {_MAX_DENSE} "
+            "states; pass a coarser resolution"
+        )
+    new_len = n.sum(1) + (lengths > 0).to(torch.int64)
+    width = int(new_len.max())
     seg = torch.repeat_interleave(
         torch.arange(flat_n.numel(), device=path.device), flat_n, output_size=total
     )
@@ -280,6 +402,7 @@ def shortcut_paths(
     coarse: float = 8.0,
     finalists: int = 2,
     certify: Certify | None = None,
+    check: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Shorten valid paths by random shortcuts, many attempts checked in one batch per round.
 
@@ -295,27 +418,110 @@ def shortcut_paths(
     Args:
         path: (Q, L, dof) valid paths padded by repeating the last state; lengths (Q,).
         problem: (Q,) int64 problem of each path (stacked worlds) or None.
-        certify: a certifier: the finalists must be certified (the coarse screen stays a
-            resolution check; it only rejects). Pieces of a certified motion are certified, so
-            certified paths stay certified.
+        certify: a certifier, for certified input paths: the shortcuts are checked at the
+            resolution, the shortened paths certified in one batch, and a path whose result is
+            not certified falls back to its latest certified version (its input at worst), so
+            certified paths stay certified at the cost of one or two certifier calls.
+        check: validate the arguments; False skips that.
 
     Returns:
         The shortened (Q, L', dof) paths (padded the same way) and their (Q,) lengths.
     """
+    if check:
+        name = "shortcut_paths"
+        if not callable(validate):
+            raise InputError(f"{name}(validate): expected a function, got {describe(validate)}")
+        _check_paths(space, path, lengths, name)
+        _real(resolution, f"{name}(resolution)")
+        _check_index(problem, f"{name}(problem)", path.shape[0], None)
+        for label, value, least in (
+            ("rounds", rounds, 0),
+            ("attempts", attempts, 0),
+            ("patience", patience, 0),
+            ("finalists", finalists, 1),
+        ):
+            _count(value, f"{name}({label})", least)
+        if rounds > 1 << 12 or attempts > 1 << 12:
+            raise InputError(
+                f"{name}: rounds and attempts are at most 4096, got {rounds}, {attempts}"
+            )
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise InputError(f"{name}(seed): expected an int, got {seed!r}")
+        check_positive_int(batch_size, f"{name}(batch_size)")
+        _real(min_gain, f"{name}(min_gain)", positive=False)
+        _real(coarse, f"{name}(coarse)")
     q, l, _ = path.shape
-    device, dtype = path.device, path.dtype
     if q == 0 or rounds <= 0 or l < 3:
         return path, lengths
+    kw = {"batch_size": batch_size, "deadline": deadline, "stats": stats}
+    steps = {"patience": patience, "min_gain": min_gain, "coarse": coarse, "finalists": finalists}
+    draw = (rounds, attempts, seed)
+    # shortcuts are checked at the resolution; with a certifier the result is certified in
+    # one batch, and a path it rejects falls back to its latest certified version
+    out, out_len, history = _shortcut_rounds(
+        space, validate, path, lengths, resolution, problem, draw, kw, steps, certify is not None
+    )
+    if certify is None:
+        return out, out_len
+    ok = _paths_certified(certify, out, out_len, problem, kw)
+    if bool(ok.all()):
+        return out, out_len
+    bad = (~ok).nonzero().squeeze(1)
+    versions = [(path, lengths), *history[:-1]]  # the input and every round's result but the last
+    width = max(v[0].shape[1] for v in versions)
+    v_path = torch.stack([_pad_to(v[0][bad], v[1][bad], width) for v in versions])  # (V, B, W, d)
+    v_len = torch.stack([v[1][bad] for v in versions])  # (V, B)
+    n_v, n_b = v_len.shape
+    v_ok = _paths_certified(
+        certify,
+        v_path.reshape(n_v * n_b, width, -1),
+        v_len.reshape(-1),
+        None if problem is None else problem[bad].repeat(n_v),
+        kw,
+    ).view(n_v, n_b)
+    v_ok[0] = True  # the input stands when no shortened version is certified
+    latest = (torch.arange(n_v, device=path.device)[:, None] * v_ok).amax(0)  # (B,)
+    cols = torch.arange(n_b, device=path.device)
+    width = max(width, out.shape[1])
+    out = _pad_to(out, out_len, width)
+    out[bad] = _pad_to(v_path[latest, cols], v_len[latest, cols], width)
+    out_len[bad] = v_len[latest, cols]
+    return out[:, : int(out_len.max())], out_len
+
+
+def _paths_certified(certify, path, lengths, problem, kw) -> torch.Tensor:
+    """(Q,) bool: every segment of each padded path (Q, L, dof) is certified."""
+    q, l = path.shape[:2]
+    j = torch.arange(l - 1, device=path.device)[None, :]
+    row, seg = (j < (lengths[:, None] - 1)).nonzero(as_tuple=True)
+    ok = torch.ones(q, dtype=torch.bool, device=path.device)
+    if row.numel() == 0:
+        return ok
+    valid = certify(
+        path[row, seg], path[row, seg + 1], problem=None if problem is None else problem[row], **kw
+    )[0]
+    return ok.index_put_((row[~valid],), torch.zeros_like(row[~valid], dtype=torch.bool))
+
+
+def _shortcut_rounds(
+    space, validate, path, lengths, resolution, problem, draw, kw, steps, keep: bool
+):
+    """The rounds of :func:`shortcut_paths` (``draw``: rounds, attempts, seed), shortcuts
+    checked at the resolution. Returns the paths, their lengths and, with ``keep``, the
+    (paths, lengths) after each round that changed them."""
+    rounds, attempts, seed = draw
+    q, l, _ = path.shape
+    device, dtype = path.device, path.dtype
     width = l + rounds  # a corner cut adds at most one waypoint
     path = _pad_to(path, lengths, width)
     counter = torch.arange(q * attempts, device=device)
     snapped = (torch.arange(attempts, device=device) % 2 == 0)[None, :]
     stale = torch.zeros(q, dtype=torch.int64, device=device)
-    kw = {"batch_size": batch_size, "deadline": deadline, "stats": stats}
+    history = []
     for rnd in range(rounds):
         u = hash_uniform(seed, counter + rnd * q * attempts, 3, stream=7, dtype=dtype)
         tries = _draw_shortcuts(space, path, lengths, u.reshape(q, attempts, 3), snapped)
-        cand = (tries.useful & (stale < patience)[:, None]).nonzero()
+        cand = (tries.useful & (stale < steps["patience"])[:, None]).nonzero()
         if cand.shape[0] == 0:
             break
         best_gain, best = _best_valid_shortcuts(
@@ -325,19 +531,21 @@ def shortcut_paths(
             cand,
             resolution,
             problem=problem,
-            coarse=coarse,
-            finalists=finalists,
-            certify=certify,
+            coarse=steps["coarse"],
+            finalists=steps["finalists"],
+            certify=None,
             kw=kw,
         )
         apply = best_gain > 0
-        small = best_gain <= min_gain * tries.total[:, 0]
+        small = best_gain <= steps["min_gain"] * tries.total[:, 0]
         stale = torch.where(small, stale + 1, torch.zeros_like(stale))
         if not bool(apply.any()):
             continue
         path, lengths = _apply_shortcuts(path, lengths, tries, best, apply)
+        if keep:
+            history.append((path, lengths))
     l_max = int(lengths.max())
-    return path[:, :l_max], lengths
+    return path[:, :l_max], lengths, history
 
 
 class _Shortcuts(NamedTuple):
@@ -409,6 +617,7 @@ def _best_valid_shortcuts(
         p2[cq, ca],
         coarse * resolution,
         problem=None if problem is None else problem[cq],
+        check=False,
         **kw,
     )
     gain = torch.full((q, attempts), -1.0, dtype=saving.dtype, device=saving.device)
@@ -424,6 +633,7 @@ def _best_valid_shortcuts(
         resolution,
         problem=None if problem is None else problem[fq],
         certify=certify,
+        check=False,
         **kw,
     )
     gain = torch.full((q, attempts), -1.0, dtype=saving.dtype, device=saving.device)

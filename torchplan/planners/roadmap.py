@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 import torch
 
+from torchplan.errors import BudgetExceeded
 from torchplan.knn import KNNResult, LSHConfig, LSHIndex, knn_brute
 from torchplan.planners.certify import MotionCertifier
 from torchplan.planners.graph import Graph, graph_from_edges
@@ -26,9 +27,11 @@ from torchplan.planners.space import ConfigSpace
 from torchplan.planners.validity import Validity
 
 __all__ = [
+    "CLAIMED",
     "INVALID",
     "PROVEN",
     "SCREENED",
+    "SMALL_ROADMAP",
     "UNKNOWN",
     "VALID",
     "Neighbours",
@@ -38,8 +41,9 @@ __all__ = [
 
 # check states of an edge (Roadmaps.state) and of a start / goal link
 UNKNOWN, VALID, INVALID = 0, 1, 2
-# bits of Roadmaps.proven: a valid edge is certified; an unknown edge passed the coarse screen
-PROVEN, SCREENED = 1, 2
+# bits of Roadmaps.proven: a valid edge is certified; an unknown edge passed the coarse screen;
+# the edge's state (valid, certified) was read from a file and is confirmed before use
+PROVEN, SCREENED, CLAIMED = 1, 2, 4
 
 
 class TreeNodes(NamedTuple):
@@ -50,23 +54,54 @@ class TreeNodes(NamedTuple):
     tree: torch.Tensor
 
 
-class Neighbours:
-    """kNN over the milestones' embedding: an LSH index or exact brute force.
+SMALL_ROADMAP = 6000
+"""Up to this many points, ``knn="auto"`` finds neighbours exactly (cheaper than an index)."""
+_ROWS = 1024  # query rows per block of the small exact search
 
-    ``method``: "lsh" or "exact"; ``lsh_config``: the index's settings, None for one table,
-    tiles of 32 queries and windows of 64 points (a roadmap needs near neighbours, not exactly
-    the nearest).
+
+class Neighbours:
+    """kNN over the milestones' embedding: an LSH index or an exact search.
+
+    ``method``: "lsh", "exact" (``knn_brute``) or "auto" (an exact blocked search up to
+    :data:`SMALL_ROADMAP` points, LSH beyond); ``self.method`` is then the one used.
+    ``lsh_config``: the index's settings, None for one table, tiles of 32 queries and windows
+    of 64 points (a roadmap needs near neighbours, not exactly the nearest).
     """
 
     def __init__(self, points: torch.Tensor, method: str, lsh_config: LSHConfig | None):
         self.points = points
-        self.method = method
+        self.small = method == "auto" and points.shape[0] <= SMALL_ROADMAP
+        self.method = "exact" if method == "exact" or self.small else "lsh"
         self.index = None
-        if method == "lsh" and points.shape[0] > 0:
+        if self.method == "lsh" and points.shape[0] > 0:
             config = lsh_config
             if config is None:
                 config = LSHConfig(num_tables=1, tile_size=32, bucket_budget=64)
             self.index = LSHIndex(points, config)
+        self.centre = points.mean(0) if self.small and points.shape[0] else None
+
+    def _blocked(self, queries: torch.Tensor, k: int, skip_self: bool) -> KNNResult:
+        """Exact kNN by blocks of query rows (distances of centred points, ``cdist`` then
+        ``topk``); ``skip_self``: the queries are the points, each excluding itself."""
+        x = self.points - self.centre
+        qc = queries - self.centre
+        n = x.shape[0]
+        kk = min(k, n - 1 if skip_self else n)
+        dists, idx = [], []
+        for s in range(0, qc.shape[0], _ROWS):
+            d = torch.cdist(qc[s : s + _ROWS], x)
+            if skip_self:
+                rows = torch.arange(d.shape[0], device=d.device)
+                d[rows, rows + s] = float("inf")
+            v, i = d.topk(kk, dim=1, largest=False, sorted=True)
+            dists.append(v)
+            idx.append(i)
+        v, i = torch.cat(dists), torch.cat(idx)
+        if kk < k:  # fewer points than k: pad as knn_brute does
+            pad = k - kk
+            v = torch.cat([v, v.new_full((v.shape[0], pad), float("inf"))], 1)
+            i = torch.cat([i, i.new_full((i.shape[0], pad), -1)], 1)
+        return KNNResult(v, i)
 
     def all_knn(self, k: int) -> KNNResult:
         n = self.points.shape[0]
@@ -79,6 +114,8 @@ class Neighbours:
             )
         if self.index is not None:
             return self.index.all_knn(k)
+        if self.small:
+            return self._blocked(self.points, k, skip_self=True)
         return knn_brute(self.points, k)
 
     def query(self, queries: torch.Tensor, k: int, with_dists: bool = False):
@@ -89,6 +126,8 @@ class Neighbours:
             res = KNNResult(inf, idx)
         elif self.index is not None:
             res = self.index.query(queries, k)
+        elif self.small:
+            res = self._blocked(queries, k, skip_self=False)
         else:
             res = knn_brute(self.points, k, queries)
         return res if with_dists else res.idx
@@ -113,7 +152,6 @@ class Roadmaps:
         device, dtype = space.device, space.dtype
         self.samples_drawn = 0
         self.focus_drawn = 0
-        self.grow_rate: float | None = None  # seconds per sample of the last growth
         self.rounds = 0
         self.milestones = torch.empty(0, space.dof, dtype=dtype, device=device)
         self.member = torch.empty(self.num_problems, 0, dtype=torch.bool, device=device)
@@ -167,7 +205,8 @@ class Roadmaps:
         ``config.tree_samples`` more each are grown (see :class:`PRMConfig`).
         """
         space, device = self.space, self.space.device
-        t0 = time.perf_counter()
+        if deadline is not None and time.perf_counter() > deadline:
+            raise BudgetExceeded  # before anything changes: the roadmap stays as it was
         with timer("sampling"):
             index = torch.arange(self.samples_drawn, self.samples_drawn + count, device=device)
             q = space.sample(index, self.config.seed)
@@ -216,16 +255,6 @@ class Roadmaps:
             self.check_unknown_edges(timer, deadline)
         with timer("graph"):
             self.build_graph()
-        self.grow_rate = (time.perf_counter() - t0) / max(self.samples_drawn, 1)
-
-    def fitting_count(self, deadline: float | None, count: int) -> int:
-        """The most samples, up to ``count``, whose growth likely ends before ``deadline``:
-        from the last growth's seconds per sample drawn so far, times the samples after this
-        one (relinking redoes the kNN of every milestone), with a 1.25x margin."""
-        if deadline is None or self.grow_rate is None:
-            return count
-        avail = (deadline - time.perf_counter()) / (1.25 * self.grow_rate) - self.samples_drawn
-        return int(min(max(avail, 0), count))
 
     def _step_range(self) -> tuple[float, float]:
         """Log of the smallest and largest step of focus and tree samples."""
@@ -432,7 +461,11 @@ class Roadmaps:
         weight = self.cost[keep].clamp(min=1e-12)
         weight = weight * self._penalty(keep)
         graph = graph_from_edges(
-            self.num_problems * u_count, base + self.eu[keep], base + self.ev[keep], weight
+            self.num_problems * u_count,
+            base + self.eu[keep],
+            base + self.ev[keep],
+            weight,
+            check=False,
         )
         graph = graph._replace(edge_id=keep[graph.edge_id])
         entry_of = torch.full((self.state.shape[0], 2), -1, dtype=torch.int64, device=keep.device)
@@ -452,6 +485,7 @@ class Roadmaps:
             batch_size=self.config.batch_size,
             deadline=deadline,
             stats=self.stats,
+            check=False,
         )
 
     def check_unknown_edges(self, timer: PhaseTimer, deadline: float | None) -> None:
@@ -463,10 +497,13 @@ class Roadmaps:
             self.set_edge_states(todo, ok)  # valid at the resolution; certified when used
 
     def unproven(self, edges: torch.Tensor) -> torch.Tensor:
-        """(n,) bool: valid edges still to be certified (none without a certifier)."""
-        if self.certify is None:
-            return torch.zeros_like(edges, dtype=torch.bool)
-        return (self.state[edges] == VALID) & ((self.proven[edges] & PROVEN) == 0)
+        """(n,) bool: valid edges to check again before a path may use them: marks read from
+        a file (:data:`CLAIMED`), and with a certifier the edges not yet certified."""
+        bits = self.proven[edges]
+        todo = (bits & CLAIMED) != 0
+        if self.certify is not None:
+            todo |= (bits & PROVEN) == 0
+        return (self.state[edges] == VALID) & todo
 
     def set_edge_states(
         self, edges: torch.Tensor, ok: torch.Tensor, proven: bool = False
@@ -474,11 +511,12 @@ class Roadmaps:
         """Record check results (``proven``: the valid ones are certified); block the graph
         entries of invalid edges and return them."""
         self.state[edges] = torch.where(ok, VALID, INVALID).to(torch.int8)
+        self.proven[edges] &= ~CLAIMED  # checked here: no longer a claim
         if proven:
             self.proven[edges[ok]] = PROVEN
         if self.graph is None:
             return None
-        blocked = self.entry_of[edges[~ok]].reshape(-1)
+        blocked = self.entry_of[edges].masked_fill(ok[:, None], -1).reshape(-1)
         blocked = blocked[blocked >= 0]
         self.graph.weight[blocked] = float("inf")
         return blocked
@@ -500,25 +538,75 @@ class Roadmaps:
             "witnesses": self.witnesses,
         }
 
-    def load_state_dict(self, state: dict) -> None:
-        device = self.space.device
+    def load_state_dict(self, state: dict, *, trusted: bool = False, same_world: bool = True):
+        """Restore a roadmap from :meth:`state_dict` (its structure validated by the caller).
+
+        Unless ``trusted`` (a state this process made), what it says about validity becomes a
+        claim: milestones invalid under this planner's validity are dropped (with their edges),
+        and edges marked valid or certified get the :data:`CLAIMED` bit, so they are checked
+        again before a path uses them. ``same_world=False`` (the state was built for another
+        world) also drops its blocked-edge marks, screens and witnesses.
+        """
+        device, dtype = self.space.device, self.space.dtype
+        # copies: the planner updates its marks in place, and another planner (or the caller)
+        # may hold the same tensors
+        state = {k: v.clone() if isinstance(v, torch.Tensor) else v for k, v in state.items()}
         self.samples_drawn = int(state["samples_drawn"])
         self.focus_drawn = int(state.get("focus_drawn", 0))
         self.rounds = int(state["rounds"])
-        self.milestones = state["milestones"].to(device=device, dtype=self.space.dtype)
+        self.milestones = state["milestones"].to(device=device, dtype=dtype)
         self.member = state["member"].to(device)
         self.ep, self.eu, self.ev = state["edges"].to(device).unbind(0)
-        self.cost = state["cost"].to(device=device, dtype=self.space.dtype)
         self.state = state["state"].to(device)
         proven = state.get("proven")
-        self.proven = (
-            torch.zeros_like(self.state) if proven is None else proven.to(device, torch.int8)
-        )
+        self.proven = torch.zeros_like(self.state) if proven is None else proven.to(device)
         self.suspect = state["suspect"].to(device)
-        self.witnesses = state["witnesses"].to(device=device, dtype=self.space.dtype)
+        self.witnesses = state["witnesses"].to(device=device, dtype=dtype)
+        if not trusted:
+            self._claim(same_world)
+        self.cost = self.space.distance(self.milestones[self.eu], self.milestones[self.ev])
         self.neighbours = Neighbours(
             self.space.embed(self.milestones), self.method, self.config.lsh_config
         )
         x = self.neighbours.points
         self.embed_length = (x[self.eu] - x[self.ev]).square().sum(-1).sqrt()
         self.build_graph()
+
+    def _claim(self, same_world: bool) -> None:
+        """Turn a loaded state's validity marks into claims (see :meth:`load_state_dict`)."""
+        ok = self.validity.all_problems(self.milestones)[0] & self.space.contains(self.milestones)
+        if not bool(ok.all()):  # drop invalid milestones and their edges, renumbering the rest
+            new_index = torch.cumsum(ok, 0) - 1
+            keep = ok[self.eu] & ok[self.ev]
+            self.milestones = self.milestones[ok]
+            self.ep, self.eu, self.ev = (
+                self.ep[keep],
+                new_index[self.eu[keep]],
+                new_index[self.ev[keep]],
+            )
+            self.state, self.proven, self.suspect = (
+                self.state[keep],
+                self.proven[keep],
+                self.suspect[keep],
+            )
+        self.member = torch.ones(1, self.num_milestones, dtype=torch.bool, device=ok.device)
+        valid = self.state == VALID
+        self.proven = torch.where(valid, self.proven | CLAIMED, self.proven & ~CLAIMED)
+        self.proven = torch.where(valid, self.proven & ~SCREENED, self.proven)
+        if not same_world:
+            self.state = torch.where(self.state == INVALID, UNKNOWN, self.state).to(torch.int8)
+            self.proven &= ~SCREENED
+            self.suspect = torch.zeros_like(self.suspect)
+            self.witnesses = self.witnesses[:0]
+
+    def confirm_claims(self, timer: PhaseTimer, deadline: float | None) -> int:
+        """Check every edge whose valid mark is a claim now, at the resolution; returns how
+        many were found blocked. Certified marks are dropped (edges are certified on use)."""
+        todo = ((self.state == VALID) & ((self.proven & CLAIMED) != 0)).nonzero().squeeze(1)
+        if todo.numel() == 0:
+            return 0
+        with timer("local_planning"):
+            ok = self.check_edges(todo, self.resolution, deadline)
+            self.proven[todo] &= ~PROVEN
+            self.set_edge_states(todo, ok)
+        return int((~ok).sum())
