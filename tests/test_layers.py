@@ -20,6 +20,7 @@ RANKS = {
     "_segments": 0,
     "_rotations": 0,
     "_report": 0,
+    "_sync": 0,
     "knn": 1,
     "robot": 2,
     "world": 2,
