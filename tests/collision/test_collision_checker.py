@@ -46,14 +46,19 @@ def test_hand_checked_configurations(arm):
     assert not tight.is_valid(q[:1]).item()
 
 
+@pytest.mark.parametrize("compaction", ["staged", "bounded"])
 @pytest.mark.parametrize("broadphase", [True, False])
 @pytest.mark.parametrize("margin", [0.0, 0.03])
 @pytest.mark.parametrize("self_collision", [True, False])
-def test_is_valid_matches_naive_reference(device, broadphase, margin, self_collision):
+def test_is_valid_matches_naive_reference(device, broadphase, margin, self_collision, compaction):
     robot = FakeArm(device=device)
     world = arm_world(device=device)
     config = CheckerConfig(
-        broadphase=broadphase, broadphase_min_spheres=1, chunk_size=700, cull_resolution=0.03
+        broadphase=broadphase,
+        broadphase_min_spheres=1,
+        chunk_size=700,
+        cull_resolution=0.03,
+        compaction=compaction,
     )
     checker = tp.CollisionChecker(robot, world, margin, self_collision, config=config)
     q = _random_q(robot, 4000, seed=1)
@@ -123,9 +128,11 @@ def _naive_edge(checker, a, b, resolution):
     return True, 1.0
 
 
-def test_motion_checks_match_a_naive_loop(device):
+@pytest.mark.parametrize("compaction", ["staged", "bounded"])
+def test_motion_checks_match_a_naive_loop(device, compaction):
     robot, world = FakeArm(device=device), arm_world(device=device)
-    checker = tp.CollisionChecker(robot, world, config=CheckerConfig(chunk_size=300))
+    config = CheckerConfig(chunk_size=300, compaction=compaction)
+    checker = tp.CollisionChecker(robot, world, config=config)
     q0 = _random_q(robot, 150, seed=5, spill=0.0)
     q1 = q0 + 0.8 * (
         torch.rand(q0.shape, generator=torch.Generator().manual_seed(6), dtype=q0.dtype).to(device)
@@ -236,6 +243,10 @@ def test_bad_input(arm):
         tp.CollisionChecker(arm, arm_world(), margin=float("nan"))
     with pytest.raises(InputError, match="chunk_size"):
         tp.CollisionChecker(arm, arm_world(), config=CheckerConfig(chunk_size=0))
+    with pytest.raises(InputError, match="compaction"):
+        tp.CollisionChecker(arm, arm_world(), config=CheckerConfig(compaction="dense"))
+    with pytest.raises(InputError, match="compile"):
+        tp.CollisionChecker(arm, arm_world(), config=CheckerConfig(compile="yes"))
 
 
 def test_self_pairs_that_are_not_whole_link_products():

@@ -15,8 +15,8 @@ Exact either way: a broad phase only ever skips a test that cannot fail.
   distance is at least ``pad``.
 * :class:`SelfPairs`: the self pairs of each link pair form a dense block, tested for the cache;
   a block is skipped for the configurations where the bounding spheres of its two sphere sets
-  (centred on one of their own spheres, like the groups) are apart. On CUDA every block is
-  tested densely instead (the skip would need a host sync per block).
+  (centred on one of their own spheres, like the groups) are apart. On CUDA (and with bounded
+  compaction) every block is tested densely instead (the skip needs a host sync per block).
 """
 
 from __future__ import annotations
@@ -232,6 +232,7 @@ class SelfPairs:
         swap = links[first] > links[second]
         first, second = torch.where(swap, second, first), torch.where(swap, first, second)
         self.first, self.second = first.contiguous(), second.contiguous()
+        self.pair_rsum = (radii[self.first] + radii[self.second]).to(dtype)  # (Q,) r_a + r_b
         self.blocks = []  # (rows of A, rows of B, radius sums (|A|, |B|, 1), pair mask)
         anchors, reaches = [], []  # bounding spheres of each block's A and B
         keys = links[first] * (int(links.max()) + 1 if links.numel() else 1) + links[second]
@@ -251,6 +252,7 @@ class SelfPairs:
         self.anchors = torch.tensor(anchors, dtype=torch.long, device=device).view(-1, 2)
         self.reach = torch.tensor(reaches, dtype=dtype, device=device).view(-1, 2).sum(1)
         self._limits: dict = {}
+        self._pair_limits: dict = {}
 
     @property
     def num_pairs(self) -> int:
@@ -259,6 +261,8 @@ class SelfPairs:
     def to(self, device: torch.device, dtype: torch.dtype) -> SelfPairs:
         out = SelfPairs.__new__(SelfPairs)
         out.first, out.second = self.first.to(device), self.second.to(device)
+        out.pair_rsum = self.pair_rsum.to(device, dtype)
+        out._pair_limits = {}
         out.blocks = [
             (_rows_to(a, device), _rows_to(b, device), r.to(device, dtype), m.to(device))
             for a, b, r, m in self.blocks
@@ -278,17 +282,24 @@ class SelfPairs:
         return self._limits[margin]
 
     def colliding(
-        self, spheres: torch.Tensor, margin: float, rows: torch.Tensor | None = None
+        self,
+        spheres: torch.Tensor,
+        margin: float,
+        rows: torch.Tensor | None = None,
+        *,
+        cull: bool | None = None,
     ) -> torch.Tensor:
         """(N, S, 4) spheres -> (n,) bool: some pair closer than ``margin`` (surface to surface).
 
-        rows: (n,) int64 configurations to test (all N when None).
+        rows: (n,) int64 configurations to test (all N when None). cull: skip the blocks whose
+        bounding spheres are apart (host syncs per block); None: everywhere but on CUDA.
         """
         n = spheres.shape[0] if rows is None else rows.numel()
         if self.num_pairs == 0 or n == 0:
             return torch.zeros(n, dtype=torch.bool, device=spheres.device)
         limits = self._negative_limits(margin)
-        cull = spheres.device.type != "cuda"
+        if cull is None:
+            cull = spheres.device.type != "cuda"
         budget = _SELF_CHUNK_ELEMENTS[not cull]
         step = max(64, budget // max(self.largest, 1))
         reach = self.reach + margin
@@ -325,6 +336,32 @@ class SelfPairs:
             out.append(hit)
         return torch.cat(out)
 
+    def colliding_pairs(self, spheres: torch.Tensor, margin: float) -> torch.Tensor:
+        """The same verdicts as :meth:`colliding`, every pair of every configuration tested in
+        one flat (pairs, configurations) block: a dozen kernels whatever the link pairs, no
+        host sync. (N, S, 4) -> (N,) bool."""
+        n = spheres.shape[0]
+        if self.num_pairs == 0 or n == 0:
+            return torch.zeros(n, dtype=torch.bool, device=spheres.device)
+        if margin not in self._pair_limits:
+            reach = self.pair_rsum + margin
+            limit = torch.where(reach >= 0, -(reach * reach), 1.0)
+            self._pair_limits = {margin: limit[:, None]}  # (Q, 1)
+        neg_limit = self._pair_limits[margin]
+        step = max(64, _SELF_CHUNK_ELEMENTS[True] // self.num_pairs)
+        out = []
+        for i in range(0, n, step):
+            centres = spheres[i : i + step, :, :3].permute(2, 1, 0).contiguous()  # (3, S, m)
+            xa = centres.index_select(1, self.first)  # (3, Q, m)
+            xb = centres.index_select(1, self.second)
+            d = xa[0] - xb[0]
+            acc = torch.addcmul(neg_limit, d, d)
+            for axis in (1, 2):
+                d = xa[axis] - xb[axis]
+                acc.addcmul_(d, d)
+            out.append(~(acc.amin(0) > 0))  # NaN counts as a hit
+        return out[0] if len(out) == 1 else torch.cat(out)
+
     def clearance(self, spheres: torch.Tensor) -> torch.Tensor:
         """(N, S, 4) -> (N,) smallest surface gap over all pairs (+inf without pairs).
 
@@ -357,5 +394,5 @@ def _rows_to(rows: slice | torch.Tensor, device: torch.device):
 
 
 # elements of the largest block's (|A|, |B|, configurations) temporaries per chunk: about a
-# megabyte on CPU, so they stay in cache; large on CUDA, for occupancy
+# megabyte when culled (the CPU), so they stay in cache; large when dense (CUDA), for occupancy
 _SELF_CHUNK_ELEMENTS = {False: 1 << 20, True: 1 << 26}

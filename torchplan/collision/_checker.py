@@ -34,6 +34,12 @@ __all__ = ["CheckerConfig", "CollisionChecker", "MotionCheck"]
 # elements of the dense temporaries per chunk of CollisionChecker.distance
 _DISTANCE_CHUNK_ELEMENTS = 1 << 23
 
+_COMPACTIONS = ("auto", "staged", "bounded")
+# bounded compaction: buffer of at least this many spheres, and this many times the share of
+# spheres the grid left to test in the last call (headroom against overflow)
+_MIN_CAPACITY = 1024
+_CAPACITY_HEADROOM = 2.0
+
 _ROBOT_ATTRS = ("dof", "lower", "upper", "continuous", "spheres", "sphere_links")
 
 # Order in which motion checking visits the states of an edge, by index modulo 8: every 8th
@@ -62,6 +68,16 @@ class CheckerConfig:
         cull_padding: free space (metres, > 0) the grid keeps around the obstacles beyond the
             largest sphere group's radius and the margin.
         group_size: most spheres per bounding group of a link (>= 1), see ``_broadphase``.
+        compaction: how the spheres the grid does not clear are gathered for exact tests;
+            results are identical either way. ``"staged"``: after each broad-phase stage
+            (link groups, then spheres), with the self-pair blocks culled per configuration;
+            a host sync per stage and block, the fastest on the CPU. ``"bounded"``: one stage,
+            compacted into a buffer sized from the counts of earlier chunks, self pairs tested
+            densely; one host sync per call reads the counts (a chunk that overflowed its
+            buffer is redone), the way for CUDA. ``"auto"``: bounded on CUDA, else staged.
+        compile: run each bounded chunk through ``torch.compile`` (bounded compaction only):
+            fewer, fused kernels on a GPU, after a compilation of tens of seconds per chunk
+            shape.
     """
 
     chunk_size: int = 32_768
@@ -71,6 +87,15 @@ class CheckerConfig:
     cull_max_cells: int = 4_000_000
     cull_padding: float = 0.05
     group_size: int = 4
+    compaction: str = "auto"
+    compile: bool = False
+
+
+def _capacity(share: float, spheres: int) -> int:
+    """Compaction buffer for a chunk of ``spheres`` spheres: a power of two (few distinct
+    shapes for ``torch.compile``) with headroom over the expected share, at most all."""
+    want = max(_MIN_CAPACITY, math.ceil(_CAPACITY_HEADROOM * share * spheres))
+    return min(spheres, 1 << (want - 1).bit_length())
 
 
 class MotionCheck(NamedTuple):
@@ -144,6 +169,13 @@ class CollisionChecker:
             v = getattr(config, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise InputError(f"CheckerConfig({name}): expected a positive number, got {v!r}")
+        if config.compaction not in _COMPACTIONS:
+            raise InputError(
+                f"CheckerConfig(compaction): expected one of {', '.join(_COMPACTIONS)}, got "
+                f"{config.compaction!r}"
+            )
+        if not isinstance(config.compile, bool):
+            raise InputError(f"CheckerConfig(compile): expected a bool, got {config.compile!r}")
         lower = robot.lower
         device, dtype = lower.device, lower.dtype
         if world.device != device:
@@ -178,6 +210,8 @@ class CollisionChecker:
         self._grid = None  # built on the first large enough batch, see _world_grid
         self._checked_spheres = 0
         self._num_obstacles = sum(int(v.max()) for v in self.world.counts.values())
+        self._need_share: float | None = None  # spheres the grid left to test, last call
+        self._compiled = None
 
     def _world_grid(self, num_spheres: int) -> WorldGrid | None:
         """The world's lower-bound grid, built once a batch of ``num_spheres`` makes it pay."""
@@ -236,6 +270,7 @@ class CollisionChecker:
         out._grid = None if self._grid is None else self._grid.to(device, dtype)
         out._self = self._self.to(device, dtype)
         out._groups = self._groups.to(device, dtype)
+        out._compiled = None
         return out
 
     def __repr__(self) -> str:
@@ -280,8 +315,16 @@ class CollisionChecker:
         flat, widx = self._flatten(q)
         return ~self._invalid(flat, widx).reshape(q.shape[:-1])
 
+    @property
+    def bounded(self) -> bool:
+        """Whether checks compact by bounded buffers (``CheckerConfig.compaction``)."""
+        mode = self.config.compaction
+        return mode == "bounded" or (mode == "auto" and self._device.type == "cuda")
+
     def _invalid(self, q: torch.Tensor, widx: torch.Tensor | None) -> torch.Tensor:
         """Unchecked: (N, dof) and world indices (N,) or None -> (N,) bool invalid, chunked."""
+        if self.bounded:
+            return self._invalid_bounded(q, widx)
         n, step = q.shape[0], self.config.chunk_size
         if n <= step:
             return self._invalid_block(q, widx)
@@ -291,8 +334,11 @@ class CollisionChecker:
         ]
         return torch.cat(parts)
 
+    def _out_of_limits(self, q: torch.Tensor) -> torch.Tensor:
+        return (((q < self._lower) | (q > self._upper)) & self._limited).any(-1)
+
     def _invalid_block(self, q: torch.Tensor, widx: torch.Tensor | None) -> torch.Tensor:
-        bad = ((q < self._lower) | (q > self._upper))[:, self._limited].any(-1)
+        bad = self._out_of_limits(q)
         if q.shape[0] == 0:
             return bad
         with torch.no_grad():
@@ -302,20 +348,15 @@ class CollisionChecker:
             if self.self_collision and self._self.num_pairs:
                 # only configurations not already invalid need the (costlier) self pairs
                 rows = torch.nonzero(~bad).flatten()
-                bad[rows] = self._self.colliding(spheres, self.margin, rows)
+                bad[rows] = self._self.colliding(spheres, self.margin, rows, cull=True)
         return bad
 
     def _world_colliding(self, spheres: torch.Tensor, widx: torch.Tensor | None) -> torch.Tensor:
         n, s = spheres.shape[:2]
         flat = spheres.reshape(-1, 4)
-        out = torch.zeros(n, dtype=torch.bool, device=spheres.device)
         grid = self._world_grid(n * s)
         if grid is None:
-            sphere_world = None if widx is None else widx.repeat_interleave(s)
-            clearance = self._exact_world_distance(flat[:, :3], sphere_world) - flat[:, 3]
-            # NaN clearance (non-finite geometry) is a collision: test "not clear", not "touching"
-            out[torch.nonzero(~(clearance > self.margin)).flatten() // s] = True
-            return out
+            return self._dense_world_colliding(flat, widx, n, s)
         groups = self._groups
         g = groups.anchor.numel()
         # groups whose bounding sphere may touch an obstacle ...
@@ -329,13 +370,107 @@ class CollisionChecker:
         points = flat[idx]
         sphere_world = None if widx is None else widx[idx // s]
         need = ~(grid.lower_bound(points, sphere_world) > points[:, 3] + self.margin)
-        idx, points = idx[need], points[need]
-        sphere_world = None if sphere_world is None else sphere_world[need]
+        keep = torch.nonzero(need).flatten()
+        idx, points = idx[keep], points[keep]
+        sphere_world = None if sphere_world is None else sphere_world[keep]
         # ... and exactly, for the few left
         clearance = self._exact_world_distance(points[:, :3], sphere_world) - points[:, 3]
-        hit = ~(clearance > self.margin)
-        out[idx[hit] // s] = True
+        out = torch.zeros(n, dtype=torch.bool, device=spheres.device)
+        out[idx[~(clearance > self.margin)] // s] = True
         return out
+
+    def _dense_world_colliding(self, flat, widx, n: int, s: int) -> torch.Tensor:
+        """Every sphere tested exactly: flat (n * s, 4) -> (n,) bool."""
+        sphere_world = None if widx is None else widx.repeat_interleave(s)
+        clearance = self._exact_world_distance(flat[:, :3], sphere_world) - flat[:, 3]
+        # NaN clearance (non-finite geometry) is a collision: test "not clear", not "touching"
+        return (~(clearance > self.margin)).view(n, s).any(1)
+
+    # ------------------------------------------------------------------ bounded compaction
+    def _invalid_bounded(self, q: torch.Tensor, widx: torch.Tensor | None) -> torch.Tensor:
+        """Chunks of ``chunk_size`` with no host sync each: the spheres the grid leaves are
+        compacted into a buffer sized from the last call's share of them (the first chunk of
+        a checker's first call, and a call of one chunk, size it exactly instead); the true
+        counts are read once at the end and overflowed chunks are redone exactly."""
+        n, step = q.shape[0], self.config.chunk_size
+        s = self._num_spheres
+        chunks = [(i, min(i + step, n)) for i in range(0, n, step)] or [(0, 0)]
+        parts, counts, capacities = [], [], []
+        share = self._need_share
+        for lo, hi in chunks:
+            w = None if widx is None else widx[lo:hi]
+            grid = self._world_grid((hi - lo) * s) if not self.world.is_empty else None
+            capacity = None
+            if grid is not None and share is not None and len(chunks) > 1:
+                capacity = _capacity(share, (hi - lo) * s)
+            bad, count = self._chunk_fn()(q[lo:hi], w, grid, capacity)
+            if capacity is None and grid is not None and hi > lo:
+                share = count / ((hi - lo) * s)  # an exact compaction's count is on the host
+            parts.append(bad)
+            counts.append(count)
+            capacities.append(capacity)
+        bounded = [j for j, c in enumerate(capacities) if c is not None]
+        if bounded:
+            seen = torch.stack([counts[j] for j in bounded]).tolist()  # the call's one read
+            shares = []
+            for j, got in zip(bounded, seen):
+                lo, hi = chunks[j]
+                shares.append(got / ((hi - lo) * s))
+                if got > capacities[j]:  # overflowed: redo with an exact compaction
+                    w = None if widx is None else widx[lo:hi]
+                    parts[j], _ = self._chunk_fn()(q[lo:hi], w, self._grid, None)
+            share = max(shares)
+        self._need_share = share
+        return parts[0] if len(parts) == 1 else torch.cat(parts)
+
+    def _chunk_fn(self):
+        if not self.config.compile:
+            return self._bounded_chunk
+        if self._compiled is None:
+            self._compiled = torch.compile(self._bounded_chunk, dynamic=False)
+        return self._compiled
+
+    def _bounded_chunk(
+        self,
+        q: torch.Tensor,
+        widx: torch.Tensor | None,
+        grid: WorldGrid | None,
+        capacity: int | None,
+    ) -> tuple[torch.Tensor, torch.Tensor | int]:
+        """(n, dof) -> (n,) bool invalid and the count of spheres the grid left to test.
+
+        ``capacity``: the compaction buffer's size; the count is then a 0-d device tensor.
+        None: the compaction is sized exactly (one host sync) and the count is an int.
+        """
+        bad = self._out_of_limits(q)
+        count = 0
+        if q.shape[0] == 0:
+            return bad, count
+        with torch.no_grad():
+            spheres = self._spheres(q)
+            n, s = spheres.shape[:2]
+            flat = spheres.reshape(-1, 4)
+            if self.self_collision and self._self.num_pairs:
+                bad = bad | self._self.colliding_pairs(spheres, self.margin)
+            if self.world.is_empty:
+                return bad, count
+            if grid is None:
+                return bad | self._dense_world_colliding(flat, widx, n, s), count
+            sphere_world = None if widx is None else widx.repeat_interleave(s)
+            need = ~(grid.lower_bound(flat, sphere_world) > flat[:, 3] + self.margin)
+            if capacity is None:
+                idx = torch.nonzero(need).flatten()
+                count = idx.numel()
+            else:  # padding slots point one past the last sphere
+                idx = torch.nonzero_static(need, size=capacity, fill_value=n * s).flatten()
+                count = need.sum()
+            row = idx.clamp(max=n * s - 1)
+            points = flat[row]
+            w = None if widx is None else sphere_world[row]
+            clearance = self._exact_world_distance(points[:, :3], w) - points[:, 3]
+            hit = torch.zeros(n * s + 1, dtype=torch.bool, device=q.device)
+            hit[idx] = ~(clearance > self.margin)
+            return bad | hit[:-1].view(n, s).any(1), count
 
     def _exact_world_distance(
         self, points: torch.Tensor, widx: torch.Tensor | None
