@@ -62,6 +62,15 @@ class EnvConfig:
         planner_samples: first-round samples of the PRM behind the expert (>= 1).
         planner_seed: seed of that PRM's samples.
         planner_time_limit: seconds per planning call (> 0).
+        check_actions: raise on NaN/inf actions (a host sync per step). False: a step whose
+            action is not finite is blocked, as by a collision, and no sync is needed.
+        prefetch_episodes: episodes a vector environment draws ahead for each environment
+            (0 or a power of two up to 1024), so that an autoreset takes prepared rows and
+            needs no host sync: the draws run in one batch every ``prefetch_episodes`` steps.
+            0: each step's ended episodes are drawn then (host syncs in every step). Not used
+            with ``planner_hint`` (the reset plans, which syncs anyway).
+        compile: run the step's tensor work through ``torch.compile`` (fused kernels on a
+            GPU, after a compilation on the first step); results are the same.
     """
 
     max_steps: int | None = None
@@ -74,6 +83,9 @@ class EnvConfig:
     planner_samples: int = 1024
     planner_seed: int = 0
     planner_time_limit: float = 30.0
+    check_actions: bool = True
+    prefetch_episodes: int = 8
+    compile: bool = False
 
     def __post_init__(self) -> None:
         for name in ("max_steps", "substeps", "planner_samples"):
@@ -92,7 +104,18 @@ class EnvConfig:
         t = self.planner_time_limit
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not t > 0:
             raise InputError(f"EnvConfig(planner_time_limit): expected a number > 0, got {t!r}")
-        for name in ("terminate_on_collision", "planner_hint", "scene_observation"):
+        f = self.prefetch_episodes
+        if isinstance(f, bool) or not isinstance(f, int) or f < 0 or f > 1024 or f & (f - 1):
+            raise InputError(
+                f"EnvConfig(prefetch_episodes): expected 0 or a power of two up to 1024, got {f!r}"
+            )
+        for name in (
+            "terminate_on_collision",
+            "planner_hint",
+            "scene_observation",
+            "check_actions",
+            "compile",
+        ):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"EnvConfig({name}): expected a bool, got {getattr(self, name)!r}")
         if isinstance(self.planner_seed, bool) or not isinstance(self.planner_seed, int):
@@ -107,8 +130,11 @@ TASKS: dict[str, type[Task]] = {
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(EnvConfig)}
 
 
-def make_core(task_name: str, num_envs: int, device: Any, kwargs: dict, owner: str) -> EnvCore:
-    """Split an environment's keyword arguments into :class:`EnvConfig` and task settings."""
+def make_core(
+    task_name: str, num_envs: int, device: Any, kwargs: dict, owner: str, *, vector: bool = True
+) -> EnvCore:
+    """Split an environment's keyword arguments into :class:`EnvConfig` and task settings;
+    ``vector``: the core of a vector environment (which prefetches episodes)."""
     try:
         device = torch.device(device)
     except (TypeError, RuntimeError):
@@ -136,7 +162,7 @@ def make_core(task_name: str, num_envs: int, device: Any, kwargs: dict, owner: s
         )
     config = EnvConfig(**{k: v for k, v in kwargs.items() if k in _CONFIG_FIELDS})
     task = task_cls(device, **{k: v for k, v in kwargs.items() if k in task_params})
-    core = EnvCore(task, config, num_envs, device)
+    core = EnvCore(task, config, num_envs, device, prefetch=vector)
     if limit is not None:
         core.max_steps = min(core.max_steps, limit)
     return core
@@ -153,32 +179,56 @@ def draw(seeds: torch.Tensor, episodes: torch.Tensor, stream: int, dims: int) ->
 class EnvCore:
     """N environments of one task, all state as tensors on ``device``."""
 
-    def __init__(self, task: Task, config: EnvConfig, num_envs: int, device: torch.device):
+    def __init__(
+        self,
+        task: Task,
+        config: EnvConfig,
+        num_envs: int,
+        device: torch.device,
+        *,
+        prefetch: bool = True,
+    ):
         self.task, self.config, self.num_envs, self.device = task, config, num_envs, device
         n, dof = num_envs, task.dof
         self.dof = dof
         self.max_steps = config.max_steps or task.max_steps
-        f = {"device": device, "dtype": torch.float32}
-        self.q = torch.zeros(n, dof, **f)
-        self.goal = torch.zeros(n, dof, **f)
-        self.clear = torch.zeros(n, **f)
+        f32 = {"device": device, "dtype": torch.float32}
+        self.q = torch.zeros(n, dof, **f32)
+        self.goal = torch.zeros(n, dof, **f32)
+        self.clear = torch.zeros(n, **f32)
         self.steps = torch.zeros(n, dtype=torch.long, device=device)
         self.seeds = torch.zeros(n, dtype=torch.long, device=device)
         self.episodes = torch.zeros(n, dtype=torch.long, device=device)
         self.success = torch.zeros(n, dtype=torch.bool, device=device)
         self.collision = torch.zeros(n, dtype=torch.bool, device=device)
-        self.scenes = task.make_scenes(torch.zeros(n, task.scene_uniforms, **f))
-        self.path = torch.zeros(n, 1, dof, **f)
+        self.scenes = task.make_scenes(torch.zeros(n, task.scene_uniforms, **f32))
+        self.path = torch.zeros(n, 1, dof, **f32)
         self.path_len = torch.zeros(n, dtype=torch.long, device=device)
         self.has_path = torch.zeros(n, dtype=torch.bool, device=device)
         self.planned = torch.zeros(n, dtype=torch.bool, device=device)
         self.progress = torch.zeros(n, dtype=torch.long, device=device)
         self._space = None
         self.obs_size = int(self.bounds()[0].shape[0])
+        self._rows = torch.arange(n, device=device)
+        # episodes drawn ahead: rows (N, F, ...), episode e of environment i in slot e % F
+        self.prefetch = config.prefetch_episodes if prefetch and not config.planner_hint else 0
+        f = max(self.prefetch, 1)
+        self._next_q = torch.zeros(n, f, dof, **f32)
+        self._next_goal = torch.zeros(n, f, dof, **f32)
+        self._next_clear = torch.zeros(n, f, **f32)
+        self._next_scenes = None
+        if self.prefetch and not task.fixed_scene:
+            self._next_scenes = type(self.scenes)(
+                *(x.unsqueeze(1).repeat_interleave(f, 1) for x in self.scenes)
+            )
+        self._ahead = torch.zeros(n, dtype=torch.long, device=device)  # drawn past the current
+        self._safe_steps = 0  # autoresets the prefetched rows cover for sure
+        self._advance_fn = torch.compile(self._advance) if config.compile else self._advance
 
     # ------------------------------------------------------------------ inputs
     def check_action(self, action: Any, name: str) -> torch.Tensor:
-        """(N, dof) finite floating actions on the device (cast to float32), clipped to [-1, 1]."""
+        """(N, dof) floating actions on the device, cast to float32 and clipped to [-1, 1];
+        finite (``check_actions``), or with the rows that are not left NaN (then blocked)."""
         shape = (self.num_envs, self.dof)
         if not isinstance(action, torch.Tensor):
             raise InputError(
@@ -193,6 +243,9 @@ class EnvCore:
         if action.device != self.device:
             raise InputError(f"{name}: expected a tensor on {self.device}, got {describe(action)}")
         action = action.to(torch.float32)
+        if not self.config.check_actions:
+            finite = torch.isfinite(action).all(1, keepdim=True)
+            return torch.where(finite, action.clamp(-1.0, 1.0), torch.nan)
         if not bool(torch.isfinite(action).all()):
             raise NonFiniteError(
                 f"{name}: expected finite values, got NaN/inf in {describe(action)}"
@@ -202,46 +255,109 @@ class EnvCore:
     # ------------------------------------------------------------------ episodes
     def begin(self, mask: torch.Tensor, seeds: torch.Tensor | None = None) -> None:
         """Start new episodes where ``mask`` (N,) is True: with ``seeds`` (N,) int64 those
-        environments restart their sequence at episode 0, else they take their next episode."""
+        environments restart their sequence at episode 0, else they take their next episode
+        (prefetched, without a host sync, when the core prefetches)."""
+        if seeds is None and self.prefetch:
+            self._begin_prefetched(mask)
+            return
         if seeds is not None:
             self.seeds = torch.where(mask, seeds.to(self.device), self.seeds)
             self.episodes = torch.where(mask, torch.zeros_like(self.episodes), self.episodes)
+            self._ahead = torch.where(mask, 0, self._ahead)  # their prefetched rows are stale
         else:
             self.episodes = torch.where(mask, (self.episodes + 1) % _MAX_EPISODES, self.episodes)
         ids = torch.nonzero(mask).flatten()  # the reset's one host sync
-        if ids.numel() == 0:
-            return
-        self._draw_episodes(ids)
+        if ids.numel():
+            self._draw_episodes(ids)
+            for t in (self.steps, self.progress, self.path_len):
+                t[ids] = 0
+            for t in (self.success, self.collision, self.planned, self.has_path):
+                t[ids] = False
+            if self.config.planner_hint:
+                self.plan(ids)
+        if self.prefetch:
+            self._prefetch()
+
+    def _begin_prefetched(self, mask: torch.Tensor) -> None:
+        """Start the next episode where ``mask`` is True from the prefetched rows: fixed-shape
+        selects, no host sync (except the batched draw every ``prefetch`` calls)."""
+        if self._safe_steps < 1:
+            self._prefetch()
+        self.episodes = torch.where(mask, (self.episodes + 1) % _MAX_EPISODES, self.episodes)
+        slot = self.episodes % self.prefetch
+        rows, m = self._rows, mask[:, None]
+        self.q = torch.where(m, self._next_q[rows, slot], self.q)
+        self.goal = torch.where(m, self._next_goal[rows, slot], self.goal)
+        self.clear = torch.where(mask, self._next_clear[rows, slot], self.clear)
+        if self._next_scenes is not None:
+            nxt = type(self.scenes)(*(x[rows, slot] for x in self._next_scenes))
+            self.scenes = self.scenes.where(mask, nxt)
+        self._ahead = self._ahead - mask.long()
         for t in (self.steps, self.progress, self.path_len):
-            t[ids] = 0
+            t.masked_fill_(mask, 0)
         for t in (self.success, self.collision, self.planned, self.has_path):
-            t[ids] = False
-        if self.config.planner_hint:
-            self.plan(ids)
+            t.masked_fill_(mask, False)
+        self._safe_steps -= 1
+
+    def _prefetch(self) -> None:
+        """Draw every environment's episodes up to ``prefetch`` ahead of its current one."""
+        ahead = self.prefetch
+        need = ahead - self._ahead
+        rows = torch.nonzero(need > 0).flatten()
+        if rows.numel():
+            counts = need[rows]
+            owner, within = segments(counts, int(counts.sum()))
+            env = rows[owner]
+            episode = (self.episodes[env] + self._ahead[env] + 1 + within) % _MAX_EPISODES
+            q, goal, clear, scenes = self._sample_episodes(self.seeds[env], episode)
+            slot = episode % ahead
+            self._next_q[env, slot] = q
+            self._next_goal[env, slot] = goal
+            self._next_clear[env, slot] = clear
+            if self._next_scenes is not None:
+                for buffer, value in zip(self._next_scenes, scenes):
+                    buffer[env, slot] = value
+        self._ahead = torch.full_like(self._ahead, ahead)
+        self._safe_steps = ahead
 
     def _draw_episodes(self, ids: torch.Tensor) -> None:
+        q, goal, clear, scenes = self._sample_episodes(self.seeds[ids], self.episodes[ids])
+        self.q[ids], self.goal[ids], self.clear[ids] = q, goal, clear
+        self.scenes = self.scenes.assign(
+            torch.zeros_like(self.success).index_fill_(0, ids, True), scenes
+        )
+
+    def _sample_episodes(self, seeds: torch.Tensor, episodes: torch.Tensor):
+        """Scene, start, goal and start clearance of the episodes (seed, episode) (T,) each:
+        start (T, dof), goal (T, dof), clearance (T,), scenes of T rows."""
         task = self.task
-        pending, attempt = ids, 0
+        t, dof = seeds.shape[0], self.dof
+        q = torch.zeros(t, dof, device=self.device)
+        goal, clear = torch.zeros_like(q), torch.zeros(t, device=self.device)
+        scenes = task.make_scenes(torch.zeros(t, task.scene_uniforms, device=self.device))
+        pending, attempt = torch.arange(t, device=self.device), 0
         while pending.numel():
             if attempt == _SCENE_ATTEMPTS:
                 raise BuildError(
                     f"{task.name}: no valid start and goal in {_SCENE_ATTEMPTS} scenes for "
-                    f"{pending.numel()} environment(s) (of {ids.numel()} reset); the scene "
+                    f"{pending.numel()} environment(s) (of {t} reset); the scene "
                     "settings leave too little free space"
                 )
-            seeds, episodes = self.seeds[pending], self.episodes[pending]
+            s, e = seeds[pending], episodes[pending]
             base = attempt * 64
-            scenes = task.make_scenes(draw(seeds, episodes, base, task.scene_uniforms))
-            start, start_clear, ok = self._valid(seeds, episodes, base + 1, scenes, None)
-            goal, _, ok_goal = self._valid(seeds, episodes, base + 17, scenes, start)
+            drawn = task.make_scenes(draw(s, e, base, task.scene_uniforms))
+            start, start_clear, ok = self._valid(s, e, base + 1, drawn, None)
+            end, _, ok_goal = self._valid(s, e, base + 17, drawn, start)
             ok &= ok_goal
-            done = pending[ok]
-            self.q[done], self.goal[done], self.clear[done] = start[ok], goal[ok], start_clear[ok]
-            self.scenes = self.scenes.assign(
-                torch.zeros_like(self.success).index_fill_(0, done, True),
-                scenes.index(torch.nonzero(ok).flatten()),
+            good = torch.nonzero(ok).flatten()
+            done = pending[good]
+            q[done], goal[done], clear[done] = start[good], end[good], start_clear[good]
+            scenes = scenes.assign(
+                torch.zeros(t, dtype=torch.bool, device=self.device).index_fill_(0, done, True),
+                drawn.index(good),
             )
             pending, attempt = pending[~ok], attempt + 1
+        return q, goal, clear, scenes
 
     def _valid(self, seeds, episodes, stream, scenes, start):
         """First valid candidate per row over rejection rounds: starts (start None) or goals."""
@@ -274,29 +390,38 @@ class EnvCore:
     # ------------------------------------------------------------------ stepping
     def step(self, action: torch.Tensor):
         """Apply checked actions (N, dof); returns reward (N,) float32, terminated, truncated."""
+        out = self._advance_fn(self.q, self.goal, self.clear, self.steps, self.scenes, action)
+        self.q, self.clear, self.collision, self.steps, self.success = out[:5]
+        return out[5:]
+
+    def _advance(self, q, goal, clear, steps, scenes, action):
+        """One step of every environment as a function of its state: the new q, clearance,
+        collision, step count and success, then reward, terminated, truncated."""
         task, k = self.task, self.config.substeps
-        target = task.normalize(self.q + action * task.step)
+        target = task.normalize(q + action * task.step)
         if k == 1:
-            clear = task.clearance(target, self.scenes, None).unsqueeze(1)
+            near = task.clearance(target, scenes, None).unsqueeze(1)
         else:
             t = torch.arange(1, k + 1, device=self.device, dtype=torch.float32) / k
-            dq = task.delta(self.q, target)
-            states = task.normalize(self.q.unsqueeze(1) + t[None, :, None] * dq.unsqueeze(1))
+            dq = task.delta(q, target)
+            states = task.normalize(q.unsqueeze(1) + t[None, :, None] * dq.unsqueeze(1))
             index = torch.arange(self.num_envs, device=self.device).repeat_interleave(k)
-            clear = task.clearance(states.reshape(-1, self.dof), self.scenes, index).view(-1, k)
-        free = (clear > 0).all(1)
-        self.q = torch.where(free[:, None], target, self.q)
-        self.clear = torch.where(free, clear[:, -1], self.clear)
-        self.collision = ~free
-        self.steps += 1
-        dist = task.distance(self.q, self.goal)
-        self.success = dist <= task.goal_tolerance
-        reward = self.reward(dist, self.collision)
-        terminated = self.success.clone()
+            near = task.clearance(states.reshape(-1, self.dof), scenes, index).view(-1, k)
+        free = (near > 0).all(1)  # a NaN action (unchecked) gives NaN clearance: blocked
+        if not self.config.check_actions:
+            free &= ~torch.isnan(action).any(1)  # blocked whatever the kernel makes of NaN
+        q = torch.where(free[:, None], target, q)
+        clear = torch.where(free, near[:, -1], clear)
+        collision = ~free
+        steps = steps + 1
+        dist = task.distance(q, goal)
+        success = dist <= task.goal_tolerance
+        reward = self.reward(dist, collision)
+        terminated = success.clone()
         if self.config.terminate_on_collision:
-            terminated |= self.collision
-        truncated = (self.steps >= self.max_steps) & ~terminated
-        return reward, terminated, truncated
+            terminated |= collision
+        truncated = (steps >= self.max_steps) & ~terminated
+        return q, clear, collision, steps, success, reward, terminated, truncated
 
     def reward(self, dist: torch.Tensor, collision: torch.Tensor | None) -> torch.Tensor:
         if self.config.reward == "sparse":

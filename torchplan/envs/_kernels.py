@@ -54,6 +54,11 @@ class BoxScenes(NamedTuple):
         yaw[mask], boxes[mask] = other.yaw, other.boxes
         return BoxScenes(yaw, boxes)
 
+    def where(self, mask: torch.Tensor, other: BoxScenes) -> BoxScenes:
+        """Row i from ``other`` where ``mask[i]``, else from self (N rows each)."""
+        yaw = torch.where(mask, other.yaw, self.yaw)
+        return BoxScenes(yaw, torch.where(mask[:, None, None], other.boxes, self.boxes))
+
     def world_boxes(self) -> torch.Tensor:
         """(N, K, 10) rows (x, y, z, qx, qy, qz, qw, size_x, size_y, size_z) in the world frame,
         the packed layout of :class:`torchplan.World`'s ``cuboids``."""
@@ -79,6 +84,9 @@ class DiscScenes(NamedTuple):
         discs = self.discs.clone()
         discs[mask] = other.discs
         return DiscScenes(discs)
+
+    def where(self, mask: torch.Tensor, other: DiscScenes) -> DiscScenes:
+        return DiscScenes(torch.where(mask[:, None, None], other.discs, self.discs))
 
 
 def _box_sdf(px, py, pz, box) -> torch.Tensor:

@@ -91,7 +91,7 @@ class PlanningEnv(gym.Env):
                 f"{name}(render_mode): expected None or 'rgb_array', got {render_mode!r}"
             )
         self.render_mode = render_mode
-        self.core = make_core(self.task_name, 1, device, kwargs, name)
+        self.core = make_core(self.task_name, 1, device, kwargs, name, vector=False)
         self.observation_space, self.action_space = spaces_of(self.core)
         self._started = False
         self._all = torch.ones(1, dtype=torch.bool, device=self.core.device)
@@ -208,6 +208,7 @@ class Maze2DEnv(PlanningEnv):
 
 class PianoMoverEnv(PlanningEnv):
     """``torchplan/PianoMover-v0``: a piano-like rigid body, q = (x, y, z, yaw, pitch, roll), in
-    two rooms joined by a doorway. Task arguments: ``level``, ``clearance_cap``."""
+    two rooms joined by a doorway. Task arguments: ``level``, ``clearance_cap``,
+    ``collision_mode``."""
 
     task_name = "piano_mover"

@@ -248,7 +248,13 @@ class PianoMoverTask(Task):
     }
     rotation_weight = 0.5
 
-    def __init__(self, device: torch.device, level: int = 0, clearance_cap: float = 0.2) -> None:
+    def __init__(
+        self,
+        device: torch.device,
+        level: int = 0,
+        clearance_cap: float = 0.2,
+        collision_mode: str = "auto",
+    ) -> None:
         preset = _level(self.LEVELS, level, "PianoMover")
         self.name = "piano_mover"
         self.level = level
@@ -262,9 +268,13 @@ class PianoMoverTask(Task):
         self.max_steps = preset.max_steps
         self.goal_distance = preset.goal_distance
         self.scene_uniforms = _scenes.PIANO_UNIFORMS
-        self.kernel = SphereRobotClearance(self.robot, self.cap, self_collision=False)
+        self.kernel = SphereRobotClearance(
+            self.robot, self.cap, self_collision=False, mode=collision_mode
+        )
         self._weights = torch.tensor([1.0, 1.0, 1.0, *(3 * [self.rotation_weight])], device=device)
-        self._options = dict(level=level, clearance_cap=clearance_cap)
+        self._options = dict(
+            level=level, clearance_cap=clearance_cap, collision_mode=collision_mode
+        )
 
     def distance(self, a, b):
         return (self.delta(a, b) * self._weights).norm(dim=-1)
