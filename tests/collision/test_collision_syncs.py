@@ -107,6 +107,14 @@ def test_is_valid_syncs_do_not_grow_with_chunks(n, chunk_size):
     assert counts.syncs <= 2, f"{n} configurations in chunks of {chunk_size}: {counts}"
 
 
+def test_is_valid_syncs_same_at_1k_and_100k():
+    """At most 2 syncs for 1k configurations (one chunk, no grid: the finiteness check only)
+    and for 100k in four chunks, the same as for 40k in two: none per chunk."""
+    small = _bounded_syncs(1000, 32_768)
+    two, four = _bounded_syncs(40_000, 32_768), _bounded_syncs(100_000, 32_768)
+    assert small.syncs <= 2 and four.syncs == two.syncs <= 2, f"{small}; {two}; {four}"
+
+
 @pytest.mark.slow
 def test_is_valid_syncs_at_1m():
     counts = _bounded_syncs(1_000_000, CheckerConfig().chunk_size)
