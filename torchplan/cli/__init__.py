@@ -18,6 +18,7 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("bench", "collision"): ("torchplan.bench.collision", "sphere collision fidelity, throughput"),
     ("bench", "prm"): ("torchplan.bench.prm", "PRM on MotionBenchMaker and the paper's scenes"),
     ("bench", "env"): ("torchplan.bench.env", "steps per second of the batched environments"),
+    ("bench", "cuda"): ("torchplan.bench.cuda", "the GPU check: CUDA tests and device timings"),
 }
 
 
