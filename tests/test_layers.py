@@ -21,6 +21,7 @@ RANKS = {
     "_rotations": 0,
     "_report": 0,
     "_optional": 0,
+    "_sync": 0,
     "knn": 1,
     "robot": 2,
     "world": 2,

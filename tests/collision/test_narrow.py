@@ -51,6 +51,15 @@ def test_exact_calls_nothing_free_that_collides(shared, robots, scenario):
     false_exact = int((~valid & free).sum())
     assert false_spheres > 0  # the scene exercises the narrow phase
     assert false_exact <= false_spheres // 4
+    # the bounded compaction (the CUDA default) goes through the same narrow phase
+    bounded = tp.CollisionChecker(
+        panda,
+        world,
+        config=CheckerConfig(compaction="bounded", chunk_size=64),
+        exact="always",
+        collision_meshes=meshes,
+    )
+    assert torch.equal(bounded.is_valid(q), valid)
 
 
 def test_exact_self_collision_alone(robots):
