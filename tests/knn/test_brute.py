@@ -68,6 +68,18 @@ def test_self_excluded_by_index_not_by_position():
     assert (res.dists == 0).all()
 
 
+def test_k_beyond_the_points_is_padded():
+    """k above the points available (N - 1 for all-kNN, N with queries) gives every point,
+    then padding: idx -1, dist inf."""
+    pts = torch.rand(5, 2, generator=torch.Generator().manual_seed(3))
+    res = knn_brute(pts, 7)
+    assert res.idx.shape == (5, 7)
+    assert (res.idx[:, 4:] == -1).all() and torch.isinf(res.dists[:, 4:]).all()
+    assert torch.isfinite(res.dists[:, :4]).all()
+    q = knn_brute(pts, 9, queries=pts[:2])
+    assert (q.idx[:, 5:] == -1).all() and sorted(q.idx[0, :5].tolist()) == list(range(5))
+
+
 def test_empty_queries():
     res = knn_brute(torch.rand(10, 3), 2, torch.rand(0, 3))
     assert res.idx.shape == (0, 2)
@@ -81,7 +93,7 @@ def test_empty_queries():
         ((torch.rand(0, 2),), {"k": 1}, "non-empty"),
         ((torch.tensor([[0.0, float("nan")]] * 3),), {"k": 1}, "NaN"),
         ((torch.rand(5, 2),), {"k": 0}, "positive"),
-        ((torch.rand(5, 2),), {"k": 5}, r"\[1, 4\]"),
+        ((torch.rand(5, 2),), {"k": 2, "chunk_bytes": 0}, "chunk_bytes"),
         ((torch.rand(5, 2),), {"k": 2, "queries": torch.rand(3, 3)}, r"shape \(Q, 2\)"),
         ((torch.rand(5, 2),), {"k": 2, "queries": torch.rand(3, 2).double()}, "dtype"),
         ((torch.rand(5, 2),), {"k": 2, "weights": torch.tensor([1.0, -1.0])}, "positive"),

@@ -74,7 +74,10 @@ def test_default_grows_tables_for_high_dimensions():
     assert len(grown.tables) > 1 and grown.estimated_recall >= 0.95
     q = knn_quality(grown.all_knn(15), exact)
     assert q.recall >= 0.95, q.recall
-    assert abs(q.recall - grown.estimated_recall) < 0.03
+    # the estimate leaves the reverse lists out: it tracks the recall without them
+    plain = LSHIndex(pts, LSHConfig(reverse_neighbours=False, **small))
+    assert plain.estimated_recall == grown.estimated_recall
+    assert abs(knn_quality(plain.all_knn(15), exact).recall - grown.estimated_recall) < 0.03
     one = LSHIndex(pts, LSHConfig(num_tables=1, **small))
     assert len(one.tables) == 1 and one.estimated_recall is None
     assert knn_quality(one.all_knn(15), exact).recall < 0.95
@@ -292,8 +295,8 @@ def test_bad_queries():
         index.query(torch.full((2, 3), float("nan")), 3)
     with pytest.raises(InputError, match="positive"):
         index.query(torch.rand(5, 3), 0)
-    with pytest.raises(InputError, match=r"\[1, 19\]"):
-        index.all_knn(20)
+    with pytest.raises(InputError, match="positive"):
+        index.all_knn(0)
     if torch.cuda.is_available():
         with pytest.raises(InputError, match="cuda"):
             index.query(torch.rand(5, 3, device="cuda"), 3)
@@ -545,17 +548,3 @@ def test_reverse_neighbours_only_add():
     # each row's k-th distance can only shrink
     assert (on.dists[:, -1] <= off.dists[:, -1]).all()
     assert LSHConfig.paper(4, 6).reverse_neighbours is False
-
-
-@pytest.mark.parametrize("dim", [8, 14])
-def test_exact_knn_ranked_in_bf16_is_exact(dim):
-    """The build's brute force ranked in bfloat16 (the recall estimate, with bf16_scan) gives
-    the same k-th distances as in float32: its 24 extra candidates absorb the rounding."""
-    from torchplan.knn._defaults import exact_knn
-
-    x = uniform(20000, dim, seed=14)
-    x = x - x.mean(0)
-    ids = torch.randperm(20000, generator=torch.Generator().manual_seed(2))[:500]
-    ref = exact_knn(x, x[ids], 15, ids)
-    assert torch.equal(exact_knn(x, x[ids], 15, ids, bf16=True), ref)
-    assert torch.equal(exact_knn(x, x[ids], 15, bf16=True), exact_knn(x, x[ids], 15))

@@ -12,9 +12,8 @@ from __future__ import annotations
 
 import torch
 
-from torchplan.knn._bf16 import bf16_points, bf16_queries
-from torchplan.knn._select import BLOCK_BYTES, smallest_k
-from torchplan.knn.brute import exact_distances
+from torchplan.knn._exact import exact_topk
+from torchplan.knn._select import BLOCK_BYTES
 
 __all__ = [
     "PROBE_STEPS",
@@ -118,47 +117,12 @@ def exact_knn(
     q: torch.Tensor,
     k: int,
     self_ids: torch.Tensor | None = None,
-    bf16: bool = False,
 ) -> torch.Tensor:
     """(Q, k) exact distances, ascending, from each query to its k nearest points of ``x``
-    (N >= k), query ``i`` not counting point ``self_ids[i]`` (itself).
+    (at least k of them), query ``i`` not counting point ``self_ids[i]`` (itself).
 
-    Brute force like :func:`knn_brute`, for the estimates of every build: one matrix product
-    of [-2 q, 1] and [x, |x|^2] (no broadcast norm row, no transposed operand), candidates by
-    :func:`smallest_k`, re-ranked exactly. With ``bf16`` the product is ``bf16_queries`` by
-    ``bf16_points`` (the squared distances, ranked as int16) and 24 candidates beyond k are
-    re-ranked rather than 8: at neighbour distances that margin spans far more than bfloat16's
-    rounding.
+    The brute force of every build's estimates: :func:`~torchplan.knn._exact.exact_topk`,
+    which proves each row exact (the recall estimate is measured against the data as they are,
+    not against a ranking that shares the search's rounding).
     """
-    n = x.shape[0]
-    extra = 0 if self_ids is None else 1
-    take = min(k + (24 if bf16 else 8) + extra, n)  # a margin for the matrix-product form
-    pad = (-n) % 512  # columns of norm inf, so that smallest_k can group the columns
-    xa = torch.cat([x, x.square().sum(1, keepdim=True)], 1)
-    xa = torch.cat([xa, xa.new_zeros(pad, xa.shape[1])])
-    xa[n:, -1] = float("inf")
-    if bf16:
-        xa = bf16_points(xa)
-    xa_t = xa.T.contiguous()  # (D + 1, N + pad), bfloat16: (D + 4, N + pad)
-    rows = max(1, BLOCK_BYTES // ((n + pad) * x.element_size()))
-    block = xa.new_empty(min(rows, q.shape[0]), n + pad)
-    out = []
-    for s in range(0, q.shape[0], rows):
-        qs = q[s : s + rows]
-        if bf16:
-            d2 = torch.mm(bf16_queries(qs), xa_t, out=block[: qs.shape[0]]).view(torch.int16)
-        else:
-            qa = torch.cat([qs * -2.0, torch.ones_like(qs[:, :1])], 1)
-            d2 = torch.mm(qa, xa_t, out=block[: qs.shape[0]])
-        keep = None
-        if self_ids is not None:
-            own = self_ids[s : s + rows]
-            d2[torch.arange(qs.shape[0], device=x.device), own] = (
-                torch.iinfo(torch.int16).max if bf16 else float("inf")
-            )
-            keep = own[:, None]
-        cand = smallest_k(d2, take, sorted=False)[1]
-        bad = cand >= n if keep is None else (cand >= n) | (cand == keep)
-        d = exact_distances(qs, x, cand.masked_fill_(bad, -1))
-        out.append(torch.topk(d, k, dim=1, largest=False, sorted=True).values)
-    return torch.cat(out)
+    return exact_topk(x, q, k, self_ids, chunk_bytes=BLOCK_BYTES)[0].sqrt_()

@@ -11,15 +11,12 @@ from __future__ import annotations
 
 import torch
 
-from torchplan.knn.brute import KNNResult
-
 __all__ = [
     "BLOCK_BYTES",
     "GROUP",
     "add_reverse",
     "drop_self",
     "exact_rows",
-    "finalize",
     "group_columns",
     "merge",
     "narrows",
@@ -31,6 +28,7 @@ GROUP = 8  # smallest_k's column groups
 # One batch of distances: a few MB, so that a block is still in cache while it is selected.
 BLOCK_BYTES = 24 << 20
 _SLICE_BYTES = 4 << 20  # the row slices of a wide tile (see tile_float)
+_PAIRWISE_UP_TO = 64  # merge compares ids pairwise up to this k, sorts them above
 
 
 def smallest_k(
@@ -101,8 +99,10 @@ def tile_float(
         work: a buffer of at least NT * T * C elements for the distance block.
         wide: compute each tile in row slices of ``_SLICE_BYTES``, each reduced to its group
             minima while in cache, then measure the best groups' columns exactly.
-        centre: shift each tile to its first member first (float precision far from the
-            origin).
+        centre: rank each tile's columns in coordinates centred on its members' median
+            (float precision far from the origin; the median, so that an outlier among the
+            members does not take the others' precision). The kept columns are measured in
+            the points' own coordinates either way.
         home: (NT, T) each member's own bucket for the paper's scheme (only that bucket is
             scanned), with ``bpos`` (N,) the bucket of each sorted position; None otherwise.
     """
@@ -112,9 +112,12 @@ def tile_float(
     inf = float("inf")
     tile_of = (torch.arange(nt * tile, device=q.device) // tile)[:, None]
     b = xs.index_select(0, colpos.view(-1)).view(nt, width, -1)  # (NT, C, D + 1)
+    # exact distances of kept columns from the tile's rows (in cache; a gather of the
+    # points in their original order misses it at a million points)
+    rows_of = b.view(-1, b.shape[-1])
     a = q  # (NT, T, D)
-    if centre:  # distances of nearby points, computed near the origin
-        centre_row = a[:, :1, :]
+    if centre:  # distances of nearby points, ranked near the origin
+        centre_row = a.median(1, keepdim=True).values
         a = a - centre_row
         pts = b[..., :-1] - centre_row
         b = torch.cat([pts, pts.square().sum(-1, keepdim=True)], -1)
@@ -126,9 +129,6 @@ def tile_float(
     if home is not None:  # the paper's scheme: only the query's own bucket
         bpos = torch.cat([bpos, bpos.new_full((1,), -2)])  # padding: no bucket
         col_bucket = bpos[colpos][:, None, :]
-    # exact distances of kept columns from the tile's rows (in cache; a gather of the
-    # points in their original order misses it at a million points)
-    rows_of = b.view(-1, b.shape[-1])
     if wide:
         ng = width // GROUP
         mins = a.new_empty(nt, tile, ng)
@@ -143,7 +143,7 @@ def tile_float(
                 torch.amin(part.view(m.shape[0], GROUP, ng), 1, out=m)
         gi = smallest_k(mins.view(nt * tile, ng), kk, sorted=False)[1]
         flat = tile_of * width + group_columns(gi, ng, GROUP)  # (R, C') in (NT * C)
-        dc = exact_rows(rows_of, flat, a.reshape(nt * tile, -1))
+        dc = exact_rows(rows_of, flat, q.reshape(nt * tile, -1))
         skip = colpos.view(-1)[flat] == n_pts  # padding
         if home is not None:
             skip |= col_bucket.view(-1)[flat] != home.reshape(-1, 1)
@@ -157,7 +157,7 @@ def tile_float(
             d2.masked_fill_(col_bucket != home[:, :, None], inf)
         d, j = smallest_k(d2.view(nt * tile, width), kk)
         flat = tile_of * width + j
-        d = torch.where(torch.isinf(d), inf, exact_rows(rows_of, flat, a.reshape(nt * tile, -1)))
+        d = torch.where(torch.isinf(d), inf, exact_rows(rows_of, flat, q.reshape(nt * tile, -1)))
     return colpos.view(-1)[flat], d
 
 
@@ -177,11 +177,19 @@ def drop_self(
 def merge(
     d0: torch.Tensor, i0: torch.Tensor, d1: torch.Tensor, i1: torch.Tensor, k: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Merge two (Q, k) candidate lists (each duplicate-free) into the k best distinct."""
-    dup = ((i1[:, :, None] == i0[:, None, :]) & (i1[:, :, None] >= 0)).any(-1)
-    d1 = d1.masked_fill(dup, float("inf"))
+    """Merge two (Q, k) candidate lists (each duplicate-free) into the k best distinct.
+
+    Repeats are found by comparing every pair for small k, by one sort of the ids for large k
+    (the pairs' (Q, k, k) block would outgrow memory)."""
     d = torch.cat([d0, d1], 1)
     i = torch.cat([i0, i1], 1)
+    if k <= _PAIRWISE_UP_TO:
+        dup = ((i1[:, :, None] == i0[:, None, :]) & (i1[:, :, None] >= 0)).any(-1)
+        d[:, k:].masked_fill_(dup, float("inf"))
+    else:
+        srt, order = torch.sort(i, 1)
+        repeat = (srt[:, 1:] == srt[:, :-1]) & (srt[:, 1:] >= 0)
+        d.scatter_(1, order[:, 1:], torch.where(repeat, float("inf"), d.gather(1, order[:, 1:])))
     best, j = torch.topk(d, k, dim=1, largest=False, sorted=False)
     return best, torch.where(torch.isinf(best), -1, i.gather(1, j))
 
@@ -233,10 +241,3 @@ def add_reverse(d2: torch.Tensor, idx: torch.Tensor) -> tuple[torch.Tensor, torc
     out_d[rows] = best
     out_i[rows] = torch.where(torch.isinf(best), -1, torch.cat([idx[rows], rev_i], 1).gather(1, j))
     return out_d, out_i
-
-
-def finalize(d2: torch.Tensor, idx: torch.Tensor) -> KNNResult:
-    """(Q, k) exact squared distances and ids -> KNNResult, nearest first (ties in the
-    given order)."""
-    d, order = torch.sort(d2.sqrt(), dim=1, stable=True)
-    return KNNResult(d, idx.gather(1, order))

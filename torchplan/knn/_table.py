@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from torchplan.errors import InputError
 from torchplan.knn.cuckoo import CuckooTable
 from torchplan.knn.hashing import CodeLayout, TableHash, cell_hilbert, morton_keys, universal_hash
 
@@ -25,6 +26,21 @@ __all__ = ["BuildStats", "Table", "build_table", "expand_windows", "prism_axis",
 # Tiles of prism cells cut the axis into segments of this many bucket widths: a tile then
 # spans little of the axis, so the parts of its cells within its reach stay short.
 _SEGMENT = 0.3
+_RANGE_SAMPLE = 65536  # points of the cells' range estimate (``TableHash.with_range``)
+_MAX_CELL = float(2**40)  # largest cell index: the universal hash is exact below it
+
+
+def _robust_range(
+    along: torch.Tensor, sample: torch.Tensor, bucket_width: float
+) -> tuple[float, float]:
+    """The range of positions ``along`` the prism axis that its steps cover: the points'
+    range, cut to the sample's 0.1% and 99.9% quantiles widened by half their distance and two
+    bucket widths (outliers then fall in the first or last step rather than stretching all)."""
+    lo, hi = (float(v) for v in torch.aminmax(along))
+    qs = torch.tensor([1e-3, 1 - 1e-3], dtype=sample.dtype, device=sample.device)
+    q_lo, q_hi = (float(v) for v in torch.quantile(sample, qs))
+    pad = 0.5 * (q_hi - q_lo) + 2 * bucket_width
+    return max(lo, q_lo - pad), min(hi, q_hi + pad)
 
 
 @dataclass
@@ -109,9 +125,11 @@ def build_table(
     cuckoo_subtables: int,
     cuckoo_load: float,
     cuckoo_seed: int,
+    width_name: str = "LSHConfig(bucket_width)",
 ) -> Table:
     """One table over the (shifted, weighted) points ``x`` (N, D), its hashes drawn from
-    ``gen``; ``prisms``: sort prism cells along their axis (see :class:`Table`)."""
+    ``gen``; ``prisms``: sort prism cells along their axis (see :class:`Table`). Raises
+    InputError naming ``width_name`` where the bucket width is too small for the points."""
     th = TableHash.draw(
         x.shape[1],
         num_hashes,
@@ -123,6 +141,17 @@ def build_table(
         x.dtype,
         orthogonal=orthogonal,
     ).to(x.device)
+    # the cells' range from a sample of the points (strided: no draw from ``gen``)
+    sample = x[:: max(1, -(-x.shape[0] // _RANGE_SAMPLE))]
+    th = th.with_range(th.project(sample))
+    if th.low is not None:
+        cells = float(torch.maximum(th.high.abs(), th.low.abs()).max())  # one host sync
+        if cells > _MAX_CELL:
+            raise InputError(
+                f"{width_name}: bucket width {bucket_width:.3g} (in units of the points' "
+                f"spread) makes cells up to {cells:.3g} from the origin along a hash; at most "
+                f"{_MAX_CELL:.3g} (2**40) keep the hash keys exact: use a wider bucket_width"
+            )
     g, frac = th.lsh(x)
     layout = CodeLayout.fit(g)
     code = layout.encode(g)
@@ -131,7 +160,7 @@ def build_table(
     axis = None if axis is None else axis.to(x.device, x.dtype)
     along = None if axis is None else x @ axis  # (N,)
     if along is not None:
-        low, high = (float(v) for v in torch.aminmax(along))  # one host sync
+        low, high = _robust_range(along, sample @ axis, bucket_width)  # a few host syncs
         if high - low <= 2 * bucket_width:  # cells no longer along the axis than across
             along = None
     sec = morton_keys(frac) if along is None else along

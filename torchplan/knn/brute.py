@@ -6,6 +6,7 @@ ones when omitted).
 
 from __future__ import annotations
 
+import os
 from typing import NamedTuple
 
 import torch
@@ -18,6 +19,8 @@ from torchplan.errors import (
     check_tensor,
     describe,
 )
+from torchplan.knn._exact import exact_topk
+from torchplan.knn._frame import Frame
 
 __all__ = ["KNNResult", "knn_brute"]
 
@@ -50,8 +53,11 @@ def check_points(points: object, name: str) -> torch.Tensor:
     return check_finite(points, name)
 
 
-def check_queries(queries: object, name: str, points: torch.Tensor) -> torch.Tensor:
-    """Validate (Q, D) queries against (N, D) points: same D, dtype and device; Q may be 0."""
+def check_queries(
+    queries: object, name: str, points: torch.Tensor, *, finite: bool = True
+) -> torch.Tensor:
+    """Validate (Q, D) queries against (N, D) points: same D, dtype and device, finite (unless
+    ``finite=False``: a later check of their range sees it); Q may be 0."""
     check_tensor(queries, name, shape=("Q", points.shape[1]), floating=True)
     assert isinstance(queries, torch.Tensor)
     check_device(queries, name, points.device)
@@ -59,7 +65,7 @@ def check_queries(queries: object, name: str, points: torch.Tensor) -> torch.Ten
         raise InputError(
             f"{name}: expected dtype {points.dtype} like the points, got {describe(queries)}"
         )
-    return check_finite(queries, name)
+    return check_finite(queries, name) if finite else queries
 
 
 def check_weights(weights: object, name: str, points: torch.Tensor) -> torch.Tensor | None:
@@ -83,11 +89,37 @@ def empty_result(q: int, k: int, like: torch.Tensor) -> KNNResult:
     )
 
 
-def exact_distances(queries: torch.Tensor, points: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """Distances from each query (Q, D) to its candidates ``points[idx]`` (Q, C); inf where -1."""
-    cand = points[idx.clamp(min=0)]
-    dist = (cand - queries[:, None, :]).square_().sum(-1).sqrt_()
-    return dist.masked_fill_(idx < 0, float("inf"))
+def check_result_size(rows: int, k: int, like: torch.Tensor, name: str) -> None:
+    """InputError naming ``name`` (the k argument) where a (rows, k) result could not fit in
+    the memory of ``like``'s device (padding included: k is not clamped there)."""
+    need = rows * k * (8 + like.element_size())
+    total = _device_memory(like.device)
+    if total is not None and need > total:
+        raise InputError(
+            f"{name}: expected a k whose ({rows}, k) result fits in memory; k={k} needs "
+            f"{need / 2**30:.3g} GiB, the device has {total / 2**30:.3g} GiB"
+        )
+
+
+def _device_memory(device: torch.device) -> int | None:
+    """Total memory of ``device`` in bytes, None where unknown."""
+    try:
+        if device.type == "cuda":
+            return torch.cuda.mem_get_info(device)[1]
+        if device.type == "cpu":
+            return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError, RuntimeError):
+        return None
+    return None
+
+
+def pad_result(res: KNNResult, k: int) -> KNNResult:
+    """``res`` (Q, k') with k' <= k, padded at its end to k columns (idx -1, dist inf)."""
+    short = k - res.idx.shape[1]
+    if short <= 0:
+        return res
+    pad = empty_result(res.idx.shape[0], short, res.dists)
+    return KNNResult(torch.cat([res.dists, pad.dists], 1), torch.cat([res.idx, pad.idx], 1))
 
 
 def knn_brute(
@@ -102,53 +134,43 @@ def knn_brute(
 
     Args:
         points: (N, D) floating points to search.
-        k: number of neighbours. With ``queries=None``, ``1 <= k < N``; with queries, rows beyond
-            N are padded (idx -1, dist inf).
+        k: number of neighbours (>= 1); columns beyond the points available (N, or N - 1 with
+            ``queries=None``) are padded (idx -1, dist inf).
         queries: (Q, D) query points, or None for the neighbours of every point among the others
             (each point itself excluded, by index: an identical copy of it still counts).
         weights: (D,) positive metric weights λ, or None.
-        chunk_bytes: budget for one chunk's (rows x N) distance block.
+        chunk_bytes: budget for one chunk's (rows x N) distance block (>= 1).
 
     Returns:
         KNNResult with (Q, k) (or (N, k)) dists and idx, nearest first.
 
-    Candidates are selected with a matrix product (fast, slightly inexact for nearly equal
-    distances), then the best ``k + 8`` are re-ranked by exactly computed distances.
+    Distances are measured by differences of the coordinates centred on the points' median
+    (and scaled by a power of two), so they are exact to a few ulps of those centred
+    coordinates wherever the data lie. Candidates are ranked with a matrix product and a
+    bound of its rounding error, and each row is proven exact (rows that cannot be, such as
+    ties beyond the candidates, are measured against every point): see ``_exact``. Points or
+    queries so spread that their squared distances would overflow raise an InputError.
     """
     points = check_points(points, "knn_brute(points)")
     n = points.shape[0]
     self_query = queries is None
-    k = check_positive_int(k, "knn_brute(k)", upper=n - 1 if self_query else None)
+    k = check_positive_int(k, "knn_brute(k)")
+    chunk_bytes = check_positive_int(chunk_bytes, "knn_brute(chunk_bytes)")
     if not self_query:
-        queries = check_queries(queries, "knn_brute(queries)", points)
+        queries = check_queries(queries, "knn_brute(queries)", points, finite=False)
     w = check_weights(weights, "knn_brute(weights)", points)
+    check_result_size(n if self_query else queries.shape[0], k, points, "knn_brute(k)")
     x = points if w is None else points * w
-    qx = x if self_query else (queries if w is None else queries * w)
-    q_count = qx.shape[0]
-    if q_count == 0:
-        return empty_result(0, k, points)
-
-    take = min(k + 8 + (1 if self_query else 0), n)
-    x_sq = x.square().sum(1)
-    rows = max(1, chunk_bytes // (n * x.element_size() * 2))
-    out_d, out_i = [], []
-    for start in range(0, q_count, rows):
-        q = qx[start : start + rows]
-        block = torch.addmm(x_sq[None, :], q, x.T, alpha=-2.0)
-        if self_query:
-            ar = torch.arange(q.shape[0], device=q.device)
-            block[ar, ar + start] = float("inf")
-        _, cand = torch.topk(block, take, dim=1, largest=False, sorted=False)
-        if self_query:
-            cand = cand.masked_fill(cand == (ar + start)[:, None], -1)
-        dist = exact_distances(q, x, cand)
-        kk = min(k, take)
-        best_d, pos = torch.topk(dist, kk, dim=1, largest=False, sorted=True)
-        best_i = cand.gather(1, pos).masked_fill_(torch.isinf(best_d), -1)
-        out_d.append(best_d)
-        out_i.append(best_i)
-    dists, idx = torch.cat(out_d), torch.cat(out_i)
-    if idx.shape[1] < k:  # fewer points than k: pad
-        pad = empty_result(q_count, k - idx.shape[1], points)
-        dists, idx = torch.cat([dists, pad.dists], 1), torch.cat([idx, pad.idx], 1)
-    return KNNResult(dists, idx)
+    frame, xf = Frame.fit(x, "knn_brute(points)")
+    if self_query:
+        qf = xf
+    else:
+        qf = frame.apply(queries if w is None else queries * w, "knn_brute(queries)")
+    avail = n - 1 if self_query else n
+    kk = min(k, avail)
+    if qf.shape[0] == 0 or kk == 0:
+        return empty_result(qf.shape[0], k, points)
+    own = torch.arange(n, device=points.device) if self_query else None
+    d2, idx = exact_topk(xf, qf, kk, own, chunk_bytes=chunk_bytes)
+    dists = (d2.sqrt() / frame.scale).to(points.dtype)
+    return pad_result(KNNResult(dists, idx), k)

@@ -18,6 +18,7 @@ int64, and distinct keys stay distinct vectors of the universal family ``(a . c 
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
 
 import torch
@@ -29,6 +30,21 @@ __all__ = ["CuckooTable"]
 _PRIME = (1 << 31) - 1
 _MASK22 = (1 << 22) - 1
 _MASK20 = (1 << 20) - 1
+_MAX_SUBTABLES = 64  # a lookup reads one slot per sub-table
+
+
+def _check_int(value: object, name: str, low: int, high: int | None) -> int:
+    """``value`` as an int in [low, high] (high None: unbounded), else InputError naming it."""
+    try:
+        if isinstance(value, bool):
+            raise TypeError
+        value = operator.index(value)  # numpy and torch integers too
+    except (TypeError, ValueError, RuntimeError):
+        raise InputError(f"CuckooTable.build({name}): expected an int, got {value!r}") from None
+    if value < low or (high is not None and value > high):
+        span = f">= {low}" if high is None else f"in [{low}, {high}]"
+        raise InputError(f"CuckooTable.build({name}): expected an int {span}, got {value}")
+    return value
 
 
 def _chunks(keys: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -107,11 +123,12 @@ class CuckooTable:
         Args:
             keys: (N,) int64 unique keys (any int64 value).
             values: (N,) int64 values; ``arange(N)`` when omitted.
-            num_subtables: f >= 3 sub-tables (3 reaches loads up to ~0.9).
+            num_subtables: f sub-tables, 3 <= f <= 64 (3 reaches loads up to ~0.9).
             load_factor: N / (f * S) in (0, 0.95]; lower builds faster and fails less.
-            max_rounds: eviction rounds per attempt; default ``max(64, 8 * ceil(log2 N))``.
-            max_rebuilds: attempts with fresh hash constants before giving up.
-            seed: seeds the hash constants (the same seed gives the same table).
+            max_rounds: eviction rounds per attempt (>= 1); default
+                ``max(64, 8 * ceil(log2 N))``.
+            max_rebuilds: attempts with fresh hash constants before giving up (>= 0).
+            seed: seeds the hash constants (an int; the same seed gives the same table).
             check_unique: verify that keys are unique (one sort); disable if known.
         """
         check_tensor(keys, "CuckooTable.build(keys)", shape=("N",), dtype=torch.int64)
@@ -124,17 +141,23 @@ class CuckooTable:
                 f"CuckooTable.build(values): expected a tensor on {keys.device} like keys, "
                 f"got {describe(values)}"
             )
-        if isinstance(num_subtables, bool) or not isinstance(num_subtables, int):
+        f = _check_int(num_subtables, "num_subtables", 3, _MAX_SUBTABLES)
+        if max_rounds is not None:
+            max_rounds = _check_int(max_rounds, "max_rounds", 1, None)
+        max_rebuilds = _check_int(max_rebuilds, "max_rebuilds", 0, None)
+        seed = _check_int(seed, "seed", -(2**63), 2**63 - 1)
+        if (
+            isinstance(load_factor, bool)
+            or not isinstance(load_factor, (int, float))
+            or not (0.0 < float(load_factor) <= 0.95)
+        ):
             raise InputError(
-                f"CuckooTable.build(num_subtables): expected an int >= 3, got {num_subtables!r}"
+                f"CuckooTable.build(load_factor): expected a number in (0, 0.95], "
+                f"got {load_factor!r}"
             )
-        if num_subtables < 3:
+        if not isinstance(check_unique, bool):
             raise InputError(
-                f"CuckooTable.build(num_subtables): expected >= 3, got {num_subtables}"
-            )
-        if not (0.0 < float(load_factor) <= 0.95):
-            raise InputError(
-                f"CuckooTable.build(load_factor): expected a value in (0, 0.95], got {load_factor}"
+                f"CuckooTable.build(check_unique): expected a bool, got {check_unique!r}"
             )
         if check_unique and n > 1:
             s = torch.sort(keys).values
@@ -145,12 +168,15 @@ class CuckooTable:
                     f"CuckooTable.build(keys): expected unique keys, got {int(dup.sum())} "
                     f"duplicates (e.g. {first})"
                 )
-        f = num_subtables
         size = max(1, math.ceil(n / (f * float(load_factor))))
         if max_rounds is None:
             max_rounds = max(64, 8 * math.ceil(math.log2(max(n, 2))))
         chunks = _chunks(keys)
         gen = torch.Generator().manual_seed(seed)
+        if n == 0:  # nothing to place: empty slots, and lookups find nothing
+            coeffs = torch.randint(1, _PRIME, (f, 4), generator=gen, dtype=torch.int64)
+            slot_item = torch.full((f, size), -1, dtype=torch.int64, device=keys.device)
+            return cls(torch.zeros_like(slot_item), slot_item, values, coeffs.to(keys.device))
         pending_total = 0
         rounds = 0
         for attempt in range(max_rebuilds + 1):
@@ -178,6 +204,8 @@ class CuckooTable:
             )
         shape = query_keys.shape
         q = query_keys.reshape(-1)
+        if len(self) == 0:
+            return torch.full_like(query_keys, -1), torch.zeros_like(query_keys, dtype=torch.bool)
         slots = _slots(_chunks(q), self.coeffs, self.slots_per_subtable)  # (f, Q)
         offsets = torch.arange(self.num_subtables, device=q.device) * self.slots_per_subtable
         flat = slots + offsets[:, None]

@@ -39,6 +39,12 @@ class TableHash:
         width: bucket width W (in weighted units).
         sign_proj: (Ms, D) float directions of the sign hashes (zero outside their group).
         coeffs: (M + Ms,) int64 universal-hash coefficients r_i in [0, 32768).
+        low, high: (M,) float, whole cells: the range of ``f`` in which cells are W wide; None
+            (the default) leaves every cell W wide. Beyond it, values are squashed (monotonic)
+            into one more cell on each side (:meth:`squash`), so that outliers share cells of
+            their own, far from the bulk, and the cells' range stays that of the bulk.
+        soft: (M,) float, the squashing's scale in cells (how far beyond the range a value is
+            halfway through its outer cell).
     """
 
     proj: torch.Tensor
@@ -46,6 +52,9 @@ class TableHash:
     width: float
     sign_proj: torch.Tensor
     coeffs: torch.Tensor
+    low: torch.Tensor | None = None
+    high: torch.Tensor | None = None
+    soft: torch.Tensor | None = None
 
     @classmethod
     def draw(
@@ -93,17 +102,50 @@ class TableHash:
         return self.proj.shape[0]
 
     def to(self, device: torch.device | str) -> TableHash:
+        def move(t: torch.Tensor | None) -> torch.Tensor | None:
+            return None if t is None else t.to(device)
+
         return TableHash(
             self.proj.to(device),
             self.offset.to(device),
             self.width,
             self.sign_proj.to(device),
             self.coeffs.to(device),
+            move(self.low),
+            move(self.high),
+            move(self.soft),
         )
 
+    def with_range(self, f: torch.Tensor, quantile: float = 1e-3) -> TableHash:
+        """This hash with the cells' range fitted to the p-stable coordinates ``f`` (S, M) of a
+        sample of the points: the ``quantile`` and ``1 - quantile`` quantiles, widened by half
+        their distance and two cells, rounded out to whole cells. Every point of data without
+        outliers falls inside, so its cells are the unbounded family's."""
+        if f.shape[0] == 0 or f.shape[1] == 0:
+            return self
+        qs = torch.tensor([quantile, 1.0 - quantile], dtype=f.dtype, device=f.device)
+        lo, hi = torch.quantile(f, qs, dim=0)
+        soft = 0.5 * (hi - lo) + 2.0
+        return TableHash(
+            self.proj, self.offset, self.width, self.sign_proj, self.coeffs,
+            torch.floor(lo - soft), torch.ceil(hi + soft), soft,
+        )  # fmt: skip
+
     def project(self, x: torch.Tensor) -> torch.Tensor:
-        """Continuous p-stable coordinates ``f = (a . x^ + b) / W``: (N, D) -> (N, M)."""
-        return torch.addmm(self.offset, x, self.proj.T) / self.width
+        """Continuous p-stable coordinates ``f = (a . x^ + b) / W``: (N, D) -> (N, M), squashed
+        beyond the cells' range where the hash has one (:meth:`squash`)."""
+        return self.squash(torch.addmm(self.offset, x, self.proj.T) / self.width)
+
+    def squash(self, f: torch.Tensor) -> torch.Tensor:
+        """``f`` (N, M) with the values beyond ``[low, high)`` mapped monotonically into the
+        cells ``low - 1`` and ``high`` (each value's order kept, so windows in those cells
+        stay spatially local; infinite values land on their outer edge)."""
+        if self.low is None:
+            return f
+        over = (f - self.high).clamp_(min=0)
+        under = (self.low - f).clamp_(min=0)
+        f = torch.where(f >= self.high, self.high + 1 - self.soft / (over + self.soft), f)
+        return torch.where(f < self.low, self.low - 1 + self.soft / (under + self.soft), f)
 
     def lsh(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``g(x)`` (N, G) int64 and the fractional positions ``f - floor(f)`` (N, M) in [0, 1)."""

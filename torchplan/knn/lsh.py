@@ -33,13 +33,13 @@ from torchplan.knn._defaults import (
     estimate_scale,
     exact_knn,
 )
+from torchplan.knn._frame import Frame
 from torchplan.knn._probes import table_order, tile_probes
 from torchplan.knn._select import (
     BLOCK_BYTES,
     GROUP,
     add_reverse,
     drop_self,
-    finalize,
     merge,
     narrows,
     tile_float,
@@ -50,8 +50,10 @@ from torchplan.knn.brute import (
     KNNResult,
     check_points,
     check_queries,
+    check_result_size,
     check_weights,
     empty_result,
+    pad_result,
 )
 
 __all__ = ["LSHConfig", "LSHIndex", "RecallSample"]
@@ -110,10 +112,11 @@ class LSHConfig:
             smaller at equal W, so with a fixed L and no probes they find less.
         bf16_scan: rank the columns of wide tiles (the union scans of high-dimensional data)
             by squared distances computed in bfloat16, then measure a few more columns than
-            needed exactly (so the recall estimate's brute force too). None: where the points
-            are on a CPU with bfloat16 dot products (AVX512-BF16 or AMX), whose bfloat16
-            products run several times faster than float32 ones, and where bfloat16's rounding
-            of |x|^2 is under 2% of the squared k-th-neighbour distance. True: also elsewhere
+            needed exactly (the recall estimate's exact answer stays in float, proven exact).
+            None: where the points are on a CPU with bfloat16 dot products (AVX512-BF16 or
+            AMX), whose bfloat16 products run several times faster than float32 ones, and
+            where bfloat16's rounding of |x|^2 is under 2% of the squared k-th-neighbour
+            distance. True: also elsewhere
             (GPUs included), except where tiles must be centred for float precision (data far
             from the origin relative to its neighbour distances); False: never.
         reverse_neighbours: ``all_knn`` also offers every point to the points it found, as a
@@ -187,65 +190,79 @@ class LSHConfig:
 
     def validate(self, dim: int) -> None:
         """Raise InputError for out-of-range fields (``dim`` is the point dimension)."""
-        if self.num_tables is not None:
-            check_positive_int(self.num_tables, "LSHConfig(num_tables)")
-        if self.num_hashes is not None:
-            check_positive_int(self.num_hashes, "LSHConfig(num_hashes)")
-        if not (isinstance(self.target_recall, (int, float)) and 0 < self.target_recall <= 1):
-            raise InputError(
-                f"LSHConfig(target_recall): expected a number in (0, 1], got {self.target_recall!r}"
-            )
-        check_positive_int(self.max_tables, "LSHConfig(max_tables)")
-        check_positive_int(self.recall_sample, "LSHConfig(recall_sample)")
-        if self.bucket_width is not None and not (
-            math.isfinite(self.bucket_width) and self.bucket_width > 0
-        ):
-            raise InputError(f"LSHConfig(bucket_width): expected > 0, got {self.bucket_width}")
-        if self.width_factor is not None and not (
-            math.isfinite(self.width_factor) and self.width_factor > 0
-        ):
-            raise InputError(f"LSHConfig(width_factor): expected > 0, got {self.width_factor}")
-        for name in ("num_probes", "query_probes"):
-            value = getattr(self, name)
-            if value is None:
-                continue
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise InputError(f"LSHConfig({name}): expected an int >= 0, got {value!r}")
-        for name in ("bucket_budget", "tile_size"):
+        for name in ("num_tables", "num_hashes", "bucket_budget", "tile_size"):
             if getattr(self, name) is not None:
                 check_positive_int(getattr(self, name), f"LSHConfig({name})")
-        check_positive_int(self.sign_hashes, "LSHConfig(sign_hashes)")
+        for name in ("max_tables", "recall_sample", "sign_hashes", "k_hint", "memory_budget"):
+            check_positive_int(getattr(self, name), f"LSHConfig({name})")
+        for name in ("num_probes", "query_probes"):
+            value = getattr(self, name)
+            if value is not None and (
+                isinstance(value, bool) or not isinstance(value, int) or value < 0
+            ):
+                raise InputError(f"LSHConfig({name}): expected an int >= 0, got {value!r}")
+        _check_real(self.target_recall, "target_recall", "a number in (0, 1]", 0.0, 1.0)
+        _check_real(self.cuckoo_load, "cuckoo_load", "a number in (0, 0.95]", 0.0, 0.95)
+        for name in ("bucket_width", "width_factor"):
+            if getattr(self, name) is not None:
+                _check_real(getattr(self, name), name, "a finite number > 0", 0.0, math.inf)
+        if self.slab_margin is not None:
+            _check_real(self.slab_margin, "slab_margin", "None or a number >= 0", -1.0, math.inf)
+            if self.slab_margin < 0:
+                raise InputError(
+                    f"LSHConfig(slab_margin): expected None or a number >= 0, "
+                    f"got {self.slab_margin!r}"
+                )
+        if isinstance(self.cuckoo_subtables, bool) or not isinstance(self.cuckoo_subtables, int):
+            raise InputError(
+                f"LSHConfig(cuckoo_subtables): expected an int, got {self.cuckoo_subtables!r}"
+            )
+        if not 3 <= self.cuckoo_subtables <= 64:
+            raise InputError(
+                f"LSHConfig(cuckoo_subtables): expected an int in [3, 64], "
+                f"got {self.cuckoo_subtables}"
+            )
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            raise InputError(f"LSHConfig(seed): expected an int, got {self.seed!r}")
+        if not -(2**62) <= self.seed < 2**62:
+            raise InputError(
+                f"LSHConfig(seed): expected an int in [-2**62, 2**62), got {self.seed}"
+            )
         if self.bf16_scan is not None and not isinstance(self.bf16_scan, bool):
             raise InputError(
                 f"LSHConfig(bf16_scan): expected None or a bool, got {self.bf16_scan!r}"
             )
-        if not isinstance(self.reverse_neighbours, bool):
+        for name in ("reverse_neighbours", "orthogonal"):
+            if not isinstance(getattr(self, name), bool):
+                raise InputError(f"LSHConfig({name}): expected a bool, got {getattr(self, name)!r}")
+        _check_spherical(self.spherical, dim)
+
+
+def _check_real(value: object, name: str, expected: str, low: float, high: float) -> None:
+    """InputError naming ``LSHConfig(name)`` unless ``value`` is a real number in (low, high]."""
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if not (ok and math.isfinite(value) and low < value <= high):
+        raise InputError(f"LSHConfig({name}): expected {expected}, got {value!r}")
+
+
+def _check_spherical(spherical: object, dim: int) -> None:
+    """InputError unless ``spherical`` is a tuple of disjoint (lo, hi) column ranges."""
+    if not isinstance(spherical, (tuple, list)):
+        raise InputError(f"LSHConfig(spherical): expected a tuple of (lo, hi), got {spherical!r}")
+    covered: set[int] = set()
+    for rng in spherical:
+        ints = isinstance(rng, (tuple, list)) and all(
+            isinstance(v, int) and not isinstance(v, bool) for v in rng
+        )
+        if not ints or len(rng) != 2 or not (0 <= rng[0] < rng[1] <= dim):
             raise InputError(
-                f"LSHConfig(reverse_neighbours): expected a bool, got {self.reverse_neighbours!r}"
+                f"LSHConfig(spherical): expected column ranges (lo, hi) with "
+                f"0 <= lo < hi <= {dim}, got {rng!r}"
             )
-        if not isinstance(self.orthogonal, bool):
-            raise InputError(f"LSHConfig(orthogonal): expected a bool, got {self.orthogonal!r}")
-        check_positive_int(self.k_hint, "LSHConfig(k_hint)")
-        check_positive_int(self.memory_budget, "LSHConfig(memory_budget)")
-        if self.slab_margin is not None and not (
-            isinstance(self.slab_margin, (int, float))
-            and math.isfinite(self.slab_margin)
-            and self.slab_margin >= 0
-        ):
-            raise InputError(
-                f"LSHConfig(slab_margin): expected None or a number >= 0, got {self.slab_margin!r}"
-            )
-        covered = set()
-        for rng in self.spherical:
-            if len(rng) != 2 or not (0 <= rng[0] < rng[1] <= dim):
-                raise InputError(
-                    f"LSHConfig(spherical): expected column ranges (lo, hi) with "
-                    f"0 <= lo < hi <= {dim}, got {rng}"
-                )
-            span = set(range(rng[0], rng[1]))
-            if span & covered:
-                raise InputError(f"LSHConfig(spherical): ranges overlap: {self.spherical}")
-            covered |= span
+        span = set(range(rng[0], rng[1]))
+        if span & covered:
+            raise InputError(f"LSHConfig(spherical): ranges overlap: {spherical}")
+        covered |= span
 
 
 class RecallSample(NamedTuple):
@@ -290,20 +307,30 @@ class LSHIndex:
         self.weights = check_weights(weights, "LSHIndex(weights)", points)
         self.points = points
         x = points if self.weights is None else points * self.weights
-        # Shift the Euclidean columns to their mean: distances in matrix-product form then
-        # lose little precision (the sign-hashed unit vectors stay as they are).
-        euclid = torch.ones(points.shape[1], dtype=torch.bool, device=points.device)
+        # The Euclidean columns centred on their median and every column scaled by a power of
+        # two (``_frame``): distances in matrix-product form then lose little precision, and
+        # data of any unit or with outliers is handled alike (unit vectors stay uncentred).
+        euclid = torch.ones(points.shape[1], dtype=torch.bool)
         for lo, hi in config.spherical:
             euclid[lo:hi] = False
-        self._shift = torch.where(euclid, x.mean(0), 0.0)
-        self._x = x - self._shift
+        self._frame, self._x = Frame.fit(x, "LSHIndex(points)", centred=euclid, seed=config.seed)
         knn_distance, self.intrinsic_dim = estimate_scale(self._x, config.k_hint, seed=config.seed)
         euclid_dims = int(euclid.sum())
         self.num_hashes = config.num_hashes or default_num_hashes(
             max(1, min(euclid_dims, round(self.intrinsic_dim)))
         )
         factor = config.width_factor or default_width_factor(self.intrinsic_dim, self.num_hashes)
-        self.bucket_width = config.bucket_width or factor * knn_distance
+        # W in the frame's units; ``bucket_width`` in the (weighted) units of the points
+        self._width = (
+            config.bucket_width * self._frame.scale
+            if config.bucket_width
+            else factor * knn_distance
+        )
+        self.bucket_width = self._width / self._frame.scale
+        self._width_source = "LSHIndex(points)"  # what set W, for errors that it is too small
+        if config.bucket_width or config.width_factor:
+            field = "bucket_width" if config.bucket_width else "width_factor"
+            self._width_source = f"LSHConfig({field})"
         tile, budget = default_tiling(self.intrinsic_dim)
         self.tile_size = config.tile_size or tile
         self.bucket_budget = config.bucket_budget or budget
@@ -354,7 +381,7 @@ class LSHIndex:
             self._x,
             gen,
             num_hashes=self.num_hashes,
-            bucket_width=self.bucket_width,
+            bucket_width=self._width,
             spherical=cfg.spherical,
             sign_hashes=cfg.sign_hashes,
             orthogonal=cfg.orthogonal,
@@ -362,6 +389,7 @@ class LSHIndex:
             cuckoo_subtables=cfg.cuckoo_subtables,
             cuckoo_load=cfg.cuckoo_load,
             cuckoo_seed=cfg.seed + len(self.stats.buckets),
+            width_name=self._width_source,
         )
         self.stats.add(t)
         self.tables.append(t)
@@ -393,7 +421,7 @@ class LSHIndex:
             t0 = self.tables[0]
             order = t0.perm if t0.tile_order is None else t0.tile_order
             ids = order[torch.unique(pos).to(self.device)]
-            kth = exact_knn(self._x, self._x[ids], k, ids, self._bf16)[:, -1]  # (S,) k-th
+            kth = exact_knn(self._x, self._x[ids], k, ids)[:, -1] / self._frame.scale
             self._recall_sample = RecallSample(ids, kth, k)
         return self._recall_sample
 
@@ -435,7 +463,7 @@ class LSHIndex:
         *_, (d, found) = self._search_tables(qx, k + 1, False, self.num_probes)
         found = torch.where(found == ids[:, None], -1, found)  # the query itself does not count
         d = torch.where(found >= 0, d, float("inf")).sqrt_()
-        bound = kth[:, None] * (1 + 1e-5) + 1e-12
+        bound = kth[:, None] * (self._frame.scale * (1 + 1e-5)) + 1e-12
         hits = ((found >= 0) & (d <= bound)).sum(1).clamp(max=k)
         return float(hits.sum()) / (k * ids.numel())
 
@@ -454,7 +482,7 @@ class LSHIndex:
         other.config = self.config
         other.weights = None if self.weights is None else self.weights.to(device)
         other.points = self.points.to(device)
-        other._shift = self._shift.to(device)
+        other._frame = self._frame.to(device)
         other._x = self._x.to(device)
         other._centre_tiles = self._centre_tiles
         other._reach = self._reach
@@ -466,6 +494,8 @@ class LSHIndex:
         other.bucket_budget = self.bucket_budget
         other.intrinsic_dim = self.intrinsic_dim
         other.bucket_width = self.bucket_width
+        other._width = self._width
+        other._width_source = self._width_source
         other.estimated_recall = self.estimated_recall
         other._recall_sample = None
         other.stats = self.stats
@@ -476,47 +506,64 @@ class LSHIndex:
         """Approximate k nearest indexed points of each query.
 
         Args:
-            queries: (Q, D) on the index's device, same dtype as the points.
-            k: neighbours per query (>= 1; rows are padded beyond what was found).
+            queries: (Q, D) on the index's device, same dtype as the points, within the
+                points' range (see ``_frame``: squared distances must not overflow).
+            k: neighbours per query (>= 1; rows are padded beyond what was found, and beyond
+                N in any case).
         Returns:
             KNNResult with (Q, k) dists and idx, nearest first.
         """
-        queries = check_queries(queries, "LSHIndex.query(queries)", self.points)
+        queries = check_queries(queries, "LSHIndex.query(queries)", self.points, finite=False)
         k = check_positive_int(k, "LSHIndex.query(k)")
+        check_result_size(queries.shape[0], k, self.points, "LSHIndex.query(k)")
         qx = queries if self.weights is None else queries * self.weights
+        qx = self._frame.apply(qx, "LSHIndex.query(queries)")
         cfg = self.config
         probes = 2 * self.num_probes if cfg.query_probes is None else cfg.query_probes
-        return self._search(qx - self._shift, k, exclude_self=False, probes=probes)
+        if qx.shape[0] == 0:
+            return empty_result(0, k, self.points)
+        *_, (d2, idx) = self._search_tables(qx, min(k, len(self)), False, probes)
+        return pad_result(self._finalize(d2, idx), k)
 
     def all_knn(self, k: int) -> KNNResult:
         """Approximate k nearest neighbours of every indexed point, the point itself excluded.
 
         Args:
-            k: 1 <= k < N.
+            k: neighbours per point (>= 1); columns beyond the N - 1 other points are padded.
         Returns:
             KNNResult with (N, k) dists and idx.
         """
-        k = check_positive_int(k, "LSHIndex.all_knn(k)", upper=len(self) - 1)
-        *_, (d2, idx) = self._search_tables(self._x, k, True, self.num_probes)
+        k = check_positive_int(k, "LSHIndex.all_knn(k)")
+        check_result_size(len(self), k, self.points, "LSHIndex.all_knn(k)")
+        kk = min(k, len(self) - 1)
+        if kk == 0:  # a single point has no neighbours
+            return empty_result(len(self), k, self.points)
+        *_, (d2, idx) = self._search_tables(self._x, kk, True, self.num_probes)
         if self.config.reverse_neighbours:
             d2, idx = add_reverse(d2, idx)
-        return finalize(d2, idx)
+        return pad_result(self._finalize(d2, idx), k)
 
     def all_knn_by_tables(self, k: int) -> Iterator[KNNResult]:
         """``all_knn(k)`` after 1, 2, ..., L tables: how quality grows with L (the paper's
         Fig. 4) at the cost of one all-kNN pass."""
-        k = check_positive_int(k, "LSHIndex.all_knn_by_tables(k)", upper=len(self) - 1)
-        for d2, idx in self._search_tables(self._x, k, True, self.num_probes):
+        k = check_positive_int(k, "LSHIndex.all_knn_by_tables(k)")
+        check_result_size(len(self), k, self.points, "LSHIndex.all_knn_by_tables(k)")
+        kk = min(k, len(self) - 1)
+        if kk == 0:  # a single point has no neighbours
+            yield empty_result(len(self), k, self.points)
+            return
+        for d2, idx in self._search_tables(self._x, kk, True, self.num_probes):
             if self.config.reverse_neighbours:
                 d2, idx = add_reverse(d2, idx)
-            yield finalize(d2, idx)
+            yield pad_result(self._finalize(d2, idx), k)
 
     # ------------------------------------------------------------------ search
-    def _search(self, qx: torch.Tensor, k: int, exclude_self: bool, probes: int) -> KNNResult:
-        if qx.shape[0] == 0:
-            return empty_result(0, k, self.points)
-        *_, (d2, idx) = self._search_tables(qx, k, exclude_self, probes)
-        return finalize(d2, idx)
+    def _finalize(self, d2: torch.Tensor, idx: torch.Tensor) -> KNNResult:
+        """(Q, k) exact squared distances in the frame and ids -> KNNResult in the points'
+        units and dtype, nearest first (ties in the given order)."""
+        d, order = torch.sort(d2, dim=1, stable=True)
+        d = (d.sqrt_() / self._frame.scale).to(self.points.dtype)
+        return KNNResult(d, idx.gather(1, order))
 
     def _search_tables(self, qx: torch.Tensor, k: int, exclude_self: bool, probes: int):
         """Yield the (Q, k) exact squared distances and ids found after each table in turn
@@ -554,7 +601,9 @@ class LSHIndex:
         xs = torch.cat([xs, xs.new_zeros(1, xs.shape[1])])
         xs[-1, -1] = float("inf")
         xs16 = bf16_points(xs) if self._bf16 else None
-        members = max(tile, (cfg.memory_budget // (p1 * 160)) // tile * tile)
+        # queries per chunk: their probes' windows, and their k best rows of exact measures
+        per_member = max(p1 * 160, 16 * (k + 1) * (qx.shape[1] + 4))
+        members = max(tile, (cfg.memory_budget // per_member) // tile * tile)
         work = None  # the distance blocks' buffer, reused: fresh large blocks cost page faults
         # one spare row takes the padding rows' results (no masked writes)
         out_d = qx.new_full((q_count + 1, k), float("inf"))

@@ -16,7 +16,8 @@ class KNNQuality(NamedTuple):
     """How close an approximate result is to the exact one.
 
     Attributes:
-        recall: mean fraction of the k true neighbours found (recall@k).
+        recall: fraction of the true neighbours found (recall@k): of the k per query, or of
+            fewer where the exact result is padded.
         rmax_ratio: mean r_max / r0_max (Fig. 3 of the paper): the farthest returned neighbour
             over the true k-th neighbour distance; 1 is exact, larger is worse.
         rmin_ratio: mean r_min / r0_max: the nearest returned over the true k-th distance.
@@ -37,6 +38,9 @@ class KNNQuality(NamedTuple):
 def knn_quality(result: KNNResult, exact: KNNResult, *, rtol: float = 1e-6) -> KNNQuality:
     """Compare ``result`` with ``exact`` (both (Q, k), from the same points and queries).
 
+    Recall is over the exact result's neighbours: where it is padded (k beyond the points),
+    over those it holds.
+
     A returned neighbour counts as a true one if its distance is within the true k-th
     distance (times ``1 + rtol``): for data without ties this is the index intersection of
     the paper; with duplicated points any of the equally near ones is a correct answer.
@@ -52,18 +56,22 @@ def knn_quality(result: KNNResult, exact: KNNResult, *, rtol: float = 1e-6) -> K
     q, k = exact.idx.shape
     d = result.dists.to(exact.dists.device, exact.dists.dtype)
     valid = result.idx.to(exact.idx.device) >= 0
-    r0 = exact.dists[:, -1:]
-    tol = r0 * rtol + torch.finfo(d.dtype).tiny
-    common = (valid & (d <= r0 + tol)).sum(1).clamp(max=k)
+    # the true neighbours: the exact result's entries (fewer than k where it is padded)
+    n_true = (exact.idx >= 0).sum(1)
+    r0 = exact.dists.gather(1, (n_true - 1).clamp(min=0)[:, None])
+    r0 = torch.where(n_true[:, None] > 0, r0, -1.0)
+    tol = r0.abs() * rtol + torch.finfo(d.dtype).tiny
+    common = (valid & (d <= r0 + tol)).sum(1).minimum(n_true)
     histogram = torch.bincount(common, minlength=k + 1)
-    complete = valid.all(1) & torch.isfinite(r0[:, 0]) & (r0[:, 0] > 0)
+    complete = valid.all(1) & torch.isfinite(r0[:, 0]) & (r0[:, 0] > 0) & (n_true == k)
     if bool(complete.any()):
         rmax = (d[complete, -1] / r0[complete, 0]).mean().item()
         rmin = (d[complete, 0] / r0[complete, 0]).mean().item()
     else:
         rmax = rmin = float("nan")
+    total = int(n_true.sum())
     return KNNQuality(
-        recall=common.double().mean().item() / k if q else float("nan"),
+        recall=int(common.sum()) / total if total else float("nan"),
         rmax_ratio=rmax,
         rmin_ratio=rmin,
         common=common,
