@@ -496,6 +496,7 @@ def test_bf16_scan_default_follows_processor_and_precision():
     assert not bf16_native(torch.device("meta"))
     caps = torch.cpu.get_capabilities()
     native = bool(caps.get("avx512_bf16") or caps.get("amx_bf16"))
+    native &= "AVX512" in torch.backends.cpu.get_cpu_capability()  # ATEN_CPU_CAPABILITY
     assert bf16_native(torch.device("cpu")) == native
     high = LSHIndex(uniform(6000, 14, seed=1))
     dense = LSHIndex(uniform(20000, 2, seed=1))

@@ -23,14 +23,16 @@ _MARGIN = 4
 
 def bf16_native(device: torch.device) -> bool:
     """Whether ``device`` is a CPU with bfloat16 dot-product instructions (AVX512-BF16 or AMX),
-    where bfloat16 matrix products are several times faster than float32 ones."""
+    where bfloat16 matrix products are several times faster than float32 ones, and torch's CPU
+    kernels may use AVX-512 (``ATEN_CPU_CAPABILITY=avx2`` gives the path of CPUs without it)."""
     if device.type != "cpu":
         return False
     try:
         caps = torch.cpu.get_capabilities()
+        kernels = torch.backends.cpu.get_cpu_capability()
     except (AttributeError, RuntimeError):
         return False
-    return bool(caps.get("avx512_bf16") or caps.get("amx_bf16"))
+    return "AVX512" in kernels and bool(caps.get("avx512_bf16") or caps.get("amx_bf16"))
 
 
 def bf16_precise(x: torch.Tensor, knn_distance: float) -> bool:
