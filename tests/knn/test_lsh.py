@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import time
 
 import pytest
 import torch
@@ -549,3 +550,64 @@ def test_reverse_neighbours_only_add():
     # each row's k-th distance can only shrink
     assert (on.dists[:, -1] <= off.dists[:, -1]).all()
     assert LSHConfig.paper(4, 6).reverse_neighbours is False
+
+
+def clustered(n, dim, seed=0):
+    """40 Gaussian clusters whose scales spread 15x, centres in the unit cube."""
+    gen = torch.Generator().manual_seed(seed)
+    centres = torch.rand(40, dim, generator=gen)
+    scales = 0.004 * 15.0 ** torch.linspace(0, 1, 40)
+    which = torch.randint(0, 40, (n,), generator=gen)
+    return centres[which] + scales[which, None] * torch.randn(n, dim, generator=gen)
+
+
+def test_density_classes_on_clustered_data():
+    """Clusters of very different densities get per-region widths (one table per class), reach
+    the target in one round, and the build's estimate tracks the recall it estimates (without
+    reverse lists); uniform data keeps one width."""
+    pts, q = clustered(8500, 7).split([8000, 500])  # queries from the same clusters
+    exact = knn_brute(pts, 15)
+    index = LSHIndex(pts, LSHConfig(reverse_neighbours=False))
+    assert index._classes is not None and len(index._classes.present) >= 3
+    assert len(index.tables) == len(index._classes.present)  # one round
+    assert {t.width_scale for t in index.tables} == {2.0**c for c in index._classes.present}
+    res = index.all_knn(15)
+    check_consistent(res, pts, pts, 15, exclude_self=True)
+    recall = knn_quality(res, exact).recall
+    assert recall >= 0.95 and index.estimated_recall >= 0.95, recall
+    assert abs(recall - index.estimated_recall) < 0.03
+    one = LSHIndex(pts, LSHConfig(density_classes=False, num_tables=1, reverse_neighbours=False))
+    assert one._classes is None
+    assert knn_quality(one.all_knn(15), exact).recall < recall
+    res = index.query(q, 15)
+    check_consistent(res, pts, q, 15)
+    assert knn_quality(res, knn_brute(pts, 15, queries=q)).recall >= 0.9
+    assert LSHIndex(uniform(8000, 7), LSHConfig(num_tables=1))._classes is None
+    forced = LSHIndex(uniform(8000, 7), LSHConfig(num_tables=1, density_classes=True))
+    assert forced._classes is not None
+    with pytest.raises(InputError, match="density_classes"):
+        LSHIndex(pts, LSHConfig(density_classes="auto"))
+
+
+def test_clustered_data_costs_about_what_uniform_data_costs():
+    """On clustered data (densities spread 15x) the all-kNN recall against the exact oracle
+    stays high, and building and querying cost a bounded multiple of the same on uniform data
+    of the same size (one width alone needs many tables there)."""
+    n, k = 8000, 15
+    data = {"uniform": uniform(n, 7), "clustered": clustered(n, 7)}
+    best = dict.fromkeys(data, float("inf"))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # timings on a shared machine: one thread, best of interleaved
+    try:
+        for _ in range(2):
+            for name, pts in data.items():
+                start = time.perf_counter()
+                index = LSHIndex(pts)
+                res = index.all_knn(k)
+                best[name] = min(best[name], time.perf_counter() - start)
+                recall = knn_quality(res, knn_brute(pts, k)).recall
+                assert recall >= 0.95, (name, recall)
+                assert index.estimated_recall >= 0.9, (name, index.estimated_recall)
+    finally:
+        torch.set_num_threads(threads)
+    assert best["clustered"] <= 4.0 * best["uniform"], best

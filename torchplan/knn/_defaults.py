@@ -56,8 +56,8 @@ def default_tiling(intrinsic_dim: float) -> tuple[int, int]:
 
 
 def estimate_scale(
-    x: torch.Tensor, k: int, *, seed: int = 0, sample: int = 256
-) -> tuple[float, float]:
+    x: torch.Tensor, k: int, *, seed: int = 0, sample: int = 256, with_sample: bool = False
+) -> tuple[float, float] | tuple[float, float, torch.Tensor]:
     """Median distance to the k-th nearest neighbour and the intrinsic dimension, from a sample.
 
     For large N the neighbours are searched in a random subset of m points and the j-th
@@ -68,11 +68,12 @@ def estimate_scale(
     the k-th distance. The intrinsic dimension is the maximum-likelihood estimate of Levina &
     Bickel (2004) over the sample's nearest neighbours (averaged as MacKay & Ghahramani
     suggest): data on a 6-dimensional manifold embedded in 12 dimensions, like SE(3)
-    configurations, reads as 6.
+    configurations, reads as 6. With ``with_sample`` the sampled points' (unscaled) distances
+    come third: how they spread tells whether one bucket width suits the data.
     """
     n = x.shape[0]
     if n <= 2:
-        return 1.0, float(x.shape[1])
+        return (1.0, float(x.shape[1])) + ((x.new_zeros(0),) if with_sample else ())
     gen = torch.Generator().manual_seed(seed + 7919)
     order = torch.randperm(n, generator=gen).to(x.device)
     m = min(n, 65536)
@@ -104,7 +105,7 @@ def estimate_scale(
     elif m < n:
         ratio = _gamma_median(k) * m / (_gamma_median(j) * n)
         r *= ratio ** (1.0 / max(dim, 1.0))
-    return r, dim
+    return (r, dim, d) if with_sample else (r, dim)
 
 
 def _gamma_median(a: float) -> float:

@@ -75,6 +75,10 @@ class Table:
     step: float = 1.0
     segment: float = 1.0
     num_segments: int = 1
+    # Density classes (``_density``): the class of the queries this table serves (None: all)
+    # and its width over the index's base width.
+    route: int | None = None
+    width_scale: float = 1.0
 
     def to(self, device: torch.device | str) -> Table:
         moved = {
@@ -91,7 +95,7 @@ class Table:
         return Table(
             **moved, **prism, max_group=self.max_group, max_count=self.max_count,
             axis_low=self.axis_low, step=self.step, segment=self.segment,
-            num_segments=self.num_segments,
+            num_segments=self.num_segments, route=self.route, width_scale=self.width_scale,
         )  # fmt: skip
 
 

@@ -33,6 +33,7 @@ from torchplan.knn._defaults import (
     estimate_scale,
     exact_knn,
 )
+from torchplan.knn._density import density_classes
 from torchplan.knn._frame import Frame
 from torchplan.knn._probes import table_order, tile_probes
 from torchplan.knn._select import (
@@ -119,6 +120,12 @@ class LSHConfig:
             distance. True: also elsewhere
             (GPUs included), except where tiles must be centred for float precision (data far
             from the origin relative to its neighbour distances); False: never.
+        density_classes: per-region bucket widths where the data's density varies: every
+            point (and query) takes the class c of its nearest of 1,024 sampled points, from
+            that point's k-th-neighbour distance (``round(log2(r / median r))``, |c| <= 3),
+            and is searched in tables of width ``W * 2**c`` (``_density``); a table is then
+            one per class. None: where the sampled distances spread more than 2.5x from
+            their 10% to their 90% quantile; True: always (N >= 4,096); False: never.
         reverse_neighbours: ``all_knn`` also offers every point to the points it found, as a
             candidate at the distance already measured (the relation is nearly symmetric:
             where j is among i's nearest, i is likely among j's). Not in ``paper()``; the
@@ -146,6 +153,7 @@ class LSHConfig:
     sign_hashes: int = 4
     orthogonal: bool = True
     bf16_scan: bool | None = None
+    density_classes: bool | None = None
     reverse_neighbours: bool = True
     k_hint: int = 15
     seed: int = 0
@@ -228,10 +236,11 @@ class LSHConfig:
             raise InputError(
                 f"LSHConfig(seed): expected an int in [-2**62, 2**62), got {self.seed}"
             )
-        if self.bf16_scan is not None and not isinstance(self.bf16_scan, bool):
-            raise InputError(
-                f"LSHConfig(bf16_scan): expected None or a bool, got {self.bf16_scan!r}"
-            )
+        for name in ("bf16_scan", "density_classes"):
+            if getattr(self, name) is not None and not isinstance(getattr(self, name), bool):
+                raise InputError(
+                    f"LSHConfig({name}): expected None or a bool, got {getattr(self, name)!r}"
+                )
         for name in ("reverse_neighbours", "orthogonal"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"LSHConfig({name}): expected a bool, got {getattr(self, name)!r}")
@@ -314,7 +323,15 @@ class LSHIndex:
         for lo, hi in config.spherical:
             euclid[lo:hi] = False
         self._frame, self._x = Frame.fit(x, "LSHIndex(points)", centred=euclid, seed=config.seed)
-        knn_distance, self.intrinsic_dim = estimate_scale(self._x, config.k_hint, seed=config.seed)
+        knn_distance, self.intrinsic_dim, spread = estimate_scale(
+            self._x, config.k_hint, seed=config.seed, with_sample=True
+        )
+        self._classes = None  # per-region widths where the density varies (``_density``)
+        if config.density_classes is not False:
+            self._classes = density_classes(
+                self._x, config.k_hint, spread, seed=config.seed, force=bool(config.density_classes)
+            )
+        self._point_class = None if self._classes is None else self._classes.of(self._x)
         euclid_dims = int(euclid.sum())
         self.num_hashes = config.num_hashes or default_num_hashes(
             max(1, min(euclid_dims, round(self.intrinsic_dim)))
@@ -375,13 +392,22 @@ class LSHIndex:
         return bf16_native(device) and self._bf16_precise
 
     def _add_table(self, gen: torch.Generator) -> None:
-        """Build one more table, its hashes drawn from ``gen``."""
+        """Build one more table (with density classes, one per class), its hashes drawn from
+        ``gen``."""
+        if self._classes is None:
+            self._add_one(gen, None)
+        else:
+            for c in self._classes.present:
+                self._add_one(gen, c)
+
+    def _add_one(self, gen: torch.Generator, route: int | None) -> None:
         cfg = self.config
+        scale = 1.0 if route is None else 2.0**route
         t = build_table(
             self._x,
             gen,
             num_hashes=self.num_hashes,
-            bucket_width=self._width,
+            bucket_width=self._width * scale,
             spherical=cfg.spherical,
             sign_hashes=cfg.sign_hashes,
             orthogonal=cfg.orthogonal,
@@ -391,6 +417,7 @@ class LSHIndex:
             cuckoo_seed=cfg.seed + len(self.stats.buckets),
             width_name=self._width_source,
         )
+        t.route, t.width_scale = route, scale
         self.stats.add(t)
         self.tables.append(t)
 
@@ -460,7 +487,8 @@ class LSHIndex:
                 f"{self.device}, got {tuple(ids.shape)} on {ids.device} and {tuple(kth.shape)}"
             )
         qx = self._x[ids]
-        *_, (d, found) = self._search_tables(qx, k + 1, False, self.num_probes)
+        qc = None if self._point_class is None else self._point_class[ids]
+        *_, (d, found) = self._search_tables(qx, k + 1, False, self.num_probes, qc)
         found = torch.where(found == ids[:, None], -1, found)  # the query itself does not count
         d = torch.where(found >= 0, d, float("inf")).sqrt_()
         bound = kth[:, None] * (self._frame.scale * (1 + 1e-5)) + 1e-12
@@ -483,6 +511,8 @@ class LSHIndex:
         other.weights = None if self.weights is None else self.weights.to(device)
         other.points = self.points.to(device)
         other._frame = self._frame.to(device)
+        other._classes = None if self._classes is None else self._classes.to(device)
+        other._point_class = None if self._point_class is None else self._point_class.to(device)
         other._x = self._x.to(device)
         other._centre_tiles = self._centre_tiles
         other._reach = self._reach
@@ -522,7 +552,8 @@ class LSHIndex:
         probes = 2 * self.num_probes if cfg.query_probes is None else cfg.query_probes
         if qx.shape[0] == 0:
             return empty_result(0, k, self.points)
-        *_, (d2, idx) = self._search_tables(qx, min(k, len(self)), False, probes)
+        qc = None if self._classes is None else self._classes.of(qx)
+        *_, (d2, idx) = self._search_tables(qx, min(k, len(self)), False, probes, qc)
         return pad_result(self._finalize(d2, idx), k)
 
     def all_knn(self, k: int) -> KNNResult:
@@ -538,7 +569,7 @@ class LSHIndex:
         kk = min(k, len(self) - 1)
         if kk == 0:  # a single point has no neighbours
             return empty_result(len(self), k, self.points)
-        *_, (d2, idx) = self._search_tables(self._x, kk, True, self.num_probes)
+        *_, (d2, idx) = self._search_tables(self._x, kk, True, self.num_probes, self._point_class)
         if self.config.reverse_neighbours:
             d2, idx = add_reverse(d2, idx)
         return pad_result(self._finalize(d2, idx), k)
@@ -552,7 +583,7 @@ class LSHIndex:
         if kk == 0:  # a single point has no neighbours
             yield empty_result(len(self), k, self.points)
             return
-        for d2, idx in self._search_tables(self._x, kk, True, self.num_probes):
+        for d2, idx in self._search_tables(self._x, kk, True, self.num_probes, self._point_class):
             if self.config.reverse_neighbours:
                 d2, idx = add_reverse(d2, idx)
             yield pad_result(self._finalize(d2, idx), k)
@@ -565,17 +596,31 @@ class LSHIndex:
         d = (d.sqrt_() / self._frame.scale).to(self.points.dtype)
         return KNNResult(d, idx.gather(1, order))
 
-    def _search_tables(self, qx: torch.Tensor, k: int, exclude_self: bool, probes: int):
+    def _search_tables(
+        self,
+        qx: torch.Tensor,
+        k: int,
+        exclude_self: bool,
+        probes: int,
+        qclass: torch.Tensor | None = None,
+    ):
         """Yield the (Q, k) exact squared distances and ids found after each table in turn
-        (``all_knn_by_tables`` reads prefixes)."""
+        (``all_knn_by_tables`` reads prefixes); ``qclass`` (Q,): the queries' density classes,
+        each searched in the tables of its class only."""
         best_d = best_i = None
         for table in self.tables:
-            d, i = self._search_table(table, qx, k, exclude_self, probes)
+            d, i = self._search_table(table, qx, k, exclude_self, probes, qclass)
             best_d, best_i = (d, i) if best_d is None else merge(best_d, best_i, d, i, k)
             yield best_d, best_i
 
     def _search_table(
-        self, t: Table, qx: torch.Tensor, k: int, exclude_self: bool, probes: int
+        self,
+        t: Table,
+        qx: torch.Tensor,
+        k: int,
+        exclude_self: bool,
+        probes: int,
+        qclass: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The k best candidates of every query in one table: (Q, k) squared dists and ids.
 
@@ -594,6 +639,9 @@ class LSHIndex:
             order = t.perm if t.tile_order is None else t.tile_order
         else:
             order = table_order(t, qx)
+        if t.route is not None and qclass is not None:  # only the queries of its class
+            order = order[qclass[order] == t.route]
+            contiguous = False
         n_pts = t.perm.numel()
         xs = self._x[t.perm]
         # points with their squared norms, and a last row that padding slots read: norm inf
@@ -619,8 +667,9 @@ class LSHIndex:
                 q = torch.cat([q, q.new_zeros(pad, q.shape[1])]) if pad else q
             else:
                 q = qx[rows.clamp(min=0)]
+            reach = None if self._reach is None else self._reach * t.width_scale
             start, length, home = tile_probes(
-                t, q, rows, tile, probes, budget=self.bucket_budget, reach=self._reach
+                t, q, rows, tile, probes, budget=self.bucket_budget, reach=reach
             )  # (NT, U), (NT, T)
             width = length.sum(1)
             by_width = torch.argsort(width)
