@@ -1,16 +1,21 @@
-"""``torchplan bench knn``: LSH kNN against brute force, cKDTree, faiss and hnswlib.
+"""``torchplan bench knn``: LSH kNN against brute force, cKDTree, pykdtree, faiss and hnswlib.
 
-Every method sees the same points (uniform in the unit cube, seeded) and the same number of
-threads, in one process; recall@k is measured against ``knn_brute``. Times are the median of
-``--repeat`` runs (interleaved across methods; methods slower than 20 s run once). Peak memory
-comes from a fresh process per method (``--memory``). Sections:
+Every method sees the same points (seeded; ``--data``: uniform in the unit cube, 40 Gaussian
+clusters of scales spread 15x, anisotropic with axes scaled 1:100, or a low-dimensional manifold)
+and the same number of threads, in one process; recall@k is measured against ``knn_brute``.
+Times are the median of ``--repeat`` runs (interleaved across methods; methods slower than 20 s
+run once); each row also gives its ratio to the reference methods present (median, and the worst
+of the rounds). ``cold_s`` is the first call in a fresh process and ``peak_mb`` that process's
+peak memory (``--memory``). Sections:
 
-- ``main``: build + all-kNN time and recall at (n, d) = (200k, 7) and (50k, 14);
+- ``main``: build + all-kNN time and recall at (n, d) = (200k, 7) and (50k, 14) by default;
 - ``scaling``: LSH time and peak memory from 100k to 1M points (d = 7);
 - ``paper``: the paper's Fig. 4 — common-neighbour histograms for L = 5 ... 160 tables (d = 6,
   n = 50k), and the number of tables multi-probe needs for the same quality;
 - ``cuckoo``: building and probing 10M keys, next to ``torch.searchsorted`` on sorted keys;
 - ``--plot`` draws Fig. 4 and Fig. 5 (time against n for every method).
+
+The machine (CPU model, vector extensions, load average) is recorded with every result.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -35,6 +41,8 @@ from torchplan._report import (
 )
 
 K = 15
+DATA = ("uniform", "clustered", "anisotropic", "manifold")
+REFS = ("ckdtree", "pykdtree", "faiss")  # the methods every row is compared with
 
 
 def uniform_points(n: int, dim: int, seed: int = 0, device: str = "cpu") -> torch.Tensor:
@@ -43,14 +51,64 @@ def uniform_points(n: int, dim: int, seed: int = 0, device: str = "cpu") -> torc
     return torch.rand(n, dim, generator=gen).to(device)
 
 
+def make_points(data: str, n: int, dim: int, seed: int = 0, device: str = "cpu") -> torch.Tensor:
+    """n points in dim dimensions of the kind ``data`` (one of ``DATA``), seeded.
+
+    - uniform: the unit cube;
+    - clustered: 40 Gaussian clusters, centres uniform in the unit cube, standard deviations
+      log-spaced from 0.004 to 0.06 (15x), points drawn among them at random;
+    - anisotropic: the unit cube with axis j scaled by 100 ** (-j / (dim - 1)) (1:100);
+    - manifold: a random smooth map of the unit cube of dimension 3 (4 from dim 10 up) into
+      dim dimensions: the coordinates and sines of random combinations of them, rotated.
+    """
+    if data == "uniform":
+        return uniform_points(n, dim, seed, device)
+    gen = torch.Generator().manual_seed(seed * 1_000_003 + n * 31 + dim + 7 * DATA.index(data))
+    if data == "clustered":
+        centres = torch.rand(40, dim, generator=gen)
+        scales = 0.004 * 15.0 ** torch.linspace(0, 1, 40)
+        which = torch.randint(0, 40, (n,), generator=gen)
+        x = centres[which] + scales[which, None] * torch.randn(n, dim, generator=gen)
+    elif data == "anisotropic":
+        axes = 100.0 ** (-torch.arange(dim) / max(1, dim - 1))
+        x = torch.rand(n, dim, generator=gen) * axes
+    elif data == "manifold":
+        m = min(dim, 3 if dim < 10 else 4)
+        u = torch.rand(n, m, generator=gen)
+        mix = torch.randn(m, max(0, dim - m), generator=gen) * 2.0
+        feats = torch.cat([u, 0.3 * torch.sin(torch.pi * (u @ mix))], 1)
+        rot = torch.linalg.qr(torch.randn(dim, dim, generator=gen))[0]
+        x = feats @ rot.T
+    else:
+        raise ValueError(f"unknown data {data!r}; expected one of {DATA}")
+    return x.to(torch.float32).to(device)
+
+
 def have(module: str) -> bool:
     return importlib.util.find_spec(module) is not None
+
+
+def cpu_flags() -> list[str]:
+    """The vector extensions of this CPU that torch reports (AVX2, AVX-512, bfloat16, AMX)."""
+    try:
+        caps = torch.cpu.get_capabilities()
+    except (AttributeError, RuntimeError):
+        return []
+    return sorted(k for k, v in caps.items() if v and k.startswith(("avx", "amx", "fma", "f16")))
+
+
+def machine() -> dict[str, Any]:
+    info = machine_info()
+    info["cpu_flags"] = cpu_flags()
+    info["aten_cpu_capability_env"] = os.environ.get("ATEN_CPU_CAPABILITY")
+    return info
 
 
 # ---------------------------------------------------------------------------- methods
 
 
 _TUNED: dict[tuple[int, int], Any] = {}  # (n, d) -> LSHConfig.auto result, tuned once
+_TUNING_S: dict[tuple[int, int], float] = {}
 
 
 def _lsh_config(name: str, points: torch.Tensor):
@@ -60,6 +118,10 @@ def _lsh_config(name: str, points: torch.Tensor):
     n, dim = points.shape
     if name == "lsh":
         return LSHConfig(k_hint=K)
+    if name == "lsh-f32":  # float32 ranking only: the path of CPUs without bfloat16 units
+        return LSHConfig(k_hint=K, bf16_scan=False)
+    if name == "lsh-1w":  # one bucket width everywhere (no density classes)
+        return LSHConfig(k_hint=K, density_classes=False)
     if name == "lsh-paper":
         return LSHConfig.paper(20, default_num_hashes(dim), k_hint=K)
     if name == "lsh-auto":
@@ -71,7 +133,13 @@ def _lsh_config(name: str, points: torch.Tensor):
     raise ValueError(name)
 
 
-_TUNING_S: dict[tuple[int, int], float] = {}
+def _timed(build, query) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    index = build()
+    t1 = time.perf_counter()
+    idx = query(index)
+    t2 = time.perf_counter()
+    return {"build_s": t1 - t0, "query_s": t2 - t1, "idx": idx}
 
 
 def run_method(name: str, points: torch.Tensor, threads: int) -> dict[str, Any]:
@@ -83,14 +151,13 @@ def run_method(name: str, points: torch.Tensor, threads: int) -> dict[str, Any]:
 
         cfg = _lsh_config(name, points)
         sync(device)
-        t0 = time.perf_counter()
-        index = LSHIndex(points, cfg)
-        sync(device)
-        t1 = time.perf_counter()
-        res = index.all_knn(K)
-        sync(device)
-        t2 = time.perf_counter()
-        out = {"build_s": t1 - t0, "query_s": t2 - t1, "idx": res.idx.cpu()}
+
+        def query(index):
+            res = index.all_knn(K)
+            sync(device)
+            return res.idx.cpu()
+
+        out = _timed(lambda: (LSHIndex(points, cfg), sync(device))[0], query)
         if name == "lsh-auto":
             out["config"] = repr(cfg)
             out["tuning_s"] = _TUNING_S.get((n, dim))
@@ -99,44 +166,42 @@ def run_method(name: str, points: torch.Tensor, threads: int) -> dict[str, Any]:
         from torchplan.knn import knn_brute
 
         sync(device)
-        t0 = time.perf_counter()
-        res = knn_brute(points, K)
-        sync(device)
-        return {"build_s": 0.0, "query_s": time.perf_counter() - t0, "idx": res.idx.cpu()}
+        return _timed(lambda: None, lambda _: knn_brute(points, K).idx.cpu())
     x = points.cpu().numpy()
     if name == "ckdtree":
         from scipy.spatial import cKDTree
 
-        t0 = time.perf_counter()
-        tree = cKDTree(x)
-        t1 = time.perf_counter()
-        _, idx = tree.query(x, K + 1, workers=threads)
-        t2 = time.perf_counter()
-        return {"build_s": t1 - t0, "query_s": t2 - t1, "idx": _drop_self(idx)}
+        return _timed(
+            lambda: cKDTree(x), lambda t: _drop_self(t.query(x, K + 1, workers=threads)[1])
+        )
+    if name == "pykdtree":
+        os.environ["OMP_NUM_THREADS"] = str(threads)
+        from pykdtree.kdtree import KDTree
+
+        return _timed(lambda: KDTree(x), lambda t: _drop_self(t.query(x, k=K + 1)[1]))
     if name == "faiss":
         import faiss
 
         faiss.omp_set_num_threads(threads)
-        t0 = time.perf_counter()
-        flat = faiss.IndexFlatL2(dim)
-        flat.add(x)
-        t1 = time.perf_counter()
-        _, idx = flat.search(x, K + 1)
-        t2 = time.perf_counter()
-        return {"build_s": t1 - t0, "query_s": t2 - t1, "idx": _drop_self(idx)}
+
+        def flat():
+            index = faiss.IndexFlatL2(dim)
+            index.add(x)
+            return index
+
+        return _timed(flat, lambda index: _drop_self(index.search(x, K + 1)[1]))
     if name == "hnswlib":
         import hnswlib
 
-        t0 = time.perf_counter()
-        graph = hnswlib.Index(space="l2", dim=dim)
-        graph.init_index(max_elements=n, ef_construction=200, M=16, random_seed=0)
-        graph.set_num_threads(threads)
-        graph.add_items(x)
-        graph.set_ef(64)
-        t1 = time.perf_counter()
-        idx, _ = graph.knn_query(x, k=K + 1)
-        t2 = time.perf_counter()
-        return {"build_s": t1 - t0, "query_s": t2 - t1, "idx": _drop_self(idx)}
+        def graph():
+            g = hnswlib.Index(space="l2", dim=dim)
+            g.init_index(max_elements=n, ef_construction=200, M=16, random_seed=0)
+            g.set_num_threads(threads)
+            g.add_items(x)
+            g.set_ef(64)
+            return g
+
+        return _timed(graph, lambda g: _drop_self(g.knn_query(x, k=K + 1)[0]))
     raise ValueError(f"unknown method {name!r}")
 
 
@@ -149,10 +214,12 @@ def _drop_self(idx) -> torch.Tensor:
     return idx[~is_self].view(idx.shape[0], K)
 
 
-def isolated_method(name: str, n: int, dim: int, threads: int, device: str = "cpu") -> dict:
-    """One method in its own process (for its peak memory); times only."""
+def isolated_method(
+    name: str, n: int, dim: int, threads: int, device: str = "cpu", data: str = "uniform"
+) -> dict:
+    """One method in its own process: its first (cold) call's times, for its peak memory."""
     torch.set_num_threads(threads)
-    points = uniform_points(n, dim, device=device)
+    points = make_points(data, n, dim, device=device)
     out = run_method(name, points, threads)
     return {"build_s": out["build_s"], "query_s": out["query_s"]}
 
@@ -169,81 +236,83 @@ def _recall(idx: torch.Tensor, points: torch.Tensor, exact) -> float:
 
 # ---------------------------------------------------------------------------- sections
 
+_MODULE = {"faiss": "faiss", "hnswlib": "hnswlib", "ckdtree": "scipy", "pykdtree": "pykdtree"}
+_REPEAT_UNDER_S = 20.0  # methods faster than this (first run) are timed ``repeat`` times
 
-def section_main(sizes, methods, threads, device, memory, log, repeat=1) -> list[dict]:
-    from torchplan.knn import knn_brute
 
+def section_main(cases, methods, threads, device, memory, log, repeat=1, cold=False) -> list[dict]:
+    """Every method on every case ``(data, n, d)``: median times, recall, ratios to the
+    references, and (``memory`` or ``cold``) a fresh process's first call and peak memory."""
     rows = []
-    for n, dim in sizes:
-        points = uniform_points(n, dim, device=device)
-        exact = None
-        present = [
-            m
-            for m in methods
-            if not (m in ("faiss", "hnswlib", "ckdtree") and not have(_MODULE[m]))
-        ]
-        runs: dict[str, list[dict]] = {}
-        # Rounds interleave the methods, so drifting machine load hits them alike; methods
-        # slower than _REPEAT_UNDER_S run once.
-        for round_ in range(repeat):
-            todo = [m for m in present if round_ == 0 or _total(runs[m][0]) < _REPEAT_UNDER_S]
-            desc = f"main n={n} d={dim}" + (f" round {round_ + 1}/{repeat}" if repeat > 1 else "")
-            for name in progress(todo, desc=desc):
-                out = run_method(name, points, threads)
-                if name == "brute" and exact is None:
-                    exact = out
-                runs.setdefault(name, []).append(out)
-                log(f"  n={n} d={dim} {name}: {_total(out):.3f} s")
-        for name in present:
-            out = _median_run(runs[name])
-            rows.append(
-                {
-                    "n": n,
-                    "d": dim,
-                    "method": name,
-                    "build_s": out["build_s"],
-                    "query_s": out["query_s"],
-                    "total_s": _total(out),
-                    "runs": len(runs[name]),
-                    "all_total_s": [_total(r) for r in runs[name]],
-                    "_idx": out["idx"],
-                    **{key: out[key] for key in ("config", "tuning_s") if key in out},
-                }
-            )
-        ref = knn_brute(points, K) if exact is None else None
-        for row in rows:
-            if row["n"] == n and row["d"] == dim and "_idx" in row:
-                row["recall"] = _recall(row.pop("_idx"), points, ref or _as_result(exact, points))
-        if memory:
-            for row in rows:  # (the tuned LSH runs the same engine: no second tuning)
-                if row["n"] == n and row["d"] == dim and row["method"] != "lsh-auto":
+    for data, n, dim in cases:
+        points = make_points(data, n, dim, device=device)
+        present = [m for m in methods if m not in _MODULE or have(_MODULE[m])]
+        runs = _interleaved_runs(points, present, threads, repeat, log, f"{data} n={n} d={dim}")
+        case_rows = [_summary(data, n, dim, name, runs[name]) for name in present]
+        _add_recall(case_rows, points, runs)
+        if memory or cold:
+            for row in case_rows:  # (the tuned LSH runs the same engine: no second tuning)
+                if row["method"] != "lsh-auto":
                     iso = run_isolated(
                         "torchplan.bench.knn:isolated_method",
-                        {
-                            "name": row["method"],
-                            "n": n,
-                            "dim": dim,
-                            "threads": threads,
-                            "device": device,
-                        },
-                    )
+                        {"name": row["method"], "n": n, "dim": dim, "threads": threads,
+                         "device": device, "data": data},
+                    )  # fmt: skip
+                    row["cold_s"] = iso["build_s"] + iso["query_s"]
                     row["peak_mb"] = iso["peak_rss_mb"]
-    for row in rows:
-        brute = next(
-            (
-                r
-                for r in rows
-                if r["method"] == "brute" and r["n"] == row["n"] and r["d"] == row["d"]
-            ),
-            None,
-        )
-        if brute:
-            row["x_brute"] = row["total_s"] / brute["total_s"]
+        _add_ratios(case_rows, runs)
+        rows += case_rows
     return rows
 
 
-_MODULE = {"faiss": "faiss", "hnswlib": "hnswlib", "ckdtree": "scipy"}
-_REPEAT_UNDER_S = 20.0  # methods faster than this (first run) are timed ``repeat`` times
+def _interleaved_runs(points, methods, threads, repeat, log, desc) -> dict[str, list[dict]]:
+    """Per method, its runs: rounds interleave the methods, so drifting machine load hits them
+    alike; methods slower than ``_REPEAT_UNDER_S`` run once."""
+    runs: dict[str, list[dict]] = {}
+    for round_ in range(repeat):
+        todo = [m for m in methods if round_ == 0 or _total(runs[m][0]) < _REPEAT_UNDER_S]
+        label = desc + (f" round {round_ + 1}/{repeat}" if repeat > 1 else "")
+        for name in progress(todo, desc=label):
+            out = run_method(name, points, threads)
+            runs.setdefault(name, []).append(out)
+            log(f"  {desc} {name}: {_total(out):.3f} s")
+    return runs
+
+
+def _summary(data: str, n: int, dim: int, name: str, runs: list[dict]) -> dict:
+    out = _median_run(runs)
+    row = {
+        "data": data, "n": n, "d": dim, "method": name, "build_s": out["build_s"],
+        "query_s": out["query_s"], "total_s": _total(out), "runs": len(runs),
+        "all_total_s": [_total(r) for r in runs],
+    }  # fmt: skip
+    row.update({key: out[key] for key in ("config", "tuning_s") if key in out})
+    return row
+
+
+def _add_recall(rows: list[dict], points: torch.Tensor, runs: dict[str, list[dict]]) -> None:
+    from torchplan.knn import knn_brute
+
+    points = points.double()  # float32 rounding would blur the near ties of dense data
+    exact = knn_brute(points, K)
+    for row in rows:
+        row["recall"] = _recall(_median_run(runs[row["method"]])["idx"], points, exact)
+
+
+def _add_ratios(rows: list[dict], runs: dict[str, list[dict]]) -> None:
+    """``x_REF``: the median time over REF's (and brute force's); ``x_REF_worst``: the largest
+    ratio of one round's time to REF's in the same round."""
+    for ref in ("brute", *REFS):
+        if ref not in runs:
+            continue
+        ref_total = [_total(r) for r in runs[ref]]
+        base = _total(_median_run(runs[ref]))
+        for row in rows:
+            own = [_total(r) for r in runs[row["method"]]]
+            row[f"x_{ref}"] = row["total_s"] / base
+            if ref != "brute":
+                pairs = list(zip(own, ref_total))
+                row[f"x_{ref}_worst"] = max(a / b for a, b in pairs)
 
 
 def _total(run: dict) -> float:
@@ -253,14 +322,6 @@ def _total(run: dict) -> float:
 def _median_run(runs: list[dict]) -> dict:
     """The run with the median total time (the lower middle one for an even count)."""
     return sorted(runs, key=_total)[(len(runs) - 1) // 2]
-
-
-def _as_result(out, points):
-    from torchplan.knn import KNNResult
-
-    idx = out["idx"].to(points.device)
-    d = (points[idx] - points[:, None]).square().sum(-1).sqrt()
-    return KNNResult(d, idx)
 
 
 def section_scaling(sizes, dim, threads, device, memory, log, repeat=1) -> list[dict]:
@@ -471,7 +532,8 @@ def plot(results: dict, out_dir: Path) -> list[Path]:
 
 # ---------------------------------------------------------------------------- entry point
 
-METHODS = ["lsh", "lsh-auto", "lsh-paper", "brute", "ckdtree", "faiss", "hnswlib"]
+METHODS = ["lsh", "lsh-auto", "lsh-paper", "brute", "ckdtree", "pykdtree", "faiss", "hnswlib"]
+_EXTRA_METHODS = ["lsh-f32", "lsh-1w"]
 
 
 def _parse_sizes(text: str, parser: argparse.ArgumentParser) -> list[tuple[int, int]]:
@@ -485,7 +547,16 @@ def _parse_sizes(text: str, parser: argparse.ArgumentParser) -> list[tuple[int, 
     return sizes
 
 
-def main(argv: list[str] | None = None, prog: str = "torchplan bench knn") -> int:
+def _parse_list(text: str, allowed, option: str, parser: argparse.ArgumentParser) -> list[str]:
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [t for t in items if t not in allowed]
+    if bad or not items:
+        parser.error(f"{option}: expected a comma-separated subset of {', '.join(allowed)}, "
+                     f"got {text!r}")  # fmt: skip
+    return items
+
+
+def _parser(prog: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small sizes, under a minute")
     parser.add_argument(
@@ -505,39 +576,44 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench knn") -> in
         help="main section's cases as NxD, comma-separated (default 200000x7,50000x14; "
         "--quick: 20000x7,5000x14)",
     )
+    parser.add_argument(
+        "--data", default="uniform", help=f"main section's data, comma-separated: {', '.join(DATA)}"
+    )
+    parser.add_argument(
+        "--methods",
+        default=None,
+        help="main section's methods, comma-separated, of: "
+        + ", ".join(METHODS + _EXTRA_METHODS)
+        + " (default: all but lsh-f32; --quick: also not lsh-auto)",
+    )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--device", default="cpu")
     parser.add_argument(
         "--memory",
         action=argparse.BooleanOptionalAction,
         default=None,
-        help="peak memory per method in a fresh process (default: not --quick)",
+        help="first call and peak memory per method in a fresh process (default: not --quick)",
     )
     parser.add_argument("--plot", action="store_true", help="write Fig. 4 and Fig. 5 PNGs")
     parser.add_argument("--out", default="bench_out", help="folder for JSON and plots")
     parser.add_argument("--quiet", action="store_true")
-    args = parser.parse_args(argv)
+    return parser
 
-    torch.set_num_threads(args.threads)
-    memory = (not args.quick) if args.memory is None else args.memory
-    repeat = (1 if args.quick else 3) if args.repeat is None else args.repeat
-    if repeat < 1:
-        parser.error(f"--repeat: expected >= 1, got {repeat}")
-    sections = {s.strip() for s in args.sections.split(",") if s.strip()}
-    if args.plot:
-        sections |= {"paper", "fig5"}
-    if args.sizes and "main" not in sections:
-        parser.error("--sizes: picks the main section's cases; add main to --sections")
-    log = (lambda *_: None) if args.quiet else print
-    results: dict[str, Any] = {"machine": machine_info(args.device), "k": K}
+
+def _run_sections(args, parser, sections, memory, repeat, log) -> dict[str, Any]:
     q = args.quick
+    results: dict[str, Any] = {"machine": machine(), "k": K, "load_before": os.getloadavg()}
     if "main" in sections:
         sizes = [(20_000, 7), (5_000, 14)] if q else [(200_000, 7), (50_000, 14)]
         if args.sizes:
             sizes = _parse_sizes(args.sizes, parser)
+        data = _parse_list(args.data, DATA, "--data", parser)
         methods = [m for m in METHODS if m != "lsh-auto"] if q else METHODS
+        if args.methods:
+            methods = _parse_list(args.methods, METHODS + _EXTRA_METHODS, "--methods", parser)
+        cases = [(kind, n, d) for kind in data for n, d in sizes]
         results["main"] = section_main(
-            sizes, methods, args.threads, args.device, memory, log, repeat
+            cases, methods, args.threads, args.device, memory, log, repeat, cold=memory
         )
     if "scaling" in sections:
         sizes = [10_000, 40_000] if q else [100_000, 1_000_000]
@@ -555,13 +631,28 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench knn") -> in
         sizes = [5_000, 10_000, 20_000] if q else [10_000, 20_000, 50_000, 100_000, 200_000]
         methods = [m for m in METHODS if m != "lsh-paper"]
         results["fig5"] = section_fig5(sizes, 7, methods, args.threads, args.device, log)
+    results["load_after"] = os.getloadavg()
+    return results
 
-    out_dir = Path(args.out)
-    print()
+
+def _main_columns(rows: list[dict], memory: bool) -> list[str]:
+    cols = ["data", "n", "d", "method", "runs", "build_s", "query_s", "total_s"]
+    cols += ["cold_s"] if memory else []
+    cols += ["recall", "x_brute"]
+    for ref in REFS:
+        if any(f"x_{ref}" in r for r in rows):
+            cols += [f"x_{ref}", f"x_{ref}_worst"]
+    return cols + (["peak_mb"] if memory else [])
+
+
+def _print_results(results: dict[str, Any], memory: bool) -> None:
+    m = results["machine"]
+    print(f"\n{m['cpu_model']} ({m['cpu_capability']}; {' '.join(m['cpu_flags'])}), "
+          f"{m['torch_threads']} threads; load average before "
+          f"{results['load_before'][0]:.2f}, after {results['load_after'][0]:.2f}")  # fmt: skip
     if "main" in results:
-        print("build + all-kNN, k = 15, uniform points (recall against knn_brute)")
-        cols = ["n", "d", "method", "runs", "build_s", "query_s", "total_s", "x_brute", "recall"]
-        print(format_table(results["main"], cols + (["peak_mb"] if memory else [])))
+        print(f"build + all-kNN, k = {K} (recall against knn_brute; x_REF: time over REF's)")
+        print(format_table(results["main"], _main_columns(results["main"], memory)))
     if "scaling" in results:
         print(f"\nscaling (d = 7): time ratio {results['scaling_ratio']:.2f}")
         cols = ["n", "d", "method", "runs", "build_s", "query_s", "total_s"]
@@ -569,42 +660,44 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench knn") -> in
     if "paper" in results:
         p = results["paper"]
         print(f"\npaper Fig. 4 (n = {p['n']}, d = {p['d']}): points sharing >= 14 of 15")
-        print(
-            format_table(
-                [
-                    {
-                        k: r[k]
-                        for k in ("tables", "recall", "frac_14_of_15", "rmax_ratio", "rmin_ratio")
-                    }
-                    for r in p["paper"]
-                ]
-            )
-        )
+        keys = ("tables", "recall", "frac_14_of_15", "rmax_ratio", "rmin_ratio")
+        print(format_table([{k: r[k] for k in keys} for r in p["paper"]]))
         print("multi-probe:")
-        print(
-            format_table(
-                [{k: r[k] for k in ("tables", "recall", "frac_14_of_15")} for r in p["multiprobe"]]
-            )
-        )
+        keys = ("tables", "recall", "frac_14_of_15")
+        print(format_table([{k: r[k] for k in keys} for r in p["multiprobe"]]))
         print(json.dumps(p["summary"]))
     if "cuckoo" in results:
         print("\ncuckoo table vs torch.searchsorted")
-        cols = [
-            "keys",
-            "kind",
-            "load",
-            "rounds",
-            "build_s",
-            "lookup_s",
-            "exact",
-            "sort_s",
-            "searchsorted_s",
-        ]
+        cols = ["keys", "kind", "load", "rounds", "build_s", "lookup_s", "exact", "sort_s",
+                "searchsorted_s"]  # fmt: skip
         print(format_table(results["cuckoo"], cols))
     if "fig5" in results:
         print("\nFig. 5: time vs n")
         print(format_table(results["fig5"]))
-    path = write_json(out_dir / ("knn_quick.json" if q else "knn.json"), results)
+
+
+def main(argv: list[str] | None = None, prog: str = "torchplan bench knn") -> int:
+    parser = _parser(prog)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))  # pykdtree's OpenMP
+    memory = (not args.quick) if args.memory is None else args.memory
+    repeat = (1 if args.quick else 3) if args.repeat is None else args.repeat
+    if repeat < 1:
+        parser.error(f"--repeat: expected >= 1, got {repeat}")
+    sections = {s.strip() for s in args.sections.split(",") if s.strip()}
+    if args.plot:
+        sections |= {"paper", "fig5"}
+    main_only = {"--sizes": args.sizes, "--methods": args.methods}
+    main_only["--data"] = None if args.data == "uniform" else args.data
+    for option, value in main_only.items():
+        if value and "main" not in sections:
+            parser.error(f"{option}: picks the main section's cases; add main to --sections")
+    log = (lambda *_: None) if args.quiet else print
+    results = _run_sections(args, parser, sections, memory, repeat, log)
+    _print_results(results, memory)
+    out_dir = Path(args.out)
+    path = write_json(out_dir / ("knn_quick.json" if args.quick else "knn.json"), results)
     print(f"\nwrote {path}")
     if args.plot:
         for p in plot(results, out_dir):
