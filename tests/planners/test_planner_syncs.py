@@ -22,15 +22,15 @@ def test_a_lazy_search_syncs_once_per_sweep_and_a_bounded_number_per_iteration(m
     prm = PRM(discs_validity(centres, radii), cfg, space=space)
     prm.build()
     counts = {"round": 0, "run": 0, "sweeps": 0}
-    counter = None
+    counter = count_syncs()
 
     def counted(cls, name, key):
         original = getattr(cls, name)
 
         def wrapper(self, *args, **kwargs):
-            before, sweeps = counter.syncs, getattr(self, "sweeps", 0)
+            before, sweeps = seen.syncs, getattr(self, "sweeps", 0)
             out = original(self, *args, **kwargs)
-            counts[key] += counter.syncs - before
+            counts[key] += seen.syncs - before
             if key == "run":
                 counts["sweeps"] += self.sweeps - sweeps
             return out
@@ -39,7 +39,7 @@ def test_a_lazy_search_syncs_once_per_sweep_and_a_bounded_number_per_iteration(m
 
     counted(lazy_module.Queries, "search_round", "round")
     counted(graph_module.GraphSearch, "run", "run")
-    with count_syncs() as counter:
+    with counter as seen:
         result = prm.plan(STARTS, GOALS)
     iterations = result.info["lazy_iterations"]
     assert bool(result.success.all()) and iterations >= 5 and counts["sweeps"] >= 3 * iterations
