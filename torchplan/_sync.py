@@ -34,6 +34,7 @@ from collections import Counter
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import torch
@@ -116,7 +117,7 @@ class SyncCounts:
 
 def _site() -> str:
     """The innermost frame in the package (other than this module), else the first outside."""
-    frame = sys._getframe(1)
+    frame: FrameType | None = sys._getframe(1)
     outside = None
     while frame is not None:
         name = frame.f_code.co_filename

@@ -109,9 +109,10 @@ def compare_libraries(mesh, num_points: int = 50_000, seed: int = 0) -> list[dic
 
     rng = np.random.default_rng(seed)
     surface, _ = trimesh.sample.sample_surface(mesh, num_points, seed=seed)
+    low, high = mesh.bounds
     sets = {
         "near": surface + rng.normal(scale=0.03, size=surface.shape),
-        "uniform": rng.uniform(*mesh.bounds, size=(num_points, 3)),
+        "uniform": rng.uniform(low, high, size=(num_points, 3)),
     }
     check = 500
     reference = {

@@ -110,8 +110,8 @@ def _faiss_gpu(points: torch.Tensor, k: int, exact_idx: torch.Tensor) -> dict:
     start = time.perf_counter()
     _, idx = index.search(x, k + 1)
     seconds = time.perf_counter() - start
-    idx = torch.from_numpy(idx[:, 1:]).to(exact_idx.device)
-    recall = float((idx[:, :, None] == exact_idx[:, None, :]).any(2).float().mean())
+    found = torch.from_numpy(idx[:, 1:]).to(exact_idx.device)
+    recall = float((found[:, :, None] == exact_idx[:, None, :]).any(2).float().mean())
     return {"flat_s": seconds, "recall": recall}
 
 

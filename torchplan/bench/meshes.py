@@ -192,7 +192,7 @@ def _omplapp(args, device: str, log) -> list[dict]:
     rows = []
     for cfg in sorted(Path(args.omplapp).glob("*.cfg")):
         path_file = cfg.with_suffix(".path")
-        row = {"problem": cfg.stem}
+        row: dict[str, object] = {"problem": cfg.stem}
         try:
             t0 = time.perf_counter()
             spec = tp.scenes.read_omplapp_cfg(cfg)

@@ -8,6 +8,8 @@ link mesh wholly inside a world mesh (or the reverse) does not collide for it.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 
@@ -114,7 +116,7 @@ class MeshOracle:
         frames = frames.numpy()
         out = np.full(len(frames), np.inf)
         request = fcl.DistanceRequest()
-        obstacles = self._world_objects if world and self.world is not None else []
+        obstacles: list[Any] = self._world_objects if world and self.world is not None else []
         for i, poses in enumerate(frames):
             for obj, pose in zip(self.objects, poses):
                 obj.setTransform(fcl.Transform(pose[:3, :3], pose[:3, 3]))

@@ -145,6 +145,7 @@ class GenerateReport:
 def _shards_dir(root: Path, config: GenerateConfig) -> Path:
     from torchplan.data._minari import dataset_dir
 
+    assert config.dataset_id is not None  # GenerateConfig.__post_init__ fills it in
     return dataset_dir(root, config.dataset_id) / ".shards"
 
 
@@ -269,7 +270,8 @@ def _run_ray(config, root, todo, bar, address) -> dict[int, dict]:
         task = ray.remote(run_shard).options(
             num_cpus=1, num_gpus=gpus, max_retries=config.retries, retry_exceptions=True
         )
-        counter = ray.remote(_Counter).options(num_cpus=0).remote()
+        # an actor handle: Ray's annotations do not type its remote methods
+        counter: Any = ray.remote(_Counter).options(num_cpus=0).remote()
         refs = {task.remote(config, str(root), k, _RayProgress(counter)): k for k in todo}
         base, out, pending = bar.n, {}, list(refs)
         try:
@@ -341,6 +343,7 @@ def generate(
 
     if not isinstance(config, GenerateConfig):
         raise InputError(f"generate(config): expected a GenerateConfig, got {config!r}")
+    assert config.dataset_id is not None  # GenerateConfig.__post_init__ fills it in
     t0 = time.perf_counter()
     root = Path(root)
     data = dataset_dir(root, config.dataset_id) / "data"

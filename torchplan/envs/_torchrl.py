@@ -99,6 +99,8 @@ class TorchRLEnv(EnvBase):
         if bool(need.any()):  # one host sync per reset
             obs, info = self.venv.reset(options={"reset_mask": need})
             return self._pack(obs, info)
+        if self._current is None:  # a partial reset resetting nothing, before any step
+            raise RuntimeError("reset: no observations to return before the first step")
         return self._current.clone()
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:

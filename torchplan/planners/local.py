@@ -93,21 +93,24 @@ def _check_states(space, q: object, name: str, lead: tuple) -> torch.Tensor:
     """``q``: a finite floating tensor of shape ``(*lead, dof)`` on the space's device."""
     if not isinstance(space, ConfigSpace):
         raise InputError(f"{name}: expected a ConfigSpace as space, got {describe(space)}")
-    check_tensor(q, name, shape=(*lead, space.dof), floating=True)
-    if q.device != space.device:
-        raise InputError(f"{name}: expected a tensor on {space.device}, got {describe(q)}")
-    return check_finite(q, name)
+    states = check_tensor(q, name, shape=(*lead, space.dof), floating=True)
+    if states.device != space.device:
+        raise InputError(f"{name}: expected a tensor on {space.device}, got {describe(states)}")
+    return check_finite(states, name)
 
 
 def _check_index(x: object, name: str, size: int, upper: int | None) -> torch.Tensor | None:
     """None, or an int64 (size,) tensor with values in [0, upper) (any >= 0 if upper is None)."""
     if x is None:
         return None
-    check_tensor(x, name, shape=(size,), dtype=torch.int64)
-    if x.numel() and (int(x.min()) < 0 or (upper is not None and int(x.max()) >= upper)):
+    index = check_tensor(x, name, shape=(size,), dtype=torch.int64)
+    if index.numel() and (
+        int(index.min()) < 0 or (upper is not None and int(index.max()) >= upper)
+    ):
         top = "" if upper is None else f", < {upper}"
-        raise InputError(f"{name}: expected values >= 0{top}, got [{int(x.min())}, {int(x.max())}]")
-    return x
+        got = f"[{int(index.min())}, {int(index.max())}]"
+        raise InputError(f"{name}: expected values >= 0{top}, got {got}")
+    return index
 
 
 def _check_motion_args(space, validate, q0, q1, resolution, problem, group, batch_size, name):

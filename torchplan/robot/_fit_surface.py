@@ -186,8 +186,8 @@ def _strip_template(m: int, n: int):
 
     jj = np.arange(n)
     fan = np.stack([np.zeros(n, dtype=np.int64), idx(1, jj), idx(1, jj + 1)], 1)
-    kq, jq = np.meshgrid(np.arange(2, m + 1), jj, indexing="ij")
-    kq, jq = kq.reshape(-1), jq.reshape(-1)
+    kg, jg = np.meshgrid(np.arange(2, m + 1), jj, indexing="ij")
+    kq, jq = kg.reshape(-1), jg.reshape(-1)
     quads = np.stack([idx(kq - 1, jq), idx(kq, jq), idx(kq, jq + 1), idx(kq - 1, jq + 1)], 1)
     return weights, fan, quads
 
@@ -215,7 +215,7 @@ def surface_subdivision(
         weights, fan, quads = _strip_template(int(mg), int(ng))
         pts = np.einsum("gk,fkd->fgd", weights, ordered[faces])  # (Fg, G, 3)
         G = len(weights)
-        local = [np.broadcast_to(fan, (len(faces), *fan.shape))]
+        pieces = [np.broadcast_to(fan, (len(faces), *fan.shape))]
         if len(quads):
             q = pts[:, quads]  # (Fg, Q, 4, 3)
             d02 = np.linalg.norm(q[:, :, 0] - q[:, :, 2], axis=-1)
@@ -224,8 +224,8 @@ def surface_subdivision(
             qi = np.broadcast_to(quads, (len(faces), *quads.shape))
             t1 = np.where(first, qi[..., [0, 1, 2]], qi[..., [0, 1, 3]])
             t2 = np.where(first, qi[..., [0, 2, 3]], qi[..., [1, 2, 3]])
-            local += [t1, t2]
-        local = np.concatenate(local, axis=1)  # (Fg, n (2m - 1), 3)
+            pieces += [t1, t2]
+        local = np.concatenate(pieces, axis=1)  # (Fg, n (2m - 1), 3)
         offsets = base + G * np.arange(len(faces))
         tris.append((local + offsets[:, None, None]).reshape(-1, 3))
         points.append(pts.reshape(-1, 3))

@@ -32,6 +32,7 @@ import configparser
 import math
 import re
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import torch
@@ -166,7 +167,8 @@ def _read_parts(path: Path):
     import trimesh
 
     try:
-        scene = trimesh.load(str(path), force="scene", process=False)
+        # force="scene" always gives a Scene; trimesh annotates the base Geometry
+        scene = cast("trimesh.Scene", trimesh.load(str(path), force="scene", process=False))
     except Exception as exc:  # trimesh raises many kinds for unreadable files
         raise ProblemError(f"OMPL.app mesh {str(path)!r}: cannot read it: {exc}") from exc
     frame = _collada_frame(path) if path.suffix.lower() == ".dae" else np.eye(3)

@@ -17,6 +17,7 @@ sign +1: callers that need the sign of every point pass a ``max_dist`` beyond th
 from __future__ import annotations
 
 import logging
+from typing import cast
 
 import warp as wp
 
@@ -97,8 +98,9 @@ def _closest_points(
 
 def build_mesh(vertices, faces, device: str):
     """A ``wp.Mesh`` (its BVH built) of float32 vertices (V, 3) and int32 faces (F, 3) tensors."""
-    verts = wp.from_torch(vertices.contiguous(), dtype=wp.vec3)
-    idx = wp.from_torch(faces.reshape(-1).contiguous(), dtype=wp.int32)
+    # from_torch gives an array unless asked for a ctype (return_ctype=True)
+    verts = cast(wp.array, wp.from_torch(vertices.contiguous(), dtype=wp.vec3))
+    idx = cast(wp.array, wp.from_torch(faces.reshape(-1).contiguous(), dtype=wp.int32))
     with wp.ScopedDevice(device):
         return wp.Mesh(points=verts, indices=idx, support_winding_number=True)
 

@@ -527,9 +527,9 @@ class World:
             highs.append(torch.where(real[:, None], top, -inf))
         num_worlds = self._rows["cuboids"].shape[0]
         if self.has_exact_meshes:
-            inf = float("inf")
-            lo = torch.full((num_worlds, 3), inf, dtype=self._dtype, device=self._device)
-            hi = torch.full((num_worlds, 3), -inf, dtype=self._dtype, device=self._device)
+            far = float("inf")
+            lo = torch.full((num_worlds, 3), far, dtype=self._dtype, device=self._device)
+            hi = torch.full((num_worlds, 3), -far, dtype=self._dtype, device=self._device)
             for p, query in enumerate(self._exact):
                 if query is not None:
                     lo[p] = torch.as_tensor(query.vertices.min(0), dtype=self._dtype)
