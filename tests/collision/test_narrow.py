@@ -107,3 +107,25 @@ def test_exact_distance_matches_fcl_near_contact(shared, robots):
     assert bool((exact[~free] <= 1e-9).all())  # contact: no clearance
     far = spheres >= checker.config.exact_band
     assert torch.equal(exact[far], spheres[far])
+
+
+def test_inner_spheres_lie_inside_their_meshes(robots):
+    import numpy as np
+    import trimesh
+
+    from torchplan.collision._meshmodel import mesh_model
+
+    panda, meshes, _ = robots
+    model = mesh_model(
+        list(panda.link_names), meshes, panda.spheres_local, panda.sphere_links, 0.002
+    )
+    assert model.inner.shape[0] > 0
+    names = list(panda.link_names)
+    for k in torch.unique(model.inner_link).tolist():
+        balls = model.inner[model.inner_link == k].numpy()
+        mesh = meshes[names[k]]
+        assert mesh.is_watertight
+        # trimesh: positive inside; each ball's radius below its centre's depth
+        depth = trimesh.proximity.signed_distance(mesh, balls[:, :3])
+        assert np.all(depth >= balls[:, 3] - 1e-9)
+        assert np.all(balls[:, 3] > 0)

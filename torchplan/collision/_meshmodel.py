@@ -11,7 +11,11 @@ Built once per robot (on the CPU, in float64, cached), then moved to the checker
   the vertices of those triangles. A mesh point that touches something lies in some sphere grown
   by ``delta``, so that sphere clears the same thing by at most ``delta``, and the point's
   triangle is on that sphere's list: the exact tests of the spheres that come within
-  ``margin + delta`` of a contact see every triangle that can make it.
+  ``margin + delta`` of a contact see every triangle that can make it;
+* per closed link mesh, a few **inner spheres**: balls wholly inside the mesh's solid (centres
+  of winding number one, radius below the distance to every triangle). Two links whose inner
+  spheres overlap have overlapping solids, so their surfaces meet unless one holds the other:
+  a cheap proof of collision that spares the triangle tests.
 """
 
 from __future__ import annotations
@@ -52,6 +56,8 @@ class MeshModel:
         has_mesh: (S,) bool, the sphere's link has a mesh (spheres of links without one keep the
             spheres' verdict).
         sphere_links: (S,) int64.
+        inner: (I, 4) inner spheres (centre, radius) in their links' frames.
+        inner_link: (I,) int64 link of each inner sphere.
     """
 
     _TENSORS = (
@@ -70,6 +76,8 @@ class MeshModel:
         "delta",
         "has_mesh",
         "sphere_links",
+        "inner",
+        "inner_link",
     )
 
     def __init__(self, **tensors: torch.Tensor) -> None:
@@ -140,6 +148,46 @@ def _coverage(tris: np.ndarray, spheres: np.ndarray, spacing: float) -> float:
     return worst * (1 + 1e-9) + 1e-12 if worst > 0 else 0.0
 
 
+# grid points per axis of a link's bounding box tried as inner-sphere centres
+_INNER_GRID = 12
+# most inner spheres per link
+_INNER_MAX = 24
+
+
+def _inner_spheres(tris: np.ndarray) -> np.ndarray:
+    """Up to ``_INNER_MAX`` balls (k, 4) inside the solid of a closed mesh's triangles (n, 3, 3):
+    grid points of winding number one, radius just below their distance to the nearest
+    triangle, the largest first, each centre outside the balls already taken."""
+    t = torch.as_tensor(tris)
+    lo, hi = t.reshape(-1, 3).amin(0), t.reshape(-1, 3).amax(0)
+    axes = [torch.linspace(float(a), float(b), _INNER_GRID + 2)[1:-1] for a, b in zip(lo, hi)]
+    grid = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3).double()
+    rel = t.unsqueeze(0) - grid[:, None, None, :]  # (G, n, 3, 3)
+    a, b, c = rel.unbind(-2)
+    la, lb, lc = a.norm(dim=-1), b.norm(dim=-1), c.norm(dim=-1)
+    det = (a * torch.linalg.cross(b, c)).sum(-1)
+    den = la * lb * lc + (a * b).sum(-1) * lc + (a * c).sum(-1) * lb + (b * c).sum(-1) * la
+    winding = (2 * torch.atan2(det, den)).sum(-1) / (4 * math.pi)
+    inside = winding.abs() > 0.5
+    p = grid[inside]
+    if p.shape[0] == 0:
+        return np.zeros((0, 4))
+    pe = p[:, None, :].expand(-1, t.shape[0], 3)
+    w = closest_on_triangle(pe, t[None, :, 0], t[None, :, 1], t[None, :, 2])
+    near = barycentric_point(w, t[None, :, 0], t[None, :, 1], t[None, :, 2])
+    dist = (near - pe).norm(dim=-1).amin(-1)
+    # rounding headroom: the ball must stay strictly inside
+    radius = (dist * (1 - 1e-6) - 1e-9).numpy()
+    p = p.numpy()
+    chosen = []
+    for k in np.argsort(-radius):  # setup only: at most the grid's points
+        if radius[k] <= 0 or len(chosen) == _INNER_MAX:
+            break
+        if all(np.linalg.norm(p[k] - q[:3]) > q[3] for q in chosen):
+            chosen.append(np.append(p[k], radius[k]))
+    return np.asarray(chosen).reshape(-1, 4)
+
+
 def _build(
     link_names: list[str],
     meshes: Mapping,
@@ -152,6 +200,7 @@ def _build(
     closed = np.zeros(num_links, bool)
     lo, hi = np.zeros((num_links, 3)), np.zeros((num_links, 3))
     link_delta = np.zeros(num_links)
+    inner, inner_link = [np.zeros((0, 4))], [np.zeros(0, np.int64)]
     for k, name in enumerate(link_names):  # setup only: once per link
         mesh = meshes.get(name)
         if mesh is not None and len(mesh.faces):
@@ -161,6 +210,10 @@ def _build(
             closed[k] = bool(mesh.is_watertight)
             lo[k], hi[k] = t.reshape(-1, 3).min(0), t.reshape(-1, 3).max(0)
             link_delta[k] = _coverage(t, spheres_local[sphere_links == k], spacing)
+            if closed[k]:
+                balls = _inner_spheres(t)
+                inner.append(balls)
+                inner_link.append(np.full(len(balls), k, np.int64))
         link_ptr.append(
             link_ptr[-1] + (len(tris[-1]) if mesh is not None and len(mesh.faces) else 0)
         )
@@ -204,6 +257,8 @@ def _build(
         delta=torch.as_tensor(np.where(np.isfinite(delta), delta, 0.0)),
         has_mesh=torch.as_tensor(has_mesh & np.isfinite(delta)),
         sphere_links=torch.as_tensor(sphere_links, dtype=torch.int64),
+        inner=torch.as_tensor(np.concatenate(inner)),
+        inner_link=torch.as_tensor(np.concatenate(inner_link)),
         link_delta={link_names[k]: float(link_delta[k]) for k in range(num_links)},
     )
 

@@ -11,10 +11,11 @@ decided again from the link meshes, and only from the parts of them near what th
 3. **triangles.** Each triangle of an offending sphere's list is placed in the obstacle's
    frame, skipped when its bounding sphere clears the obstacle, and tested exactly against it
    (``_obstacles.triangle_hits``).
-4. **self pairs.** For an offending pair of spheres (a, b), the triangles of a's list that come
-   within ``margin + delta_b`` of sphere b, and those of b's list within ``margin + delta_a`` of
-   sphere a, are tested pairwise: separating axes, then (with a positive margin) the exact
-   distance.
+4. **self pairs.** Overlapping inner spheres of an offending pair's links prove a collision at
+   once (see ``_meshmodel``). Otherwise, for an offending pair of spheres (a, b), the triangles
+   of a's list that come within ``margin + delta_b`` of sphere b, and those of b's list within
+   ``margin + delta_a`` of sphere a, are tested pairwise: the two normal axes, then all
+   separating axes, then (with a positive margin) the exact distance.
 5. **containment.** An obstacle wholly inside a closed link mesh touches no triangle: for an
    obstacle whose centre lies in the link's bounding box, the generalised winding number of the
    link's mesh at the centre decides.
@@ -45,6 +46,7 @@ from torchplan.collision._obstacles import Obstacles, slack_for, triangle_hits
 from torchplan.collision._trigeom import (
     barycentric_point,
     closest_on_triangle,
+    plane_separation,
     primitive_sdf,
     triangle_distance,
     triangle_primitive_bounds,
@@ -113,6 +115,7 @@ class NarrowPhase:
         self.field = world.has_field
         self.dtype, self.device = world.dtype, world.device
         self._model: MeshModel | None = None
+        self._inner_pairs: torch.Tensor | None = None
 
     @property
     def model(self) -> MeshModel:
@@ -134,6 +137,7 @@ class NarrowPhase:
         out.robot = self.robot.to(device=device, dtype=dtype)
         out.world = self.world.to(device=device, dtype=dtype)
         out._model = None if self._model is None else self._model.to(device, dtype)
+        out._inner_pairs = None if self._inner_pairs is None else self._inner_pairs.to(device)
         out.pairs = self.pairs.to(device)
         out.obstacles = self.obstacles.to(device, dtype)
         out.slack = slack_for(dtype)
@@ -411,6 +415,53 @@ class NarrowPhase:
                 )
                 free[cfg[rows][o[hit]]] = False
 
+    @property
+    def inner_pairs(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The inner-sphere pairs of the link pairs the self pairs test, grouped by link pair:
+        (group of each self sphere pair (Q,), CSR ptr (G + 1,), inner pairs (P, 2)), int64."""
+        if self._inner_pairs is None:
+            model = self.model
+            links = torch.sort(model.sphere_links[self.pairs].cpu(), dim=1).values
+            groups, group_of = torch.unique(links, dim=0, return_inverse=True)
+            owner = model.inner_link.cpu()
+            out, ptr = [torch.zeros(0, 2, dtype=torch.long)], [0]
+            for la, lb in groups.tolist():  # setup only: once per link pair
+                ia = torch.nonzero(owner == la).flatten()
+                ib = torch.nonzero(owner == lb).flatten()
+                both = torch.cartesian_prod(ia, ib).reshape(-1, 2)
+                out.append(both if la != lb else both[:0])
+                ptr.append(ptr[-1] + out[-1].shape[0])
+            self._inner_pairs = tuple(
+                x.to(self.device) for x in (group_of, torch.tensor(ptr), torch.cat(out))
+            )
+        return self._inner_pairs
+
+    def _inner_hits(self, rows, cfg, p, frames, free):
+        """Configurations ``cfg`` (of the chunk ``rows``) with offending self pairs ``p``,
+        whose links' inner spheres overlap: colliding."""
+        model = self.model
+        group_of, ptr, pairs = self.inner_pairs
+        if pairs.shape[0] == 0:
+            return
+        num = ptr.numel() - 1
+        key = torch.unique(cfg * num + group_of[p])
+        c, g = torch.div(key, num, rounding_mode="floor"), key % num
+        keep = free[c]
+        c, g = c[keep], g[keep]
+        counts = ptr[g + 1] - ptr[g]
+        local = torch.zeros(free.numel(), dtype=torch.long, device=free.device)
+        local[rows] = torch.arange(rows.numel(), device=free.device)
+        pose = frames[rows][:, model.inner_link]  # (m, I, 4, 4)
+        centre = (pose[..., :3, :3] @ model.inner[:, :3, None]).squeeze(-1) + pose[..., :3, 3]
+        for a, b in _chunks(counts, _ITEMS):
+            owner, within = segments(counts[a:b])
+            owner = owner + a
+            ij = pairs[ptr[g[owner]] + within]
+            r = local[c[owner]]
+            gap = (centre[r, ij[:, 0]] - centre[r, ij[:, 1]]).norm(dim=-1)
+            reach = model.inner[ij[:, 0], 3] + model.inner[ij[:, 1], 3] + self.margin
+            free[c[owner][gap < reach - self.slack]] = False
+
     def _self_stage(self, spheres, frames, free, seen):
         """Stage 4: offending self pairs of the configurations still free."""
         model, margin = self.model, self.margin
@@ -431,6 +482,7 @@ class NarrowPhase:
             free[cfg[~(model.has_mesh[sa] & model.has_mesh[sb])]] = False
             if cfg.numel() == 0:
                 continue
+            self._inner_hits(rows, cfg, p, frames, free)
             # the deepest pair of each configuration first: a hit there spares the others
             depth = gap[i, p]
             deepest = torch.full((free.numel(),), torch.inf, dtype=depth.dtype, device=depth.device)
@@ -509,6 +561,10 @@ class NarrowPhase:
             c, ta, tb, pa, pb = c[keep], ta[keep], tb[keep], pa[keep], pb[keep]
             wa = _transform(pa[:, :3, :3], pa[:, :3, 3], model.tri[ta])
             wb = _transform(pb[:, :3, :3], pb[:, :3, 3], model.tri[tb])
+            # most near pairs lie on one side of a plane: the full axes only for the others
+            level = max(margin, 0.0) + slack
+            keep = ~(plane_separation(wa, wb) > level)
+            c, wa, wb = c[keep], wa[keep], wb[keep]
             sep = triangle_separation(wa, wb)
             if margin <= 0:
                 hit = ~(sep > slack)

@@ -150,6 +150,21 @@ def triangle_separation(ta: torch.Tensor, tb: torch.Tensor) -> torch.Tensor:
     return gap.amax(-1)
 
 
+def plane_separation(ta: torch.Tensor, tb: torch.Tensor) -> torch.Tensor:
+    """The two normal axes' part of :func:`triangle_separation` (a cheaper, smaller lower bound
+    of the distance): the larger gap of the triangles' projections on either normal."""
+    gaps = []
+    for s, o in ((ta, tb), (tb, ta)):
+        n = torch.linalg.cross(s[..., 1, :] - s[..., 0, :], s[..., 2, :] - s[..., 0, :])
+        ps = (s @ n.unsqueeze(-1)).squeeze(-1)
+        po = (o @ n.unsqueeze(-1)).squeeze(-1)
+        gap = torch.maximum(po.amin(-1) - ps.amax(-1), ps.amin(-1) - po.amax(-1))
+        norm2 = _dot(n, n)
+        ok = norm2 > 0
+        gaps.append(torch.where(ok, gap / torch.where(ok, norm2, 1.0).sqrt(), -torch.inf))
+    return torch.maximum(gaps[0], gaps[1])
+
+
 def triangle_distance(
     ta: torch.Tensor, tb: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
