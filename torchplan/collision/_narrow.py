@@ -500,24 +500,20 @@ class NarrowPhase:
         margin = self.margin if margin is None else margin
         reach = margin + model.delta[other] + spheres[cfg, other, 3] + self.slack
         counts = model.list_count[own]
+        # the other sphere's centre in own's link frame, once per item: triangles stay put
+        pose = frames[cfg, model.sphere_links[own]]
+        rel = (spheres[cfg, other, :3] - pose[:, :3, 3]).unsqueeze(-2) @ pose[:, :3, :3]
+        target_all = rel.squeeze(-2)
         items, tris = [], []
         for a, b in _chunks(counts, _ITEMS):
             owner, within = segments(counts[a:b])
             owner = owner + a
             tri = model.list_tri[model.list_ptr[own[owner]] + within]
-            pose = frames[cfg[owner], model.sphere_links[own[owner]]]
-            rot, shift = pose[:, :3, :3], pose[:, :3, 3]
-            target = spheres[cfg[owner], other[owner], :3]
-            centre = _transform(rot, shift, model.tri_centre[tri])
-            keep = ~((centre - target).norm(dim=-1) - model.tri_radius[tri] > reach[owner])
-            owner, tri, rot, shift, target = (
-                owner[keep],
-                tri[keep],
-                rot[keep],
-                shift[keep],
-                target[keep],
-            )
-            corners = _transform(rot, shift, model.tri[tri])
+            target = target_all[owner]
+            gap = (model.tri_centre[tri] - target).norm(dim=-1) - model.tri_radius[tri]
+            keep = ~(gap > reach[owner])
+            owner, tri, target = owner[keep], tri[keep], target[keep]
+            corners = model.tri[tri]
             a_, b_, c_ = corners.unbind(-2)
             w = closest_on_triangle(target, a_, b_, c_)
             d = (barycentric_point(w, a_, b_, c_) - target).norm(dim=-1)
