@@ -135,7 +135,10 @@ class CollisionChecker:
     (meshes or points) keeps the spheres' verdict. collision_meshes: ``{link name: trimesh}`` in
     the link frames, or a folder of ``<link>.obj``/``.stl`` files, for robots that ship spheres
     only; by default the robot's own ``collision_meshes``. Motion checks decide their states
-    the same way.
+    the same way. Planners take starts, goals and milestones from :meth:`is_valid`, so they
+    accept what the meshes free; their motions are certified from the spheres' clearances,
+    though, and a state inside the spheres' collision starts no certified motion: a query with
+    such a start or goal ends ``NOT_CONNECTED``, never with an uncertified path.
     """
 
     def __init__(
