@@ -58,8 +58,9 @@ def narrow_rows(
             q = robot.sample(count, generator=torch.Generator().manual_seed(seed * 1000 + index))
             spheres = tp.CollisionChecker(robot, world)
             exact = tp.CollisionChecker(robot, world, exact="always", collision_meshes=meshes)
-            spheres.is_valid(q[:8])
-            exact.is_valid(q[:8])  # builds the mesh model (cached per robot)
+            # warm at full size: the first large call builds the world's grid and the mesh model
+            spheres.is_valid(q)
+            exact.is_valid(q)
             oracle.set_world(world.cuboids.numpy(), world.cylinders.numpy())
             (hits, wall_f, cpu_f) = _clock(lambda q=q: oracle.check(q))
             hit = torch.as_tensor(hits[0] | hits[1])
