@@ -153,6 +153,11 @@ def _cli(out: Path, *extra: str) -> list[str]:
     ]  # fmt: skip
 
 
+def _written(shards):
+    """The shards renamed into place (not the temporary folders a shard is written in)."""
+    return [p for p in shards.glob("shard-*-of-*/shard.json") if ".tmp-" not in p.parent.name]
+
+
 def test_interrupt_and_resume(reference, tmp_path):
     """Ctrl-C after the first shard is written; the rerun skips it and the dataset has every
     episode once, the same as an uninterrupted run's."""
@@ -161,13 +166,13 @@ def test_interrupt_and_resume(reference, tmp_path):
     shards = tmp_path / "test" / "maze2d" / "expert-v0" / ".shards"
     proc = subprocess.Popen(_cli(tmp_path, "--no-ray"), cwd=REPO, env=env, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
-    while not list(shards.glob("shard-*-of-*/shard.json")):
+    while not _written(shards):
         assert proc.poll() is None, proc.stderr.read().decode()
         assert time.monotonic() < deadline
         time.sleep(0.02)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
-    written = len(list(shards.glob("shard-*-of-*/shard.json")))
+    written = len(_written(shards))
     if proc.returncode == 0:  # the last shard finished before the signal landed
         pytest.skip("the run ended before it could be interrupted")
     assert proc.returncode == 130, err.decode()

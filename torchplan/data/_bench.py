@@ -133,12 +133,12 @@ def _resume(args) -> dict:
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
     half = args.resume_shards // 2
-    while len(list(shards.glob("shard-*-of-*/shard.json"))) < half and proc.poll() is None:
+    while _written(shards) < half and proc.poll() is None:
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate()
     first_s = time.perf_counter() - t0
-    written = len(list(shards.glob("shard-*-of-*/shard.json")))
+    written = _written(shards)
     t0 = time.perf_counter()
     done = subprocess.run(cmd, capture_output=True, text=True)
     second_s = time.perf_counter() - t0
@@ -223,3 +223,8 @@ def main(argv: list[str] | None = None, prog: str = "torchplan data bench") -> i
         )
     print(f"wrote {path}")
     return 0
+
+
+def _written(shards) -> int:
+    """How many shards are renamed into place (not counting the temporary folders)."""
+    return sum(".tmp-" not in p.parent.name for p in shards.glob("shard-*-of-*/shard.json"))
