@@ -24,6 +24,7 @@ import hashlib
 import math
 from collections import OrderedDict
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 import torch
@@ -60,6 +61,25 @@ class MeshModel:
         inner_link: (I,) int64 link of each inner sphere.
     """
 
+    tri: torch.Tensor
+    tri_link: torch.Tensor
+    tri_centre: torch.Tensor
+    tri_radius: torch.Tensor
+    link_ptr: torch.Tensor
+    link_closed: torch.Tensor
+    link_lo: torch.Tensor
+    link_hi: torch.Tensor
+    list_ptr: torch.Tensor
+    list_tri: torch.Tensor
+    vert_ptr: torch.Tensor
+    vert: torch.Tensor
+    delta: torch.Tensor
+    has_mesh: torch.Tensor
+    sphere_links: torch.Tensor
+    inner: torch.Tensor
+    inner_link: torch.Tensor
+    link_delta: dict[str, float] | None
+
     _TENSORS = (
         "tri",
         "tri_link",
@@ -80,7 +100,7 @@ class MeshModel:
         "inner_link",
     )
 
-    def __init__(self, **tensors: torch.Tensor) -> None:
+    def __init__(self, **tensors: Any) -> None:
         for name in self._TENSORS:
             setattr(self, name, tensors[name])
         self.link_delta = tensors.get("link_delta")
@@ -178,13 +198,13 @@ def _inner_spheres(tris: np.ndarray) -> np.ndarray:
     dist = (near - pe).norm(dim=-1).amin(-1)
     # rounding headroom: the ball must stay strictly inside
     radius = (dist * (1 - 1e-6) - 1e-9).numpy()
-    p = p.numpy()
-    chosen = []
+    points = p.numpy()
+    chosen: list[np.ndarray] = []
     for k in np.argsort(-radius):  # setup only: at most the grid's points
         if radius[k] <= 0 or len(chosen) == _INNER_MAX:
             break
-        if all(np.linalg.norm(p[k] - q[:3]) > q[3] for q in chosen):
-            chosen.append(np.append(p[k], radius[k]))
+        if all(np.linalg.norm(points[k] - q[:3]) > q[3] for q in chosen):
+            chosen.append(np.append(points[k], radius[k]))
     return np.asarray(chosen).reshape(-1, 4)
 
 
@@ -218,7 +238,7 @@ def _build(
             link_ptr[-1] + (len(tris[-1]) if mesh is not None and len(mesh.faces) else 0)
         )
     tri = np.concatenate(tris) if tris else np.zeros((0, 3, 3))
-    tri_link = np.concatenate(tri_link) if tri_link else np.zeros(0, np.int64)
+    tri_owner = np.concatenate(tri_link) if tri_link else np.zeros(0, np.int64)
     centre = tri.mean(1)
     radius = np.linalg.norm(tri - centre[:, None], axis=-1).max(-1) * (1 + 1e-9) + 1e-12
     tri_t = torch.as_tensor(tri)
@@ -233,9 +253,9 @@ def _build(
             verts.append(np.zeros((0, 3)))
             continue
         c = torch.as_tensor(spheres_local[s, :3]).expand(b - a, 3)
-        t = tri_t[a:b]
-        w = closest_on_triangle(c, t[:, 0], t[:, 1], t[:, 2])
-        d = (barycentric_point(w, t[:, 0], t[:, 1], t[:, 2]) - c).norm(dim=-1).numpy()
+        tt = tri_t[a:b]
+        w = closest_on_triangle(c, tt[:, 0], tt[:, 1], tt[:, 2])
+        d = (barycentric_point(w, tt[:, 0], tt[:, 1], tt[:, 2]) - c).norm(dim=-1).numpy()
         near = np.flatnonzero(d <= spheres_local[s, 3] + delta[s] + 1e-9) + a
         lists.append(near)
         verts.append(np.unique(tri[near].reshape(-1, 3), axis=0))
@@ -243,7 +263,7 @@ def _build(
     vcount = np.array([len(x) for x in verts], np.int64)
     return MeshModel(
         tri=tri_t,
-        tri_link=torch.as_tensor(tri_link, dtype=torch.int64),
+        tri_link=torch.as_tensor(tri_owner, dtype=torch.int64),
         tri_centre=torch.as_tensor(centre),
         tri_radius=torch.as_tensor(radius),
         link_ptr=torch.as_tensor(np.asarray(link_ptr, np.int64)),

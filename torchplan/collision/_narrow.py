@@ -115,7 +115,7 @@ class NarrowPhase:
         self.field = world.has_field
         self.dtype, self.device = world.dtype, world.device
         self._model: MeshModel | None = None
-        self._inner_pairs: torch.Tensor | None = None
+        self._inner_pairs: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
 
     @property
     def model(self) -> MeshModel:
@@ -137,7 +137,9 @@ class NarrowPhase:
         out.robot = self.robot.to(device=device, dtype=dtype)
         out.world = self.world.to(device=device, dtype=dtype)
         out._model = None if self._model is None else self._model.to(device, dtype)
-        out._inner_pairs = None if self._inner_pairs is None else self._inner_pairs.to(device)
+        if self._inner_pairs is not None:
+            group_of, ptr, pairs = self._inner_pairs
+            out._inner_pairs = (group_of.to(device), ptr.to(device), pairs.to(device))
         out.pairs = self.pairs.to(device)
         out.obstacles = self.obstacles.to(device, dtype)
         out.slack = slack_for(dtype)
@@ -431,9 +433,10 @@ class NarrowPhase:
                 both = torch.cartesian_prod(ia, ib).reshape(-1, 2)
                 out.append(both if la != lb else both[:0])
                 ptr.append(ptr[-1] + out[-1].shape[0])
-            self._inner_pairs = tuple(
+            group_of, ptr_t, pairs = (
                 x.to(self.device) for x in (group_of, torch.tensor(ptr), torch.cat(out))
             )
+            self._inner_pairs = (group_of, ptr_t, pairs)
         return self._inner_pairs
 
     def _inner_hits(self, rows, cfg, p, frames, free):

@@ -73,7 +73,9 @@ def estimate_scale(
     """
     n = x.shape[0]
     if n <= 2:
-        return (1.0, float(x.shape[1])) + ((x.new_zeros(0),) if with_sample else ())
+        if with_sample:
+            return 1.0, float(x.shape[1]), x.new_zeros(0)
+        return 1.0, float(x.shape[1])
     gen = torch.Generator().manual_seed(seed + 7919)
     order = torch.randperm(n, generator=gen).to(x.device)
     m = min(n, 65536)

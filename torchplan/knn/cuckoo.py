@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import operator
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 
@@ -33,7 +34,7 @@ _MASK20 = (1 << 20) - 1
 _MAX_SUBTABLES = 64  # a lookup reads one slot per sub-table
 
 
-def _check_int(value: object, name: str, low: int, high: int | None) -> int:
+def _check_int(value: Any, name: str, low: int, high: int | None) -> int:
     """``value`` as an int in [low, high] (high None: unbounded), else InputError naming it."""
     try:
         if isinstance(value, bool):

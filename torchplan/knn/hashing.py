@@ -140,12 +140,13 @@ class TableHash:
         """``f`` (N, M) with the values beyond ``[low, high)`` mapped monotonically into the
         cells ``low - 1`` and ``high`` (each value's order kept, so windows in those cells
         stay spatially local; infinite values land on their outer edge)."""
-        if self.low is None:
+        low, high, soft = self.low, self.high, self.soft
+        if low is None or high is None or soft is None:
             return f
-        over = (f - self.high).clamp_(min=0)
-        under = (self.low - f).clamp_(min=0)
-        f = torch.where(f >= self.high, self.high + 1 - self.soft / (over + self.soft), f)
-        return torch.where(f < self.low, self.low - 1 + self.soft / (under + self.soft), f)
+        over = (f - high).clamp_(min=0)
+        under = (low - f).clamp_(min=0)
+        f = torch.where(f >= high, high + 1 - soft / (over + soft), f)
+        return torch.where(f < low, low - 1 + soft / (under + soft), f)
 
     def lsh(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``g(x)`` (N, G) int64 and the fractional positions ``f - floor(f)`` (N, M) in [0, 1)."""
