@@ -196,7 +196,7 @@ def tile_probes(
     nt, u = r // tile, tile * p1
     if words == 1 and probes > 0 and t.axis is None and t.layout.span <= _MAP_SPAN * u:
         return _cells_by_map(t, code[..., 0], ok, frac, moves, tile, budget)
-    first, entry, bucket, home = _cells_by_sort(t, code, key, ok, tile, probes)
+    per_tile, width, entry, bucket, home = _cells_by_sort(t, code, key, ok, tile, probes)
     b = bucket.clamp(min=0)
     start = t.start[b]
     count = torch.where(bucket >= 0, t.count[b], 0)
@@ -207,12 +207,27 @@ def tile_probes(
             start, count = _prism_windows(t, rel, rows, entry % r, b, bucket, reach)
     if t.max_count > budget and t.hash.num_pstable > 0:
         start = _centre_overfull(t, start, count, entry, b, r, rel, frac, moves, budget)
-    # left-aligned: a tile's distinct cells first, so later passes skip the repeats
-    rank = torch.cumsum(first, 1) - 1
-    width = max(1, int(rank[:, -1].max()) + 1) if nt else 1  # one host sync
-    tr, tc = torch.nonzero(first, as_tuple=True)
-    out_start, out_len = _pack_windows(nt, width, tr, rank[tr, tc], start, count, budget)
+    # left-aligned: a tile's distinct cells first, so later passes skip the repeats; the
+    # entries come tile by tile, so an entry's slot is its place after its tile's first
+    et = torch.div(entry % r, tile, rounding_mode="floor")
+    rank = torch.arange(entry.numel(), device=entry.device) - (per_tile.cumsum(0) - per_tile)[et]
+    out_start, out_len = _pack_windows(nt, width, et, rank, start, count, budget)
     return out_start, out_len, home
+
+
+def _sizes(per_tile: torch.Tensor) -> tuple[int, int]:
+    """The total and (at least 1) the largest of the distinct cells per tile (NT,): the sizes
+    of the entry list and of the packed windows, in one host sync."""
+    if per_tile.numel() == 0:
+        return 0, 1
+    total, most = torch.stack([per_tile.sum(), per_tile.max()]).tolist()
+    return total, max(1, most)
+
+
+def _flat_where(mask: torch.Tensor, count: int) -> torch.Tensor:
+    """Flat positions (count,) of the true entries of ``mask``, ``count`` read before: a
+    fixed-shape compaction, no host sync of its own."""
+    return torch.nonzero_static(mask.reshape(-1), size=count).squeeze(1)
 
 
 def _cells_by_sort(
@@ -228,9 +243,10 @@ def _cells_by_sort(
         code: (P1, R, words), key and ok: (P1, R), as ``probe_codes`` returns them (ok also
             false for padding members).
     Returns:
-        first: (NT, T * P1) the sorted slots that hold each tile's distinct cells; entry: (E,)
-        their flat (P1, R) probe ids; bucket: (E,) their buckets (-1: none); and for the
-        paper's scheme (``probes`` 0) each member's own bucket (NT, T), else None.
+        per_tile: (NT,) each tile's count of distinct cells, and width, the largest (>= 1);
+        entry: (E,) the distinct cells' flat (P1, R) probe ids, tile by tile; bucket: (E,)
+        their buckets (-1: none); and for the paper's scheme (``probes`` 0) each member's
+        own bucket (NT, T), else None.
     """
     p1, r, words = code.shape
     nt, u = r // tile, tile * p1
@@ -247,7 +263,9 @@ def _cells_by_sort(
         o, p1, rounding_mode="floor"
     )
     all_entries = (o % p1) * r + member
-    entry = all_entries[first]  # (E,) flat ids of the distinct cells
+    per_tile = first.sum(1)
+    total, width = _sizes(per_tile)  # the host sync of the sizes
+    entry = all_entries.view(-1)[_flat_where(first, total)]  # (E,) flat ids, tile by tile
     group, found = t.cuckoo.lookup(key.view(-1)[entry])
     group = torch.where(found, group, -1)
     need_home = probes == 0  # the paper's scheme scans only each member's own bucket
@@ -265,14 +283,17 @@ def _cells_by_sort(
         srt, o2 = torch.sort(sorted_bucket.view(nt, u), dim=1)
         first = srt >= 0
         first[:, 1:] &= srt[:, 1:] != srt[:, :-1]
-        entry = all_entries.gather(1, o2)[first]
-        bucket = srt[first]
+        per_tile = first.sum(1)
+        total, width = _sizes(per_tile)  # a second host sync, for multi-word codes only
+        at = _flat_where(first, total)
+        entry = all_entries.gather(1, o2).view(-1)[at]
+        bucket = srt.view(-1)[at]
     home = None
     if need_home:  # own bucket of each member (its probe 0)
         home = torch.empty_like(o).view(-1)
         home[all_entries.view(-1)] = sorted_bucket
         home = home.view(p1, r)[0].view(nt, tile)
-    return first, entry, bucket, home
+    return per_tile, width, entry, bucket, home
 
 
 def _prism_windows(
@@ -355,8 +376,8 @@ def _cells_by_map(
     one-word codes span few values (``_MAP_SPAN``): one fill and one ``nonzero`` give the
     distinct cells in (tile, code) order, keys are decoded from the codes, and only overfull
     cells look up a member for their window (the first member of the tile, in tile order, to
-    probe it). Host syncs: the ``nonzero`` of the map, the width, and two where buckets
-    overflow (as many as the sort path's).
+    probe it). Host syncs: one read of the map's sizes, and two where buckets overflow (as
+    many as the sort path's).
 
     Args:
         code: (P1, R) one-word codes of every member's probes; ok: (P1, R) in range and a
@@ -372,7 +393,9 @@ def _cells_by_map(
     present = torch.zeros(nt * span + 1, dtype=torch.bool, device=dev)
     present[slot.view(-1)] = True
     present[-1] = False
-    pos = torch.nonzero(present).squeeze(1)  # (E,) distinct (tile, cell), in that order
+    per_tile = present[:-1].view(nt, span).sum(1)
+    total, width = _sizes(per_tile)  # the host sync of the sizes
+    pos = _flat_where(present, total)  # (E,) distinct (tile, cell), in that order
     et = torch.div(pos, span, rounding_mode="floor")
     cell = pos - et * span
     g = torch.div(cell[:, None], lay.stride, rounding_mode="floor") % lay.radix + lay.low
@@ -398,9 +421,7 @@ def _cells_by_map(
             col = first - row * p1  # the probe (0: the member's own cell)
             target = morton_keys(_probe_frac(frac, moves, row, col))
             start[big] = _window_start(t, start[big], count[big], target, budget)
-    per_tile = torch.bincount(et, minlength=nt)
     rank = torch.arange(et.numel(), device=dev) - (torch.cumsum(per_tile, 0) - per_tile)[et]
-    width = max(1, int(per_tile.max())) if nt else 1  # one host sync
     out_start, out_len = _pack_windows(nt, width, et, rank, start, count, budget)
     return out_start, out_len, None
 
