@@ -37,7 +37,7 @@ from torchplan.knn._density import density_classes
 from torchplan.knn._frame import Frame
 from torchplan.knn._probes import table_order, tile_probes
 from torchplan.knn._select import (
-    BLOCK_BYTES,
+    BATCH_BYTES,
     GROUP,
     add_reverse,
     drop_self,
@@ -588,7 +588,24 @@ class LSHIndex:
                 d2, idx = add_reverse(d2, idx)
             yield pad_result(self._finalize(d2, idx), k)
 
+    def chunk_size(self, k: int, probes: int | None = None) -> int:
+        """Queries searched together in one chunk of ``config.memory_budget`` bytes (a
+        multiple of ``tile_size``), for k neighbours and ``probes`` probes per table (None:
+        ``num_probes``, as ``all_knn`` searches). The host syncs of a search are a fixed
+        number per chunk and table, plus a fixed number per call."""
+        k = check_positive_int(k, "LSHIndex.chunk_size(k)")
+        probes = self.num_probes if probes is None else probes
+        pstable = any(t.hash.num_pstable for t in self.tables)
+        return self._chunk_queries(k, 1 + (probes if pstable else 0))
+
     # ------------------------------------------------------------------ search
+    def _chunk_queries(self, k: int, p1: int) -> int:
+        """Queries per chunk: their probes' windows (``p1`` per table) and their k best rows
+        of exact measures fit the memory budget."""
+        per_member = max(p1 * 160, 16 * (k + 1) * (self._x.shape[1] + 4))
+        tile = self.tile_size
+        return max(tile, (self.config.memory_budget // per_member) // tile * tile)
+
     def _finalize(self, d2: torch.Tensor, idx: torch.Tensor) -> KNNResult:
         """(Q, k) exact squared distances in the frame and ids -> KNNResult in the points'
         units and dtype, nearest first (ties in the given order)."""
@@ -649,9 +666,7 @@ class LSHIndex:
         xs = torch.cat([xs, xs.new_zeros(1, xs.shape[1])])
         xs[-1, -1] = float("inf")
         xs16 = bf16_points(xs) if self._bf16 else None
-        # queries per chunk: their probes' windows, and their k best rows of exact measures
-        per_member = max(p1 * 160, 16 * (k + 1) * (qx.shape[1] + 4))
-        members = max(tile, (cfg.memory_budget // per_member) // tile * tile)
+        members = self._chunk_queries(k, p1)
         work = None  # the distance blocks' buffer, reused: fresh large blocks cost page faults
         # one spare row takes the padding rows' results (no masked writes)
         out_d = qx.new_full((q_count + 1, k), float("inf"))
@@ -675,8 +690,8 @@ class LSHIndex:
             by_width = torch.argsort(width)
             widths = width[by_width].tolist()  # one host sync: plan the batches of tiles
             per_col = (qx.shape[1] + tile + 3) * qx.element_size()
-            # batches of a few MB: the distance block then stays in cache for its selection
-            block = min(cfg.memory_budget, BLOCK_BYTES)
+            # batches of at most BATCH_BYTES: a fixed number of launches each, few per chunk
+            block = min(cfg.memory_budget, BATCH_BYTES)
             plan = _plan_batches(widths, block // per_col)
             need = max(((hi - lo) * tile * _pad64(widths[hi - 1]) for lo, hi in plan), default=0)
             if work is None or work.numel() < need:
