@@ -12,9 +12,9 @@ from torchplan.knn.lsh import LSHIndex
 # Per query chunk and table: one read of the probed cells' sizes, one of the tiles' widths
 # (the plan of the batches of tiles).
 SYNCS_PER_CHUNK = 2
-# Per query chunk and table: the probes' windows and a few batches of tiles of at most
-# BATCH_BYTES each, every batch a fixed number of launches.
-LAUNCHES_PER_CHUNK = 1500
+# Per query chunk and table: the probes' windows and the batches of tiles, a fixed number of
+# launches each; on the CPU a batch is cache-sized (BLOCK_BYTES), so a chunk takes a few dozen.
+LAUNCHES_PER_CHUNK = 3000
 
 
 def _all_knn_counts(n: int):

@@ -28,8 +28,8 @@ __all__ = [
 GROUP = 8  # smallest_k's column groups
 # One block of exact distances: a few MB, so that it is still in cache while it is selected.
 BLOCK_BYTES = 24 << 20
-# One batch of tiles' distances in the LSH search: large, so that a chunk of queries takes few
-# batches (each a fixed number of kernel launches), yet no slower on CPUs than cache-sized ones.
+# One batch of tiles' distances in the LSH search off the CPU (on CPUs: BLOCK_BYTES): large,
+# so that a chunk of queries takes few batches, each a fixed number of kernel launches.
 BATCH_BYTES = 64 << 20
 _SLICE_BYTES = 4 << 20  # the row slices of a wide tile (see tile_float)
 _PAIRWISE_UP_TO = 64  # merge compares ids pairwise up to this k, sorts them above

@@ -38,6 +38,7 @@ from torchplan.knn._frame import Frame
 from torchplan.knn._probes import table_order, tile_probes
 from torchplan.knn._select import (
     BATCH_BYTES,
+    BLOCK_BYTES,
     GROUP,
     add_reverse,
     drop_self,
@@ -690,8 +691,10 @@ class LSHIndex:
             by_width = torch.argsort(width)
             widths = width[by_width].tolist()  # one host sync: plan the batches of tiles
             per_col = (qx.shape[1] + tile + 3) * qx.element_size()
-            # batches of at most BATCH_BYTES: a fixed number of launches each, few per chunk
-            block = min(cfg.memory_budget, BATCH_BYTES)
+            # batches of tiles, a fixed number of launches each: cache-sized on CPUs (a block
+            # is then selected while in cache), larger elsewhere, where launches cost more
+            cpu = qx.device.type == "cpu"
+            block = min(cfg.memory_budget, BLOCK_BYTES if cpu else BATCH_BYTES)
             plan = _plan_batches(widths, block // per_col)
             need = max(((hi - lo) * tile * _pad64(widths[hi - 1]) for lo, hi in plan), default=0)
             if work is None or work.numel() < need:
