@@ -21,7 +21,14 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from torchplan._report import format_table, machine_info, sync, write_json
+from torchplan._report import (
+    format_table,
+    machine_info,
+    peak_gpu_mb,
+    reset_peak_gpu,
+    sync,
+    write_json,
+)
 
 __all__ = ["main", "native_steps_per_second", "sync_steps_per_second"]
 
@@ -47,6 +54,7 @@ def native_steps_per_second(
     for _ in range(3):
         env.step(actions())
     sync(device)
+    reset_peak_gpu(device)
     steps, start = 0, time.perf_counter()
     while True:
         env.step(actions())
@@ -55,8 +63,14 @@ def native_steps_per_second(
         elapsed = time.perf_counter() - start
         if elapsed >= seconds and steps >= 3:
             break
+    peak = peak_gpu_mb(device)
     env.close()
-    return {"steps_per_s": num_envs * steps / elapsed, "vector_steps": steps, "seconds": elapsed}
+    return {
+        "steps_per_s": num_envs * steps / elapsed,
+        "vector_steps": steps,
+        "seconds": elapsed,
+        "peak_gpu_mb": peak,
+    }
 
 
 def sync_steps_per_second(
@@ -132,11 +146,12 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench env") -> in
             if cuda:
                 gpu = native_steps_per_second(env_id, n, "cuda", seconds, **kwargs)
                 row["native_cuda_steps_s"] = gpu["steps_per_s"]
+                row["cuda_peak_mb"] = gpu["peak_gpu_mb"]
             rows.append(row)
             print(format_table([row]).splitlines()[-1], flush=True)
     columns = ["env", "num_envs", "native_cpu_steps_s", "sync_cpu_steps_s", "speedup"]
     if cuda:
-        columns.append("native_cuda_steps_s")
+        columns += ["native_cuda_steps_s", "cuda_peak_mb"]
     print()
     print(format_table(rows, columns))
     floor_rows = [r for r in rows if r["num_envs"] == 1024 and r.get("speedup")]

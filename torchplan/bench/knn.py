@@ -34,7 +34,9 @@ from torchplan._report import (
     format_table,
     machine_info,
     new_figure,
+    peak_gpu_mb,
     progress,
+    reset_peak_gpu,
     run_isolated,
     sync,
     write_json,
@@ -143,7 +145,15 @@ def _timed(build, query) -> dict[str, Any]:
 
 
 def run_method(name: str, points: torch.Tensor, threads: int) -> dict[str, Any]:
-    """Build (where there is an index) and all-kNN query; returns times and (N, K) ids."""
+    """Build (where there is an index) and all-kNN query; returns times, (N, K) ids and the
+    peak GPU memory (None on a CPU)."""
+    reset_peak_gpu(points.device)
+    out = _run_method(name, points, threads)
+    out["peak_gpu_mb"] = peak_gpu_mb(points.device)
+    return out
+
+
+def _run_method(name: str, points: torch.Tensor, threads: int) -> dict[str, Any]:
     device = str(points.device)
     n, dim = points.shape
     if name.startswith("lsh"):
@@ -287,6 +297,8 @@ def _summary(data: str, n: int, dim: int, name: str, runs: list[dict]) -> dict:
         "all_total_s": [_total(r) for r in runs],
     }  # fmt: skip
     row.update({key: out[key] for key in ("config", "tuning_s") if key in out})
+    peaks = [r["peak_gpu_mb"] for r in runs if r.get("peak_gpu_mb") is not None]
+    row["peak_gpu_mb"] = max(peaks) if peaks else None
     return row
 
 
