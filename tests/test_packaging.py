@@ -191,9 +191,6 @@ def test_knn_and_robots_work_with_the_core_alone(core_alone):
     assert core_alone["loaded"] == []
 
 
-@pytest.mark.xfail(
-    strict=True, reason="World() imports trimesh even without meshes (world/_world.py)"
-)
 def test_primitive_worlds_and_planning_work_with_the_core_alone(core_alone):
     assert "error" not in core_alone["plan"], core_alone["plan"]
     assert core_alone["plan"]["valid"]

@@ -89,6 +89,8 @@ def _as_rows(value: Any, kind: str, dtype: torch.dtype, device: torch.device) ->
 
 def _as_meshes(meshes: Any) -> list:
     """A list of trimesh.Trimesh in the world frame; ``(mesh, pose (4, 4))`` pairs are applied."""
+    if not meshes:
+        return []  # primitive worlds need no mesh library
     import trimesh
 
     out = []
