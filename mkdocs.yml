@@ -28,6 +28,7 @@ nav:
       - torchplan.planners: api/planners.md
       - torchplan.scenes: api/scenes.md
       - torchplan.envs: api/envs.md
+      - torchplan.data: api/data.md
       - torchplan.errors: api/errors.md
 
 theme:
