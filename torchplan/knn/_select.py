@@ -21,6 +21,8 @@ __all__ = [
     "group_columns",
     "merge",
     "narrows",
+    "pad64",
+    "plan_batches",
     "smallest_k",
     "tile_float",
 ]
@@ -245,3 +247,25 @@ def add_reverse(d2: torch.Tensor, idx: torch.Tensor) -> tuple[torch.Tensor, torc
     out_d[rows] = best
     out_i[rows] = torch.where(torch.isinf(best), -1, torch.cat([idx[rows], rev_i], 1).gather(1, j))
     return out_d, out_i
+
+
+def pad64(width: int) -> int:
+    """``width`` rounded up to a multiple of 64 (a tile's padded column count)."""
+    return -(-width // 64) * 64
+
+
+def plan_batches(widths: list[int], budget_cols: int) -> list[tuple[int, int]]:
+    """Split tiles sorted by width into batches: each batch pads to its widest tile, so keep
+    widths within a factor 2 (few, large batches) and the padded size within the budget."""
+    batches = []
+    lo, n = 0, len(widths)
+    while lo < n and widths[lo] == 0:
+        lo += 1
+    while lo < n:
+        hi = lo + 1
+        limit = max(widths[lo] * 2.0, widths[lo] + 64)
+        while hi < n and widths[hi] <= limit and (hi + 1 - lo) * widths[hi] <= budget_cols:
+            hi += 1
+        batches.append((lo, hi))
+        lo = hi
+    return batches

@@ -44,6 +44,8 @@ from torchplan.knn._select import (
     drop_self,
     merge,
     narrows,
+    pad64,
+    plan_batches,
     tile_float,
 )
 from torchplan.knn._table import BuildStats, Table, build_table, expand_windows
@@ -695,13 +697,13 @@ class LSHIndex:
             # is then selected while in cache), larger elsewhere, where launches cost more
             cpu = qx.device.type == "cpu"
             block = min(cfg.memory_budget, BLOCK_BYTES if cpu else BATCH_BYTES)
-            plan = _plan_batches(widths, block // per_col)
-            need = max(((hi - lo) * tile * _pad64(widths[hi - 1]) for lo, hi in plan), default=0)
+            plan = plan_batches(widths, block // per_col)
+            need = max(((hi - lo) * tile * pad64(widths[hi - 1]) for lo, hi in plan), default=0)
             if work is None or work.numel() < need:
                 work = qx.new_empty(need)
             for lo, hi in plan:
                 sel = by_width[lo:hi]
-                colpos = expand_windows(start[sel], length[sel], _pad64(widths[hi - 1]), n_pts)
+                colpos = expand_windows(start[sel], length[sel], pad64(widths[hi - 1]), n_pts)
                 d, i = self._tile_topk(
                     t, xs, xs16, q.view(nt, tile, -1)[sel], rows.view(nt, tile)[sel],
                     None if home is None else home[sel], colpos, k, exclude_self, work,
@@ -780,24 +782,3 @@ class LSHIndex:
             )
             + f"device={self.device})"
         )
-
-
-def _pad64(width: int) -> int:
-    return -(-width // 64) * 64
-
-
-def _plan_batches(widths: list[int], budget_cols: int) -> list[tuple[int, int]]:
-    """Split tiles sorted by width into batches: each batch pads to its widest tile, so keep
-    widths within a factor 2 (few, large batches) and the padded size within the budget."""
-    batches = []
-    lo, n = 0, len(widths)
-    while lo < n and widths[lo] == 0:
-        lo += 1
-    while lo < n:
-        hi = lo + 1
-        limit = max(widths[lo] * 2.0, widths[lo] + 64)
-        while hi < n and widths[hi] <= limit and (hi + 1 - lo) * widths[hi] <= budget_cols:
-            hi += 1
-        batches.append((lo, hi))
-        lo = hi
-    return batches
