@@ -369,10 +369,11 @@ class NarrowPhase:
         shift = (rot_t @ (pose[:, :3, 3] - centre).unsqueeze(-1)).squeeze(-1)
         return rot, shift, params
 
-    def _vertex_stage(self, triples, frames, free):
-        model = self.model
-        cfg, sph, tab = triples[0], triples[1], triples[2]
-        counts = model.vert_count[sph]
+    def _live_items(self, triples, frames, free, counts):
+        """Chunks of the (configuration, sphere, obstacle) triples whose configuration is still
+        free: rows, their frames (rot, shift, params), and each item's (owner, within) of
+        ``counts`` items per triple."""
+        cfg = triples[0]
         for a, b in _chunks(counts, _ITEMS):
             rows = torch.arange(a, b, device=cfg.device)
             rows = rows[free[cfg[rows]]]
@@ -380,6 +381,15 @@ class NarrowPhase:
                 continue
             rot, shift, params = self._triple_frames(triples, frames, rows)
             owner, within = segments(counts[rows])
+            yield rows, rot, shift, params, owner, within
+
+    def _vertex_stage(self, triples, frames, free):
+        model = self.model
+        cfg, sph, tab = triples[0], triples[1], triples[2]
+        counts = model.vert_count[sph]
+        for rows, rot, shift, params, owner, within in self._live_items(
+            triples, frames, free, counts
+        ):
             verts = model.vert[model.vert_ptr[sph[rows][owner]] + within]
             local = _transform(rot[owner], shift[owner], verts)
             kinds = tab[rows][owner]
@@ -392,13 +402,9 @@ class NarrowPhase:
         model, reach = self.model, self.margin + self.slack
         cfg, sph, tab = triples[0], triples[1], triples[2]
         counts = model.list_count[sph]
-        for a, b in _chunks(counts, _ITEMS):
-            rows = torch.arange(a, b, device=cfg.device)
-            rows = rows[free[cfg[rows]]]
-            if rows.numel() == 0:
-                continue
-            rot, shift, params = self._triple_frames(triples, frames, rows)
-            owner, within = segments(counts[rows])
+        for rows, rot, shift, params, owner, within in self._live_items(
+            triples, frames, free, counts
+        ):
             tri = model.list_tri[model.list_ptr[sph[rows][owner]] + within]
             kinds = tab[rows][owner]
             centre = _transform(rot[owner], shift[owner], model.tri_centre[tri])
