@@ -78,6 +78,28 @@ def link_sphere_groups(
     return LinkSphereGroups(members, mask, anchor, reach, group_of)
 
 
+def probe_spheres(spheres: torch.Tensor, most: int = 8) -> torch.Tensor:
+    """(S, 4) spheres at one configuration -> (K,) int64 indices of K = min(most, S // 6)
+    spheres spread over the robot (farthest-point order from the largest, on the CPU).
+
+    A configuration that collides usually does so with one of its extremes, so these are
+    tested first and only the configurations they leave free test every sphere (fewer than
+    12 spheres: none, the groups are cheap enough).
+    """
+    s = spheres.shape[0]
+    k = min(most, s // 6)
+    if k < 2:
+        return torch.zeros(0, dtype=torch.long)
+    centres, radii = spheres[:, :3].double().cpu(), spheres[:, 3].double().cpu()
+    chosen = [int(radii.argmax())]
+    gap = (centres - centres[chosen[0]]).norm(dim=1)
+    for _ in range(k - 1):  # once, at construction
+        j = int((gap + radii).argmax())
+        chosen.append(j)
+        gap = torch.minimum(gap, (centres - centres[j]).norm(dim=1))
+    return torch.tensor(chosen, dtype=torch.long)
+
+
 class SphereGroups:
     """Spheres grouped by link into groups of at most ``group_size``, with bounding spheres.
 
@@ -85,7 +107,8 @@ class SphereGroups:
     (only distances within a link are used, and those do not depend on the configuration).
     Attributes: ``group`` (S,) group of each sphere; ``members`` (G, group_size) sphere indices,
     rows padded by repeating their first member, ``member_mask`` marking the real ones;
-    ``anchor`` (G,) the sphere at each group's bounding centre; ``reach`` (G,) bounding radius.
+    ``anchor`` (G,) the sphere at each group's bounding centre; ``reach`` (G,) bounding radius;
+    ``probes`` (K,) a few spheres spread over the robot (see :func:`probe_spheres`).
     """
 
     def __init__(self, sphere_links: torch.Tensor, spheres0: torch.Tensor, group_size: int):
@@ -97,11 +120,12 @@ class SphereGroups:
         self.anchor = anchor.to(device)
         self.reach = reach.to(device=device, dtype=dtype)
         self.group_size = group_size
+        self.probes = probe_spheres(spheres0).to(device)
 
     def to(self, device: torch.device, dtype: torch.dtype) -> SphereGroups:
         out = SphereGroups.__new__(SphereGroups)
         out.__dict__.update(self.__dict__)
-        for name in ("group", "members", "member_mask", "anchor"):
+        for name in ("group", "members", "member_mask", "anchor", "probes"):
             setattr(out, name, getattr(self, name).to(device))
         out.reach = self.reach.to(device=device, dtype=dtype)
         return out

@@ -38,6 +38,9 @@ _DISTANCE_CHUNK_ELEMENTS = 1 << 23
 _COMPACTIONS = ("auto", "staged", "bounded")
 # bounded compaction: buffer of at least this many spheres, and this many times the share of
 # spheres the grid left to test in the last call (headroom against overflow)
+# probe spheres first where at least this share of the last block's configurations collided
+# with the world (below it the probes cost more than they save)
+_PROBE_SHARE = 0.4
 _MIN_CAPACITY = 1024
 _CAPACITY_HEADROOM = 2.0
 
@@ -249,6 +252,7 @@ class CollisionChecker:
         self._narrow = narrow_phase(
             robot, self.world, self.margin, pairs, config, exact, collision_meshes
         )
+        self._world_hit_share: float | None = None  # configurations colliding, last block
         self._need_share: float | None = None  # spheres the grid left to test, last call
         self._compiled = None
 
@@ -399,31 +403,72 @@ class CollisionChecker:
         return bad
 
     def _world_colliding(self, spheres: torch.Tensor, widx: torch.Tensor | None) -> torch.Tensor:
+        """(n, S, 4) spheres -> (n,) bool: some sphere's world clearance is not above margin.
+
+        Where the last block found most configurations colliding, the probe spheres are tested
+        first, then every group of the configurations they leave free; the answer is the same
+        as testing every sphere (a configuration collides as soon as one sphere does), only
+        cheaper where most configurations collide (otherwise the probes are extra work).
+        """
         n, s = spheres.shape[:2]
-        flat = spheres.reshape(-1, 4)
         grid = self._world_grid(n * s)
         if grid is None:
-            return self._dense_world_colliding(flat, widx, n, s)
+            return self._dense_world_colliding(spheres.reshape(-1, 4), widx, n, s)
+        probes = self._groups.probes
+        share = self._world_hit_share
+        if probes.numel() == 0 or (share is not None and share < _PROBE_SHARE):
+            out = self._grouped_colliding(grid, spheres, widx)
+            if probes.numel():
+                self._world_hit_share = float(out.sum()) / max(n, 1)
+            return out
+        k = probes.numel()
+        points = spheres.index_select(1, probes).reshape(-1, 4)
+        sphere_world = None if widx is None else widx.repeat_interleave(k)
+        hit = self._spheres_colliding(grid, points, sphere_world).view(n, k).any(1)
+        rows = torch.nonzero(~hit).flatten()
+        self._world_hit_share = 1.0 - rows.numel() / max(n, 1)
+        if rows.numel():
+            rest = self._grouped_colliding(
+                grid, spheres[rows], None if widx is None else widx[rows]
+            )
+            hit[rows] = rest
+        return hit
+
+    def _grouped_colliding(
+        self, grid: WorldGrid, spheres: torch.Tensor, widx: torch.Tensor | None
+    ) -> torch.Tensor:
+        """(n, S, 4) -> (n,) bool, every sphere: the groups whose bounding sphere may touch
+        an obstacle by the grid, then their spheres by the grid, then exactly."""
+        n, s = spheres.shape[:2]
+        flat = spheres.reshape(-1, 4)
         groups = self._groups
         g = groups.anchor.numel()
-        # groups whose bounding sphere may touch an obstacle ...
         anchors = spheres.index_select(1, groups.anchor).view(-1, 4)
         group_world = None if widx is None else widx.repeat_interleave(g)
         bound = grid.lower_bound(anchors, group_world).view(n, g)
         need = ~(bound > groups.reach + self.margin)
         cfg, grp = torch.nonzero(need, as_tuple=True)
-        # ... then their spheres, by the same grid ...
         idx = (cfg.unsqueeze(1) * s + groups.members[grp])[groups.member_mask[grp]]
-        points = flat[idx]
         sphere_world = None if widx is None else widx[idx // s]
-        need = ~(grid.lower_bound(points, sphere_world) > points[:, 3] + self.margin)
-        keep = torch.nonzero(need).flatten()
-        idx, points = idx[keep], points[keep]
-        sphere_world = None if sphere_world is None else sphere_world[keep]
-        # ... and exactly, for the few left
-        clearance = self._exact_world_distance(points[:, :3], sphere_world) - points[:, 3]
+        hit = self._spheres_colliding(grid, flat[idx], sphere_world)
         out = torch.zeros(n, dtype=torch.bool, device=spheres.device)
-        out[idx[~(clearance > self.margin)] // s] = True
+        out[idx[hit] // s] = True
+        return out
+
+    def _spheres_colliding(
+        self, grid: WorldGrid, points: torch.Tensor, widx: torch.Tensor | None
+    ) -> torch.Tensor:
+        """(M, 4) spheres -> (M,) bool not clear of the world by margin: the grid's lower
+        bound first, exact distances for the spheres it cannot clear."""
+        need = ~(grid.lower_bound(points, widx) > points[:, 3] + self.margin)
+        keep = torch.nonzero(need).flatten()
+        near = points[keep]
+        clearance = (
+            self._exact_world_distance(near[:, :3], None if widx is None else widx[keep])
+            - near[:, 3]
+        )
+        out = torch.zeros(points.shape[0], dtype=torch.bool, device=points.device)
+        out[keep] = ~(clearance > self.margin)
         return out
 
     def _dense_world_colliding(self, flat, widx, n: int, s: int) -> torch.Tensor:
