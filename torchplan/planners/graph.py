@@ -8,8 +8,8 @@ relaxes edges with ``scatter_reduce(amin)`` in sweeps until no distance changes 
 
 - ``"frontier"`` sweeps relax only the out-edges of vertices whose distance changed in the last
   sweep (work proportional to what changes, best on CPU);
-- ``"dense"`` sweeps relax every edge of every row (no compaction, one host sync per sweep, best
-  on a GPU).
+- ``"dense"`` sweeps relax every edge of every row (no compaction; convergence is read once per
+  block of sweeps, the blocks doubling; best on a GPU).
 
 With targets, a vertex whose ``dist + heuristic`` cannot beat the best target cost found so far is
 not expanded (A*-style pruning; with an admissible, consistent heuristic such as the metric
@@ -27,6 +27,7 @@ import torch
 
 from torchplan._segments import segments
 from torchplan.errors import InputError, check_tensor, describe
+from torchplan.planners.dense_search import DenseSearch, goal_costs
 
 __all__ = [
     "Graph",
@@ -147,22 +148,6 @@ class SearchResult(NamedTuple):
     goal_cost: torch.Tensor
     goal_slot: torch.Tensor
     sweeps: int
-
-
-def _goal_costs(flat, targets, target_cost, direct_cost, num_vertices):
-    """(R, G) best target cost and which target attains it, from the flat (R*V,) distances."""
-    r = targets.shape[0]
-    rows = torch.arange(r, device=flat.device)[:, None, None]
-    safe = targets.clamp(min=0)
-    cost = flat[rows * num_vertices + safe] + target_cost
-    cost = cost.masked_fill(targets < 0, float("inf"))
-    best, slot = cost.min(dim=-1)
-    if direct_cost is not None:
-        use_direct = direct_cost <= best
-        best = torch.where(use_direct, direct_cost, best)
-        slot = slot.masked_fill(use_direct, -1)
-    slot = slot.masked_fill(torch.isinf(best), -1)
-    return best, slot
 
 
 def _same_device(device, name: str, **tensors) -> None:
@@ -387,7 +372,7 @@ class GraphSearch:
                 self.r_count, 0, dtype=torch.int64, device=self.dist.device
             )
             return
-        self.goal_best, self.goal_slot = _goal_costs(
+        self.goal_best, self.goal_slot = goal_costs(
             self.dist.view(-1), self.targets, self.target_cost, self.direct_cost, self.v_count
         )
 
@@ -597,35 +582,24 @@ def shortest_paths(
     source_cost, target_cost = _check_search_args(
         graph, sources, source_cost, targets, target_cost, "shortest_paths", False
     )
-    r_count, v_count = sources.shape[0], graph.num_vertices
-    dtype = graph.weight.dtype
-    dist = torch.full((r_count, v_count), float("inf"), dtype=dtype, device=device)
-    pred = torch.full((r_count, v_count), -1, dtype=torch.int64, device=device)
-    flat = dist.view(-1)
-    rows = torch.arange(r_count, device=device)[:, None].expand_as(sources)
-    ok = (sources >= 0) & torch.isfinite(source_cost)
-    flat.scatter_reduce_(
-        0, (rows * v_count + sources.clamp(min=0))[ok], source_cost[ok].to(dtype), "amin"
+    search = DenseSearch(
+        graph,
+        sources,
+        source_cost,
+        targets=targets,
+        target_cost=target_cost,
+        direct_cost=direct_cost,
+        vertex_group=vertex_group,
+        heuristic=heuristic,
     )
-    group = (
-        vertex_group
-        if vertex_group is not None
-        else torch.zeros(v_count, dtype=torch.int64, device=device)
-    )
-
-    def goals():
-        if targets is None:
-            empty = torch.empty(r_count, 0, dtype=dtype, device=device)
-            return empty, torch.empty(r_count, 0, dtype=torch.int64, device=device)
-        return _goal_costs(flat, targets, target_cost, direct_cost, v_count)
-
-    h_flat = (
-        heuristic.reshape(-1).to(dtype) if (heuristic is not None and targets is not None) else None
-    )
-    limit = max_sweeps if max_sweeps is not None else max(v_count, 1)
-    sweeps = _dense_sweeps(graph, dist, pred, goals, group, h_flat, targets is not None, limit)
-    goal_best, goal_slot = goals()
-    return SearchResult(dist, pred, goal_best, goal_slot, sweeps)
+    limit = max_sweeps if max_sweeps is not None else max(graph.num_vertices, 1)
+    block = 8
+    while search.sweeps < limit:  # one host read per block; blocks double
+        changed = search.sweep(min(block, limit - search.sweeps))
+        if not bool(changed):
+            break
+        block *= 2
+    return SearchResult(search.dist, search.pred, search.goal_best, search.goal_slot, search.sweeps)
 
 
 def _relax_frontier(graph, flat, pred_slots, dirty_slots, idx, degree, d_max, v_count, max_pairs):
@@ -655,35 +629,6 @@ def _relax_frontier(graph, flat, pred_slots, dirty_slots, idx, degree, d_max, v_
         sink = torch.where(win, target, spare).reshape(-1)
         pred_slots.scatter_reduce_(0, sink, entry.reshape(-1), "amin", include_self=False)
         dirty_slots[sink] = True
-
-
-def _dense_sweeps(graph, dist, pred, goals, group, h_flat, has_targets, limit):
-    """Relax every entry for every row each sweep until nothing changes; returns the sweeps."""
-    r_count, v_count = dist.shape
-    src, dst, w = graph.src, graph.dst, graph.weight
-    groups_goal, _ = goals()
-    h = h_flat.view(r_count, v_count) if h_flat is not None else None
-    sweeps = 0
-    while sweeps < limit:
-        sweeps += 1
-        du = dist[:, src]
-        cand = du + w
-        if has_targets:
-            f = du if h is None else du + h[:, src]
-            bound = groups_goal.gather(1, group[src][None, :].expand(r_count, -1))
-            cand = cand.masked_fill(f >= bound, float("inf"))
-        old = dist.clone()
-        dist.scatter_reduce_(1, dst[None, :].expand(r_count, -1), cand, "amin")
-        win = (cand == dist[:, dst]) & (cand < old[:, dst])
-        if not bool(win.any()):
-            break
-        entry = torch.arange(src.shape[0], device=src.device)[None, :].expand(r_count, -1)
-        pflat = pred.view(-1)
-        flat_target = torch.arange(r_count, device=src.device)[:, None] * v_count + dst[None, :]
-        pflat.scatter_reduce_(0, flat_target[win], entry[win], "amin", include_self=False)
-        if has_targets:
-            groups_goal, _ = goals()
-    return sweeps
 
 
 def extract_paths(
