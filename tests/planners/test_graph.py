@@ -13,6 +13,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from torchplan.errors import InputError
 from torchplan.planners import GraphSearch, extract_paths, graph_from_edges, shortest_paths
+from torchplan.planners.dense_search import DenseSearch, trace_paths
 
 
 def random_graph(v: int, e: int, seed: int, dtype=torch.float64):
@@ -209,3 +210,26 @@ def test_resumable_search_after_blocking_matches_a_fresh_dijkstra(use_heuristic,
             assert (math.isinf(expect) and math.isinf(got)) or got == pytest.approx(
                 expect, rel=1e-9
             )
+
+
+def test_dense_blocks_and_fixed_depth_traces_match_extract_paths():
+    _, u, v, weight = geometric_graph(500, 6, 11)
+    graph = graph_from_edges(500, u, v, weight)
+    sources = torch.tensor([[0], [7], [123]])
+    ref = shortest_paths(graph, sources, mode="frontier")
+    search = DenseSearch(graph, sources, torch.zeros(3, 1, dtype=weight.dtype))
+    assert bool(search.sweep(2))  # still changing after two sweeps
+    while bool(search.sweep(3)):
+        pass
+    assert torch.allclose(search.dist, ref.dist, rtol=1e-12)
+    assert bool(search.sweep(4)) is False  # sweeps after convergence change nothing
+    rows = torch.tensor([0, 1, 2, 0])
+    ends = torch.tensor([499, 250, 3, -1])
+    verts, entries, lengths = extract_paths(graph, search.pred, rows, ends)
+    t_verts, t_entries, t_lengths, cut = trace_paths(graph, search.pred, rows, ends, search.sweeps)
+    assert not bool(cut) and torch.equal(t_lengths, lengths)
+    h = verts.shape[1]
+    assert torch.equal(t_verts[:, :h], verts) and bool((t_verts[:, h:] == -1).all())
+    assert torch.equal(t_entries[:, : h - 1], entries) and bool((t_entries[:, h - 1 :] < 0).all())
+    short = trace_paths(graph, search.pred, rows, ends, 1)
+    assert bool(short[3])  # a chain longer than the steps is flagged

@@ -1,8 +1,11 @@
-"""Host syncs of a lazy-PRM search round, counted on the CPU."""
+"""Host syncs of a lazy-PRM search round, counted on the CPU.
+
+The rounds run with dense searches, what ``search="auto"`` picks on CUDA: frontier searches
+(the CPU's choice) read the frontier back every sweep by design (see test_planner_syncs.py).
+"""
 
 from __future__ import annotations
 
-import pytest
 import torch
 
 from torchplan._sync import count_syncs
@@ -11,7 +14,7 @@ from torchplan.planners import PRM, PRMConfig, lazy
 from .problems import unit_square, wall_validity
 
 
-def _round_syncs(monkeypatch, num_samples: int) -> list[int]:
+def _round_syncs(monkeypatch, num_samples: int) -> tuple[list[int], int]:
     rounds = []
     search_round = lazy.Queries.search_round
 
@@ -22,19 +25,18 @@ def _round_syncs(monkeypatch, num_samples: int) -> list[int]:
         return out
 
     monkeypatch.setattr(lazy.Queries, "search_round", counted)
-    config = PRMConfig(knn="exact", num_samples=num_samples, lazy=True, seed=0)
+    config = PRMConfig(knn="exact", num_samples=num_samples, lazy=True, seed=0, search="dense")
     prm = PRM(wall_validity(gap=0.04, margin=0.005), config, space=unit_square())
-    assert bool(prm.plan(torch.tensor([0.1, 0.5]), torch.tensor([0.9, 0.55])).success)
+    result = prm.plan(torch.tensor([0.1, 0.5]), torch.tensor([0.9, 0.55]))
+    assert bool(result.success)
     monkeypatch.undo()
-    return rounds
+    return rounds, result.info["lazy_iterations"]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="a search round syncs hundreds of times, growing with the roadmap: max 1033 "
-    "syncs per round at 1000 samples, 1242 at 10000 (per-path checks and graph sweeps)",
-)
 def test_lazy_search_round_syncs_are_constant(monkeypatch):
-    small, large = _round_syncs(monkeypatch, 1000), _round_syncs(monkeypatch, 10_000)
-    assert small and large
+    (small, small_it), (large, large_it) = (
+        _round_syncs(monkeypatch, 1000),
+        _round_syncs(monkeypatch, 10_000),
+    )
+    assert small and large and small_it >= 3 and large_it >= 3  # several checks per round
     assert max(small + large) <= 16, f"1000 samples: {small}; 10000 samples: {large}"

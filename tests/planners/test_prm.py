@@ -684,3 +684,25 @@ def test_narrow_passage_options_keep_paths_valid_and_screening_apart(extras):
     assert not bool((road["proven"] & (road["state"] != 1)).any())
     if extras.get("lazy_neighbourhood", 1) > 0:
         assert bool((prm._maps.proven & 2).any())  # some edges around paths were screened
+
+
+def test_dense_rounds_solve_what_frontier_rounds_solve():
+    centres, radii = random_discs(30, seed=7)
+    plan_world, true_world = (
+        discs_validity(centres, radii, margin=RES / 2),
+        discs_validity(centres, radii),
+    )
+    space = unit_square()
+    pts = torch.rand(400, 2, generator=torch.Generator().manual_seed(2))
+    free = pts[plan_world(pts)]
+    starts, goals = free[:5], free[5:10]
+    results = {}
+    for search in ("frontier", "dense"):
+        cfg = PRMConfig(knn="exact", num_samples=1500, seed=0, search=search, time_limit=None)
+        results[search] = r = PRM(plan_world, cfg, space=space).plan(starts, goals)
+        assert bool(r.success.all()), r.messages
+        assert_paths_valid(r, space, true_world, RES / 10)
+    # the same roadmap, searched exactly either way: comparable costs after smoothing
+    frontier, dense = results["frontier"].cost, results["dense"].cost
+    assert bool((dense < 1.25 * frontier).all()) and bool((frontier < 1.25 * dense).all())
+    assert results["dense"].info["lazy_iterations"] >= 2

@@ -16,12 +16,10 @@ from typing import NamedTuple
 import torch
 
 from torchplan.planners.graph import (
-    GraphSearch,
-    SearchResult,
     extract_paths,
     out_entries,
-    shortest_paths,
 )
+from torchplan.planners.lazy_search import RoundSearch, dense_round
 from torchplan.planners.local import BudgetExceeded, check_motion_groups, check_motions
 from torchplan.planners.prm_config import PhaseTimer, PlanStatus
 from torchplan.planners.roadmap import INVALID, SCREENED, UNKNOWN, VALID, Roadmaps, TreeNodes
@@ -65,18 +63,6 @@ class PathChecks(NamedTuple):
 
     blocked: torch.Tensor | None
     raised: torch.Tensor | None
-
-
-class _Ends(NamedTuple):
-    """One search's start and goal links per query row b: ``sources`` (B, P k) vertices and
-    ``source_cost``; ``targets`` (B, P, k) and ``target_cost``; ``direct`` (P, B) the direct
-    motion's cost (inf when blocked or the query is not searched)."""
-
-    sources: torch.Tensor
-    source_cost: torch.Tensor
-    targets: torch.Tensor
-    target_cost: torch.Tensor
-    direct: torch.Tensor
 
 
 class Queries:
@@ -229,7 +215,16 @@ class Queries:
 
         Returns the (P, B) mask of open queries that have no path on this roadmap.
         """
-        run = _RoundSearch(self, timer)
+        run = RoundSearch(self, timer)
+        maps = self.maps
+        if (
+            run.mode == "dense"
+            and run.v_count > 0
+            and maps.certify is None
+            and not maps.config.learn_witnesses
+        ):  # a fixed number of host reads per iteration
+            dense_round(self, run, timer, deadline, cap)
+            return run.cut_off & self.open()
         iterations = 0
         while True:
             active = self.open() & ~run.cut_off  # (P, B)
@@ -242,7 +237,7 @@ class Queries:
                 raise BudgetExceeded
             self.lazy_iterations += 1
             with timer("search"):
-                found = run.find_paths(active)
+                found = self._find_paths(run, active)
             if found is None:
                 continue
             with timer("local_planning"):
@@ -254,6 +249,37 @@ class Queries:
                 run.blocked, run.raised = blocked, checks.raised
             self._record_checked(found)
         return run.cut_off & self.open()
+
+    def _find_paths(self, run: RoundSearch, active: torch.Tensor) -> FoundPaths | None:
+        """Search for the ``active`` (P, B) queries; those without a path are cut off."""
+        q = self
+        ends = run.ends(active)
+        res = run.shortest(ends)
+        if res is not None:
+            goal_cost, goal_slot = res.goal_cost.T, res.goal_slot.T  # (P, B)
+        else:
+            goal_cost = ends.direct
+            goal_slot = torch.full_like(active, -1, dtype=torch.int64)
+        found = active & torch.isfinite(goal_cost)
+        run.cut_off |= active & ~found
+        fp, fb = found.nonzero(as_tuple=True)
+        if fp.numel() == 0:
+            return None
+        slot = goal_slot[fp, fb]
+        via_graph = slot >= 0
+        end = torch.where(via_graph, ends.targets[fb, fp, slot.clamp(min=0)], -1)
+        if res is not None:
+            verts, entries, nv = extract_paths(self.maps.graph, res.pred, fb, end, check=False)
+            edge_ids = torch.where(entries >= 0, self.maps.graph.edge_id[entries.clamp(min=0)], -1)
+        else:
+            verts = torch.full((fp.numel(), 1), -1, dtype=torch.int64, device=fp.device)
+            edge_ids = verts[:, :0]
+            nv = torch.zeros(fp.numel(), dtype=torch.int64, device=fp.device)
+        root = verts[:, 0]
+        # which start link leads to the root vertex, and which goal link leaves the end
+        s_slot = (run.vertex[fp, fb] == root[:, None]).to(torch.int64).argmax(-1)
+        around = q._around(verts, edge_ids) if res is not None else None
+        return FoundPaths(fp, fb, via_graph, s_slot, slot.clamp(min=0), verts, nv, edge_ids, around)
 
     def _record_checked(self, found: FoundPaths) -> None:
         """Record the found paths whose every piece is now known valid (and certified)."""
@@ -392,10 +418,18 @@ class Queries:
 
     def _record(self, fp, fb, via_graph, verts, nv) -> None:
         """Store the waypoints of solved queries: start, milestones..., goal."""
+        path, length = self.waypoints(fp, fb, via_graph, verts, nv)
+        self.status[fp, fb] = PlanStatus.SOLVED
+        self.add_solved(fp, fb, path, length)
+
+    def waypoints(self, fp, fb, via_graph, verts, nv, width: int | None = None):
+        """(F, L, dof) start, milestones of ``verts``, goal, padded by the goal, and (F,)
+        lengths, of the queries (fp, fb). ``width``: L if known (else a host read sizes it)."""
         m, u_count = self.maps.milestones, self.maps.num_milestones
         nv = torch.where(via_graph, nv, 0)
         length = nv + 2
-        width = int(length.max())
+        if width is None:
+            width = int(length.max())
         j = torch.arange(width, device=m.device)[None, :]
         mid = verts.clamp(min=0)
         mid = mid % max(u_count, 1)
@@ -407,127 +441,15 @@ class Queries:
         take = (j >= 1) & (j <= nv[:, None])
         src = (j - 1).clamp(min=0, max=mid.shape[1] - 1).expand(fp.shape[0], -1)
         gathered = states_mid.gather(1, src[..., None].expand(-1, -1, m.shape[1]))
-        path = torch.where(take[..., None], gathered, path)
-        self.status[fp, fb] = PlanStatus.SOLVED
+        return torch.where(take[..., None], gathered, path), length
+
+    def mark_solved(self, solved: torch.Tensor) -> None:
+        """Mark the (P, B) ``solved`` queries solved (no host read)."""
+        self.status.copy_(torch.where(solved, int(PlanStatus.SOLVED), self.status))
+
+    def add_solved(self, fp, fb, path, length) -> None:
+        """Keep the paths (F, L, dof) of the solved queries (fp, fb), padded by the goal."""
         self.solved_paths.append(SolvedPaths(fp, fb, path, length))
 
     def finish(self, failure: PlanStatus) -> None:
         self.status[self.open()] = int(failure)
-
-
-class _RoundSearch:
-    """The graph search of one :meth:`Queries.search_round`: built on its first lazy
-    iteration, then repaired after each check (blocked edges, dearer links), not redone."""
-
-    def __init__(self, queries: Queries, timer: PhaseTimer):
-        maps, space, cfg = queries.maps, queries.maps.space, queries.maps.config
-        self.queries, self.maps = queries, maps
-        p_count, u_count = queries.p_count, maps.num_milestones
-        device = queries.starts.device
-        self.v_count = p_count * u_count
-        self.cut_off = torch.zeros(p_count, queries.b_count, dtype=torch.bool, device=device)
-        self.group = torch.arange(p_count, device=device).repeat_interleave(u_count)
-        self.heuristic = None
-        with timer("search"):
-            if queries.b_count * self.v_count <= (1 << 24) and u_count > 0:
-                heuristic = space.distance(
-                    maps.milestones[None, None], queries.goals[:, :, None, :]
-                )
-                self.heuristic = heuristic.permute(1, 0, 2).reshape(queries.b_count, self.v_count)
-        vertex = torch.arange(p_count, device=device)[:, None, None] * u_count + queries.conn
-        self.vertex = vertex.masked_fill(queries.conn < 0, -1)  # (P, 2B, k) vertex of each link
-        self.mode = (
-            cfg.search
-            if cfg.search != "auto"
-            else ("dense" if device.type == "cuda" else "frontier")
-        )
-        self.search: GraphSearch | None = None
-        self.blocked: torch.Tensor | None = None  # graph entries blocked by the last checks
-        self.raised: torch.Tensor | None = None  # and those made dearer
-
-    def find_paths(self, active: torch.Tensor) -> FoundPaths | None:
-        """Search for the ``active`` (P, B) queries; those without a path are cut off."""
-        q = self.queries
-        ends = self._ends(active)
-        res = self._shortest(ends)
-        if res is not None:
-            goal_cost, goal_slot = res.goal_cost.T, res.goal_slot.T  # (P, B)
-        else:
-            goal_cost = ends.direct
-            goal_slot = torch.full_like(active, -1, dtype=torch.int64)
-        found = active & torch.isfinite(goal_cost)
-        self.cut_off |= active & ~found
-        fp, fb = found.nonzero(as_tuple=True)
-        if fp.numel() == 0:
-            return None
-        slot = goal_slot[fp, fb]
-        via_graph = slot >= 0
-        end = torch.where(via_graph, ends.targets[fb, fp, slot.clamp(min=0)], -1)
-        if res is not None:
-            verts, entries, nv = extract_paths(self.maps.graph, res.pred, fb, end, check=False)
-            edge_ids = torch.where(entries >= 0, self.maps.graph.edge_id[entries.clamp(min=0)], -1)
-        else:
-            verts = torch.full((fp.numel(), 1), -1, dtype=torch.int64, device=fp.device)
-            edge_ids = verts[:, :0]
-            nv = torch.zeros(fp.numel(), dtype=torch.int64, device=fp.device)
-        root = verts[:, 0]
-        # which start link leads to the root vertex, and which goal link leaves the end
-        s_slot = (self.vertex[fp, fb] == root[:, None]).to(torch.int64).argmax(-1)
-        around = q._around(verts, edge_ids) if res is not None else None
-        return FoundPaths(fp, fb, via_graph, s_slot, slot.clamp(min=0), verts, nv, edge_ids, around)
-
-    def _ends(self, active: torch.Tensor) -> _Ends:
-        """The links of the active queries (the others' at infinite cost), by query row."""
-        q, inf = self.queries, float("inf")
-        p_count, b_count, k = q.p_count, q.b_count, q.conn.shape[-1]
-        c = q.conn_cost.masked_fill(q.conn_state == INVALID, inf)
-        sc = c[:, :b_count].masked_fill(~active[..., None], inf)  # (P, B, k)
-        tc = c[:, b_count:].masked_fill(~active[..., None], inf)
-        direct = q.direct_cost.masked_fill((q.direct_state == INVALID) | ~active, inf)
-        return _Ends(
-            sources=self.vertex[:, :b_count].permute(1, 0, 2).reshape(b_count, p_count * k),
-            source_cost=sc.permute(1, 0, 2).reshape(b_count, p_count * k),
-            targets=self.vertex[:, b_count:].permute(1, 0, 2),  # (B, P, k)
-            target_cost=tc.permute(1, 0, 2),
-            direct=direct,
-        )
-
-    def _shortest(self, ends: _Ends) -> SearchResult | None:
-        """Shortest paths over the roadmap (None when it has no vertices)."""
-        if self.v_count == 0:
-            return None
-        maps, cfg = self.maps, self.maps.config
-        common = {"targets": ends.targets, "target_cost": ends.target_cost}
-        common |= {"direct_cost": ends.direct.T, "vertex_group": self.group}
-        if self.mode == "dense":
-            return shortest_paths(
-                maps.graph,
-                ends.sources,
-                ends.source_cost,
-                heuristic=self.heuristic,
-                mode="dense",
-                check=False,
-                **common,
-            )
-        if self.search is None:
-            delta = None
-            if cfg.search_delta is not None and maps.cost.numel() > 0:
-                delta = cfg.search_delta * float(maps.cost.mean())
-            self.search = GraphSearch(
-                maps.graph,
-                ends.sources,
-                ends.source_cost,
-                heuristic=self.heuristic,
-                delta=delta,
-                check=False,
-                **common,
-            )
-        else:  # repair the last search: blocked edges, dearer links
-            self.search.update(
-                self.blocked,
-                raised=self.raised,
-                source_cost=ends.source_cost,
-                target_cost=ends.target_cost,
-                direct_cost=ends.direct.T,
-            )
-        return self.search.run()

@@ -30,6 +30,7 @@ from typing import NamedTuple
 
 import torch
 
+from torchplan._segments import segments
 from torchplan.errors import (
     BudgetExceeded,
     InputError,
@@ -45,8 +46,10 @@ __all__ = [
     "MAX_STEPS",
     "BudgetExceeded",
     "check_motion_groups",
+    "check_motion_steps",
     "check_motions",
     "interpolate_path",
+    "motion_steps",
     "path_cost",
     "shortcut_paths",
 ]
@@ -297,6 +300,50 @@ def _check(space, validate, q0, q1, resolution, problem, group, batch_size, dead
     if stats is not None:
         stats["states"] = stats.get("states", 0) + checked
     return valid, (seen == inner) | ~checkable
+
+
+def motion_steps(space: ConfigSpace, q0, q1, resolution: float):
+    """(E,) steps of each motion at ``resolution`` (in [1, MAX_STEPS]) and (E,) whether it can
+    be checked (a finite length of at most MAX_STEPS steps)."""
+    return _steps(space, q0, q1, resolution)
+
+
+def check_motion_steps(
+    space: ConfigSpace,
+    validate: Validate,
+    q0: torch.Tensor,
+    q1: torch.Tensor,
+    steps: torch.Tensor,
+    inner: torch.Tensor,
+    total: int,
+    *,
+    problem: torch.Tensor | None = None,
+    batch_size: int = 32768,
+    deadline: float | None = None,
+    stats: dict | None = None,
+) -> torch.Tensor:
+    """(E,) bool: the states ``1 .. inner[e]`` of the ``steps[e]`` steps of each motion are valid.
+
+    No host read: the caller gives ``total`` = ``inner.sum()``, which sizes the states, and
+    every motion is checked in full (a motion with ``inner`` 0 is valid). Unchecked arguments.
+    """
+    e_count = q0.shape[0]
+    # a spare slot at the end takes the writes of valid states: no mask to compact
+    valid_slots = torch.ones(e_count + 1, dtype=torch.bool, device=q0.device)
+    if total > 0:
+        edge, within = segments(inner, total)
+        for s in range(0, total, max(batch_size, 1)):
+            if deadline is not None and time.perf_counter() > deadline:
+                raise BudgetExceeded
+            e_sel = edge[s : s + batch_size]
+            t = (within[s : s + batch_size] + 1).to(q0.dtype) / steps[e_sel].to(q0.dtype)
+            states = space.interpolate(q0[e_sel], q1[e_sel], t)
+            ok = validate(states, None if problem is None else problem[e_sel])
+            ok = ok & torch.isfinite(states).all(-1)  # a non-finite state is never valid
+            valid_slots[torch.where(ok, e_count, e_sel)] = False
+    if stats is not None:
+        stats["states"] = stats.get("states", 0) + total
+    return valid_slots[:e_count]
 
 
 def path_cost(

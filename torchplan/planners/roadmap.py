@@ -521,6 +521,35 @@ class Roadmaps:
         self.graph.weight[blocked] = float("inf")
         return blocked
 
+    def record_checks(
+        self, edges: torch.Tensor, checked: torch.Tensor, screened: torch.Tensor, ok: torch.Tensor
+    ) -> None:
+        """Record check results with no host read: edges (n,) where ``checked`` (at the
+        resolution: valid or blocked) or ``screened`` (coarse: a pass marks :data:`SCREENED`
+        and leaves the edge unknown, a failure blocks it); each edge at most once among them.
+        The graph entries of blocked edges get an infinite weight."""
+        e_count = self.state.shape[0]
+        bad = (checked | screened) & ~ok
+        decided = checked | bad
+        at = torch.where(checked | screened, edges, e_count)  # the rest write a spare slot
+        state = torch.cat([self.state, self.state.new_zeros(1)])
+        new = torch.where(ok, VALID, INVALID).to(state.dtype)
+        state[at] = torch.where(decided, new, state[edges])
+        self.state.copy_(state[:e_count])
+        proven = torch.cat([self.proven, self.proven.new_zeros(1)])
+        bits = self.proven[edges]
+        bits = torch.where(decided, bits & ~CLAIMED, bits)  # checked here: no longer a claim
+        proven[at] = torch.where(screened & ok, bits | SCREENED, bits)
+        self.proven.copy_(proven[:e_count])
+        if self.graph is None:
+            return
+        weight = self.graph.weight
+        entries = self.entry_of[edges]  # (n, 2)
+        sink = torch.where(bad[:, None] & (entries >= 0), entries, weight.shape[0])
+        cut = torch.zeros(weight.shape[0] + 1, dtype=torch.bool, device=weight.device)
+        cut[sink.reshape(-1)] = True
+        weight.masked_fill_(cut[:-1], float("inf"))
+
     # -- persistence --
 
     def state_dict(self) -> dict:
