@@ -300,3 +300,22 @@ def test_certifier_bad_input(panda):
     checker = tp.CollisionChecker(panda, _panda_world())
     with pytest.raises(InputError, match="no motion bound"):
         MotionCertifier(checker, BoxSpace([0.0] * 3, [1.0] * 3))
+
+
+def test_certify_reads_the_device_once_per_round(panda):
+    from torchplan._sync import count_syncs
+
+    checker = tp.CollisionChecker(panda, _panda_world())
+    space = space_from_robot(panda)
+    certifier = MotionCertifier.for_checker(checker, space)
+    q0, q1 = _random_motions(panda, space, 200, 1.0, seed=9, checker=checker)
+    group = torch.arange(q0.shape[0]) // 4  # paths of four motions
+    reference = certifier(q0, q1, group=group)
+    stats = {}
+    with count_syncs() as counts:
+        valid, decided = certifier(q0, q1, group=group, num_groups=int(group[-1]) + 1, stats=stats)
+    assert torch.equal(valid, reference[0]) and torch.equal(decided, reference[1])
+    assert stats["certify_rounds"] >= 3 and bool((~decided).any())  # groups given up
+    # the clearances (the collision checker's own reads) aside: one read per round, one last
+    own = [s for s in counts.sites if s.startswith("torchplan/planners/certify.py")]
+    assert len(own) <= stats["certify_rounds"] + 1, own

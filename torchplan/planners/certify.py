@@ -283,6 +283,7 @@ def certify_motions(
     d1: torch.Tensor | None = None,
     problem: torch.Tensor | None = None,
     group: torch.Tensor | None = None,
+    num_groups: int | None = None,
     tolerance: float = 1e-3,
     max_rounds: int = 48,
     per_gap: int = 4,
@@ -301,6 +302,7 @@ def certify_motions(
         problem: (E,) int64 world of each motion (stacked worlds) or None.
         group: (E,) int64: a group is given up at its first blocked motion (its other motions
             stay undecided), as for the motions of one path; None = every motion on its own.
+        num_groups: a bound on ``group``'s values (max + 1) if known (else one host read).
         tolerance: metres; a gap whose sweep bound is below it, between two states that clear
             less than it, rejects its motion.
         max_rounds: rounds of clearance evaluations; motions still open after them are
@@ -319,22 +321,27 @@ def certify_motions(
         empty = torch.zeros(0, dtype=torch.bool, device=device)
         return empty, empty.clone()
     evaluate = _Evaluations(clearance, problem, bound.num_constraints, batch_size, deadline)
-    cover = _Cover(space, bound, q0, q1, group, tolerance, per_gap, evaluate)
+    if group is not None and num_groups is None:
+        num_groups = int(group.max()) + 1
+    cover = _Cover(space, bound, q0, q1, group, num_groups, tolerance, per_gap, evaluate)
     edges = torch.arange(e_count, device=device)
     if d0 is None or d1 is None:
         ends = evaluate(torch.cat([q0, q1]), torch.cat([edges, edges]))
         d0, d1 = ends[:e_count], ends[e_count:]
     gaps = cover.start(d0, d1)
     rounds = 0
-    while True:
-        gaps, width = cover.settle(gaps)
-        if gaps.motion.numel() == 0:
+    while True:  # one host read per round: how many gaps stay open, how many states they get
+        keep, width, n = cover.settle(gaps)
+        count, total = torch.stack([keep.sum(), n.sum()]).tolist()
+        if count == 0:
             break
+        sel = torch.nonzero_static(keep, size=count).squeeze(1)
+        gaps = _Gaps(*(g[sel] for g in gaps))
         if rounds >= max_rounds:
             cover.reject(gaps.motion)
             break
         rounds += 1
-        gaps = cover.refine(gaps, width)
+        gaps = cover.refine(gaps, width[sel], n[sel], total)
     if stats is not None:
         stats["states"] = stats.get("states", 0) + evaluate.count
         stats["certify_rounds"] = max(stats.get("certify_rounds", 0), rounds)
@@ -377,39 +384,52 @@ class _Gaps(NamedTuple):
 
 class _Cover:
     """The state of :func:`certify_motions`: which motions are blocked (``bad``) or given up
-    with their group (``cut``), and how the uncovered gaps are settled and refined."""
+    with their group (``cut``), and how the uncovered gaps are settled and refined.
 
-    def __init__(self, space, bound, q0, q1, group, tolerance: float, per_gap: int, evaluate):
+    The flags carry a spare last slot: the writes that must not land anywhere go there, so no
+    mask has to be compacted (no host read)."""
+
+    def __init__(
+        self, space, bound, q0, q1, group, num_groups, tolerance: float, per_gap: int, evaluate
+    ):
         e_count, device = q0.shape[0], q0.device
         self.space, self.q0, self.q1, self.group = space, q0, q1, group
         self.tolerance, self.per_gap, self.evaluate = tolerance, per_gap, evaluate
         self.lip = bound(space, q0, q1)  # (E, C)
         self.sweep = self.lip.amax(-1)  # (E,) the fastest constraint's change over the motion
-        self.bad = torch.zeros(e_count, dtype=torch.bool, device=device)
-        self.cut = torch.zeros(e_count, dtype=torch.bool, device=device)
+        self.bad_slots = torch.zeros(e_count + 1, dtype=torch.bool, device=device)
+        self.cut_slots = torch.zeros(e_count + 1, dtype=torch.bool, device=device)
+        self.bad, self.cut = self.bad_slots[:e_count], self.cut_slots[:e_count]
         self.alive = None  # per group: no motion of it blocked yet
         if group is not None:
-            self.alive = torch.ones(int(group.max()) + 1, dtype=torch.bool, device=device)
+            self.alive_slots = torch.ones(num_groups + 1, dtype=torch.bool, device=device)
+            self.alive = self.alive_slots[:num_groups]
+
+    def _block(self, motion: torch.Tensor, hit: torch.Tensor) -> None:
+        """Mark the motions ``motion[hit]`` blocked, and their groups given up."""
+        self.bad_slots[torch.where(hit, motion, self.bad.shape[0])] = True
+        if self.alive is not None:
+            self.alive_slots[torch.where(hit, self.group[motion], self.alive.shape[0])] = False
 
     def start(self, d0: torch.Tensor, d1: torch.Tensor) -> _Gaps:
         """Every motion's whole interval [0, 1], from its endpoints' clearances (E, C)."""
         e_count, device, dtype = d0.shape[0], self.q0.device, self.q0.dtype
         r0, r1 = _radius(d0, self.lip), _radius(d1, self.lip)
-        self.bad |= ~(r0 > 0) | ~(r1 > 0)
-        if self.alive is not None:
-            self.alive[self.group[self.bad]] = False
+        edges = torch.arange(e_count, device=device)
+        self._block(edges, ~(r0 > 0) | ~(r1 > 0))
         zeros = torch.zeros(e_count, dtype=dtype, device=device)
         ones = torch.ones(e_count, dtype=dtype, device=device)
-        return _Gaps(torch.arange(e_count, device=device), zeros, ones, r0, r1)
+        return _Gaps(edges, zeros, ones, r0, r1)
 
     def reject(self, motions: torch.Tensor) -> None:
         self.bad[motions] = True
         if self.alive is not None:
             self.alive[self.group[motions]] = False
 
-    def settle(self, gaps: _Gaps) -> tuple[_Gaps, torch.Tensor]:
-        """Drop the covered gaps and those of decided motions; reject the gaps too close to
-        call. Returns the open gaps and the width each leaves uncovered."""
+    def settle(self, gaps: _Gaps) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Mark the covered gaps and those of decided motions dropped; reject the gaps too
+        close to call. Returns (G,) which gaps stay open, the width each leaves uncovered and
+        the states :meth:`refine` spreads over it (0 for the dropped)."""
         ie, ta, tb, ra, rb = gaps
         covered = ra + rb >= tb - ta
         width = tb - ta - ra - rb
@@ -417,34 +437,30 @@ class _Cover:
         # tolerance (a tiny gap beside a well-cleared state is covered by one more state)
         near = torch.maximum(ra, rb) * self.sweep[ie] < self.tolerance
         too_close = ~covered & (width * self.sweep[ie] < self.tolerance) & near
-        self.bad[ie[too_close]] = True
+        self._block(ie, too_close)
         drop = covered | self.bad[ie]
         if self.alive is not None:
-            self.alive[self.group[ie[too_close]]] = False
             dead = ~self.alive[self.group[ie]]
-            self.cut[ie[dead & ~drop]] = True
+            self.cut_slots[torch.where(dead & ~drop, ie, self.cut.shape[0])] = True
             drop |= dead
         keep = ~drop
-        return _Gaps(ie[keep], ta[keep], tb[keep], ra[keep], rb[keep]), width[keep]
-
-    def refine(self, gaps: _Gaps, width: torch.Tensor) -> _Gaps:
-        """Evaluate new states spread over each gap, about two expected half-widths apart;
-        each gap becomes the n + 1 pieces between them: (ta, t_0), ..., (t_{n-1}, tb)."""
-        ie, ta, tb, ra, rb = gaps
-        dtype = ta.dtype
         guess = (0.5 * (ra + rb)).clamp(min=1e-12)
         n = torch.ceil(width / (2.0 * guess)).clamp(1, self.per_gap).to(torch.int64)
-        total = int(n.sum())
+        return keep, width, torch.where(keep, n, 0)
+
+    def refine(self, gaps: _Gaps, width: torch.Tensor, n: torch.Tensor, total: int) -> _Gaps:
+        """Evaluate ``n`` new states spread over each gap (``total`` in all), about two expected
+        half-widths apart; each gap becomes the n + 1 pieces between them: (ta, t_0), ...,
+        (t_{n-1}, tb)."""
+        ie, ta, tb, ra, rb = gaps
+        dtype = ta.dtype
         owner, k = segments(n, total)
         first = torch.cumsum(n, 0) - n  # each gap's first new state
         t = ta[owner] + ra[owner] + width[owner] * (k.to(dtype) + 0.5) / n[owner].to(dtype)
         e_new = ie[owner]
         states = self.space.interpolate(self.q0[e_new], self.q1[e_new], t)
         r_new = _radius(self.evaluate(states, e_new), self.lip[e_new])
-        hit = ~(r_new > 0)
-        self.bad[e_new[hit]] = True
-        if self.alive is not None:
-            self.alive[self.group[e_new[hit]]] = False
+        self._block(e_new, ~(r_new > 0))
         pieces = total + ie.numel()
         parent, j = segments(n + 1, pieces)  # j: 0..n within the parent
         lo_idx = first[parent] + j - 1  # new state before the piece (-1: the parent's start)
@@ -517,6 +533,7 @@ class MotionCertifier:
         *,
         problem: torch.Tensor | None = None,
         group: torch.Tensor | None = None,
+        num_groups: int | None = None,
         batch_size: int = 32768,
         deadline: float | None = None,
         stats: dict | None = None,
@@ -529,6 +546,7 @@ class MotionCertifier:
             q1,
             problem=problem,
             group=group,
+            num_groups=num_groups,
             tolerance=self.tolerance,
             max_rounds=self.max_rounds,
             batch_size=batch_size,

@@ -216,13 +216,9 @@ class Queries:
         Returns the (P, B) mask of open queries that have no path on this roadmap.
         """
         run = RoundSearch(self, timer)
-        maps = self.maps
         if (
-            run.mode == "dense"
-            and run.v_count > 0
-            and maps.certify is None
-            and not maps.config.learn_witnesses
-        ):  # a fixed number of host reads per iteration
+            run.mode == "dense" and run.v_count > 0 and not self.maps.config.learn_witnesses
+        ):  # a fixed number of host reads per iteration (and the certifier's own)
             dense_round(self, run, timer, deadline, cap)
             return run.cut_off & self.open()
         iterations = 0

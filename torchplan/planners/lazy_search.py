@@ -146,6 +146,7 @@ class _Plan(NamedTuple):
     inner: torch.Tensor
     checkable: torch.Tensor
     need: torch.Tensor
+    certified: int  # the first ``certified`` motions go to the certifier
 
 
 def dense_round(queries, run: RoundSearch, timer: PhaseTimer, deadline, cap: int | None) -> None:
@@ -161,55 +162,61 @@ def dense_round(queries, run: RoundSearch, timer: PhaseTimer, deadline, cap: int
     degree = graph.indptr[1:] - graph.indptr[:-1]
     d_max = int(degree.max()) if maps.config.lazy_neighbourhood > 0 else 0
     paths = _Solved(q, fp, fb)
-    block, iterations = 8, 0
-    while cap is None or iterations < cap:
-        active = q.open() & ~run.cut_off  # (P, B)
-        with timer("search"):
-            ends = run.ends(active)
-            search = DenseSearch(
-                graph,
-                ends.sources,
-                ends.source_cost,
-                targets=ends.targets,
-                target_cost=ends.target_cost,
-                direct_cost=ends.direct.T,
-                vertex_group=run.group,
-                heuristic=run.heuristic,
-            )
-            changed = search.sweep(block)
-            while True:  # the one read of an iteration, unless the search needs more sweeps
-                plan, unfinished = _plan(q, run, search, ends, active, fp, fb, degree, d_max)
-                total = plan.inner.sum()
-                flags = torch.stack([changed | unfinished, active.any()]).to(total.dtype)
-                more, any_active, total = torch.cat([flags, total[None]]).tolist()
-                if not any_active or not more:
-                    break
-                changed = search.sweep(search.sweeps)  # double the sweeps
-            block = search.sweeps
-        if not any_active:
-            break
-        if deadline is not None and time.perf_counter() > deadline:
-            raise BudgetExceeded
-        iterations += 1
-        q.lazy_iterations += 1
-        run.cut_off |= active & ~plan.found.view(p_count, b_count)
-        with timer("local_planning"):
-            valid = check_motion_steps(
-                maps.space,
-                maps.validity,
-                plan.q0,
-                plan.q1,
-                plan.steps,
-                plan.inner,
-                total,
-                problem=plan.problem if maps.validity.stacked else None,
-                batch_size=maps.config.batch_size,
-                deadline=deadline,
-                stats=maps.stats,
-            )
-            _apply(q, plan, valid & plan.checkable, fp, fb)
-        paths.add(plan)
-    paths.flush()
+    try:  # a time limit keeps the paths solved so far
+        block, iterations = 8, 0
+        while cap is None or iterations < cap:
+            active = q.open() & ~run.cut_off  # (P, B)
+            with timer("search"):
+                ends = run.ends(active)
+                search = DenseSearch(
+                    graph,
+                    ends.sources,
+                    ends.source_cost,
+                    targets=ends.targets,
+                    target_cost=ends.target_cost,
+                    direct_cost=ends.direct.T,
+                    vertex_group=run.group,
+                    heuristic=run.heuristic,
+                )
+                changed = search.sweep(block)
+                while True:  # the one read of an iteration, unless the search needs more sweeps
+                    plan, unfinished = _plan(q, run, search, ends, active, fp, fb, degree, d_max)
+                    total = plan.inner.sum()
+                    flags = torch.stack([changed | unfinished, active.any()]).to(total.dtype)
+                    sizes = torch.stack([total, plan.need[: plan.certified].sum()])
+                    more, any_active, total, n_cert = torch.cat([flags, sizes]).tolist()
+                    if not any_active or not more:
+                        break
+                    changed = search.sweep(search.sweeps)  # double the sweeps
+                block = search.sweeps
+            if not any_active:
+                break
+            if deadline is not None and time.perf_counter() > deadline:
+                raise BudgetExceeded
+            iterations += 1
+            q.lazy_iterations += 1
+            run.cut_off |= active & ~plan.found.view(p_count, b_count)
+            with timer("local_planning"):
+                valid = check_motion_steps(
+                    maps.space,
+                    maps.validity,
+                    plan.q0,
+                    plan.q1,
+                    plan.steps,
+                    plan.inner,
+                    total,
+                    problem=plan.problem if maps.validity.stacked else None,
+                    batch_size=maps.config.batch_size,
+                    deadline=deadline,
+                    stats=maps.stats,
+                )
+                ok, decided = valid & plan.checkable, torch.ones_like(valid)
+                if n_cert:
+                    _certify(q, plan, n_cert, ok, decided, fp.shape[0], deadline)
+                _apply(q, plan, ok, plan.need & decided, fp, fb)
+            paths.add(plan)
+    finally:
+        paths.flush()
 
 
 def _plan(q, run, search, ends, active, fp, fb, degree, d_max):
@@ -250,8 +257,10 @@ def _plan(q, run, search, ends, active, fp, fb, degree, d_max):
     steps, checkable = torch.cat([steps, coarse]), torch.cat([checkable, coarse_ok])
     need = torch.cat([s_need, g_need, d_need, e_need, near_need])
     inner = torch.where(need & checkable, steps - 1, 0)
+    certified = split if maps.certify is not None else 0  # path pieces certified, not stepped
+    inner[:certified] = 0
     plan = _Plan(found, via_graph, s_slot, g_slot, verts, nv, edges, edge_ids, q0, q1, problem,
-                 steps, inner, checkable, need)  # fmt: skip
+                 steps, inner, checkable, need, certified)  # fmt: skip
     return plan, unfinished
 
 
@@ -283,14 +292,35 @@ def _around(maps, graph, verts, used, flat, degree, d_max):
     return order, first[order] < n
 
 
-def _apply(q, plan: _Plan, ok: torch.Tensor, fp, fb) -> None:
-    """Write the results ``ok`` of the planned motions that needed a check."""
+def _certify(q, plan: _Plan, count: int, valid, decided, rows: int, deadline) -> None:
+    """Certify the ``count`` path pieces that need it, in place into ``valid`` and ``decided``
+    (a path is given up at its first blocked piece: the rest stays undecided)."""
+    maps = q.maps
+    sel = torch.nonzero_static(plan.need[: plan.certified], size=count).squeeze(1)
+    row = torch.arange(rows, device=sel.device)
+    h = plan.edge_ids.shape[1]
+    row = torch.cat([row, row, row, row.repeat_interleave(h)])  # the path of each piece
+    ok, done = maps.certify(
+        plan.q0[sel],
+        plan.q1[sel],
+        problem=plan.problem[sel] if maps.validity.stacked else None,
+        group=row[sel],
+        num_groups=rows,
+        batch_size=maps.config.batch_size,
+        deadline=deadline,
+        stats=maps.stats,
+    )
+    valid[sel], decided[sel] = ok, done
+
+
+def _apply(q, plan: _Plan, ok: torch.Tensor, need: torch.Tensor, fp, fb) -> None:
+    """Write the results ``ok`` of the planned motions where ``need`` (checked, decided)."""
     maps, b_count, rows = q.maps, q.b_count, fp.shape[0]
     n_path = plan.edge_ids.numel()
     n_near = plan.edges.shape[0] - n_path
     state = torch.where(ok, VALID, INVALID).to(q.conn_state.dtype)
     s_st, g_st, d_st, _ = state.split([rows, rows, rows, n_path + n_near])
-    s_need, g_need, d_need, e_need = plan.need.split([rows, rows, rows, n_path + n_near])
+    s_need, g_need, d_need, e_need = need.split([rows, rows, rows, n_path + n_near])
     at_s, at_g = (fp, fb, plan.s_slot), (fp, b_count + fb, plan.g_slot)
     q.conn_state[at_s] = torch.where(s_need, s_st, q.conn_state[at_s])
     q.conn_state[at_g] = torch.where(g_need, g_st, q.conn_state[at_g])
@@ -299,7 +329,8 @@ def _apply(q, plan: _Plan, ok: torch.Tensor, fp, fb) -> None:
     off = torch.zeros_like(e_need)
     checked = torch.cat([e_need[:n_path], off[n_path:]])
     screened = torch.cat([off[:n_path], e_need[n_path:]])
-    maps.record_checks(plan.edges, checked, screened, ok[3 * rows :])
+    proven = maps.certify is not None
+    maps.record_checks(plan.edges, checked, screened, ok[3 * rows :], proven=proven)
 
 
 class _Solved:

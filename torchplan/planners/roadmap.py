@@ -522,12 +522,17 @@ class Roadmaps:
         return blocked
 
     def record_checks(
-        self, edges: torch.Tensor, checked: torch.Tensor, screened: torch.Tensor, ok: torch.Tensor
+        self,
+        edges: torch.Tensor,
+        checked: torch.Tensor,
+        screened: torch.Tensor,
+        ok: torch.Tensor,
+        proven: bool = False,
     ) -> None:
-        """Record check results with no host read: edges (n,) where ``checked`` (at the
-        resolution: valid or blocked) or ``screened`` (coarse: a pass marks :data:`SCREENED`
-        and leaves the edge unknown, a failure blocks it); each edge at most once among them.
-        The graph entries of blocked edges get an infinite weight."""
+        """Record check results with no host read: edges (n,) where ``checked`` (valid or
+        blocked; ``proven``: the valid ones are certified) or ``screened`` (coarse: a pass marks
+        :data:`SCREENED` and leaves the edge unknown, a failure blocks it); each edge at most
+        once among them. The graph entries of blocked edges get an infinite weight."""
         e_count = self.state.shape[0]
         bad = (checked | screened) & ~ok
         decided = checked | bad
@@ -536,11 +541,14 @@ class Roadmaps:
         new = torch.where(ok, VALID, INVALID).to(state.dtype)
         state[at] = torch.where(decided, new, state[edges])
         self.state.copy_(state[:e_count])
-        proven = torch.cat([self.proven, self.proven.new_zeros(1)])
         bits = self.proven[edges]
         bits = torch.where(decided, bits & ~CLAIMED, bits)  # checked here: no longer a claim
-        proven[at] = torch.where(screened & ok, bits | SCREENED, bits)
-        self.proven.copy_(proven[:e_count])
+        bits = torch.where(screened & ok, bits | SCREENED, bits)
+        if proven:
+            bits = torch.where(checked & ok, PROVEN, bits)
+        store = torch.cat([self.proven, self.proven.new_zeros(1)])
+        store[at] = bits
+        self.proven.copy_(store[:e_count])
         if self.graph is None:
             return
         weight = self.graph.weight
