@@ -5,7 +5,9 @@ milestones valid in its problem. Lazy PRM (Bohlin & Kavraki) then repeats: searc
 for every open query, check the unknown pieces of the paths found (and screen the unknown edges
 around them), block what failed, and repair the search where it used blocked edges; a path made
 of known-valid pieces only solves its query. Non-lazy roadmaps check their edges when they are
-made, so the first search answers. Internal to the PRM planners.
+made, so the first search answers. With dense searches a round runs in
+:func:`torchplan.planners.lazy_search.dense_round` instead, with a fixed number of host reads
+per iteration. Internal to the PRM planners.
 """
 
 from __future__ import annotations

@@ -39,8 +39,9 @@ class Ends(NamedTuple):
 
 
 class RoundSearch:
-    """The graph search of one :meth:`Queries.search_round`: built on its first lazy
-    iteration, then repaired after each check (blocked edges, dearer links), not redone."""
+    """The graph search of one :meth:`Queries.search_round`: the links of the queries and, for
+    frontier searches, a search built on its first lazy iteration, then repaired after each
+    check (blocked edges, dearer links), not redone."""
 
     def __init__(self, queries, timer: PhaseTimer):
         maps, space, cfg = queries.maps, queries.maps.space, queries.maps.config
@@ -153,14 +154,12 @@ def dense_round(queries, run: RoundSearch, timer: PhaseTimer, deadline, cap: int
     """Lazy iterations with dense searches until no query is open and not cut off, or ``cap``
     iterations have run (see the module docstring); ``run.cut_off`` marks the queries left
     without a path. A round reads the device once per iteration (more when a search needs
-    more sweeps than the last one), once at its start and once at its end."""
+    more sweeps than the last one), and once at its end."""
     q, maps = queries, queries.maps
     graph, device = maps.graph, queries.starts.device
     p_count, b_count = q.p_count, q.b_count
     fp = torch.arange(p_count, device=device).repeat_interleave(b_count)  # query rows
     fb = torch.arange(b_count, device=device).repeat(p_count)
-    degree = graph.indptr[1:] - graph.indptr[:-1]
-    d_max = int(degree.max()) if maps.config.lazy_neighbourhood > 0 else 0
     paths = _Solved(q, fp, fb)
     try:  # a time limit keeps the paths solved so far
         block, iterations = 8, 0
@@ -180,7 +179,7 @@ def dense_round(queries, run: RoundSearch, timer: PhaseTimer, deadline, cap: int
                 )
                 changed = search.sweep(block)
                 while True:  # the one read of an iteration, unless the search needs more sweeps
-                    plan, unfinished = _plan(q, run, search, ends, active, fp, fb, degree, d_max)
+                    plan, unfinished = _plan(q, run, search, ends, active, fp, fb)
                     total = plan.inner.sum()
                     flags = torch.stack([changed | unfinished, active.any()]).to(total.dtype)
                     sizes = torch.stack([total, plan.need[: plan.certified].sum()])
@@ -219,7 +218,7 @@ def dense_round(queries, run: RoundSearch, timer: PhaseTimer, deadline, cap: int
         paths.flush()
 
 
-def _plan(q, run, search, ends, active, fp, fb, degree, d_max):
+def _plan(q, run, search, ends, active, fp, fb):
     """The found paths of a dense search and the motions to check on them (no host read);
     and a 0-d bool: some path is longer than the sweeps run (the search has not converged)."""
     maps, graph, b_count = q.maps, q.maps.graph, q.b_count
@@ -244,7 +243,7 @@ def _plan(q, run, search, ends, active, fp, fb, degree, d_max):
     first.scatter_reduce_(0, torch.where(used, flat, e_count), pos, "amin")
     e = flat.clamp(min=0)
     e_need = used & (first[e] == pos) & ((maps.state[e] == UNKNOWN) | maps.unproven(e))
-    near, near_need = _around(maps, graph, verts, used, flat, degree, d_max)
+    near, near_need = _around(maps, graph, verts, used, flat)
     m, conn = maps.milestones, q.conn.clamp(min=0)
     q_s, q_g = q.starts[fp, fb], q.goals[fp, fb]
     edges = torch.cat([e, near])
@@ -264,32 +263,38 @@ def _plan(q, run, search, ends, active, fp, fb, degree, d_max):
     return plan, unfinished
 
 
-def _around(maps, graph, verts, used, flat, degree, d_max):
+def _around(maps, graph, verts, used, flat):
     """Unknown, unscreened roadmap edges leaving the path vertices and not on a path: the
     first ``config.lazy_neighbourhood`` in path order (column by column, so every path gets
-    its first vertices' edges), as (W,) edge ids and (W,) whether each slot holds one."""
-    budget, e_count = maps.config.lazy_neighbourhood, maps.state.shape[0]
-    if budget <= 0 or d_max == 0 or e_count == 0:
+    its first vertices' edges; CSR order within a vertex), as (W,) edge ids and (W,) whether
+    each slot holds one. Ranks every graph entry by (first path position of its tail, place
+    among the tail's entries): no host read sizes the vertices' out-entries."""
+    budget, e_count, a_count = (
+        maps.config.lazy_neighbourhood,
+        maps.state.shape[0],
+        graph.num_entries,
+    )
+    if budget <= 0 or a_count == 0 or e_count == 0:
         none = torch.zeros(0, dtype=torch.int64, device=verts.device)
         return none, none.bool()
+    device, v_count = verts.device, graph.num_vertices
     v = verts.T.reshape(-1)
-    at = v.clamp(min=0)
-    degree = torch.where(v >= 0, degree[at], 0)
-    slot = torch.arange(d_max, device=v.device)
-    entry = (graph.indptr[at][:, None] + slot[None, :]).clamp(max=graph.num_entries - 1)
-    eid = graph.edge_id[entry]
-    on_path = torch.zeros(e_count + 1, dtype=torch.bool, device=v.device)
+    n = v.shape[0]
+    pos = torch.full((v_count + 1,), n, dtype=torch.int64, device=device)
+    pos.scatter_reduce_(0, torch.where(v >= 0, v, v_count), torch.arange(n, device=device), "amin")
+    tail_pos = pos[graph.src]
+    within = torch.arange(a_count, device=device) - graph.indptr[graph.src]
+    eid = graph.edge_id
+    on_path = torch.zeros(e_count + 1, dtype=torch.bool, device=device)
     on_path[torch.where(used, flat, e_count)] = True
-    keep = (slot[None, :] < degree[:, None]) & ~on_path[eid]
+    keep = (tail_pos < n) & ~on_path[eid] & torch.isfinite(graph.weight)
     keep &= (maps.state[eid] == UNKNOWN) & ((maps.proven[eid] & SCREENED) == 0)
-    keep &= torch.isfinite(graph.weight[entry])
-    n = keep.numel()
-    first = torch.full((e_count + 1,), n, dtype=torch.int64, device=v.device)
-    pos = torch.arange(n, device=v.device)
-    first.scatter_reduce_(0, torch.where(keep, eid, e_count).reshape(-1), pos, "amin")
+    last = (n + 1) * a_count  # above every rank
+    first = torch.full((e_count + 1,), last, dtype=torch.int64, device=device)
+    first.scatter_reduce_(0, torch.where(keep, eid, e_count), tail_pos * a_count + within, "amin")
     first = first[:e_count]
     order = torch.argsort(first, stable=True)[:budget]
-    return order, first[order] < n
+    return order, first[order] < last
 
 
 def _certify(q, plan: _Plan, count: int, valid, decided, rows: int, deadline) -> None:

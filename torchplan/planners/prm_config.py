@@ -124,7 +124,9 @@ class PRMConfig:
             most this far apart (the metric's units); None returns waypoints.
         batch_size: most configurations per call of the validity function (memory bound).
         search: graph search sweeps: "auto" (dense on CUDA, frontier elsewhere), "frontier" or
-            "dense".
+            "dense". Dense lazy rounds read the device once per lazy iteration and a few times
+            per round (no per-path or per-sweep reads): the choice for a GPU; frontier
+            searches do less work, reading the frontier every sweep: the choice for a CPU.
         search_delta: frontier sweeps expand only queued vertices whose ``cost + heuristic`` is
             within this many mean edge lengths of the smallest (delta-stepping on A*'s key);
             None expands every queued vertex (plain Bellman-Ford sweeps). Costs are exact
