@@ -250,7 +250,6 @@ class Queries:
 
     def _find_paths(self, run: RoundSearch, active: torch.Tensor) -> FoundPaths | None:
         """Search for the ``active`` (P, B) queries; those without a path are cut off."""
-        q = self
         ends = run.ends(active)
         res = run.shortest(ends)
         if res is not None:
@@ -276,7 +275,7 @@ class Queries:
         root = verts[:, 0]
         # which start link leads to the root vertex, and which goal link leaves the end
         s_slot = (run.vertex[fp, fb] == root[:, None]).to(torch.int64).argmax(-1)
-        around = q._around(verts, edge_ids) if res is not None else None
+        around = self._around(verts, edge_ids) if res is not None else None
         return FoundPaths(fp, fb, via_graph, s_slot, slot.clamp(min=0), verts, nv, edge_ids, around)
 
     def _record_checked(self, found: FoundPaths) -> None:
