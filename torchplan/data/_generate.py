@@ -15,6 +15,7 @@ device (a GPU when the cluster has GPUs); a counter actor gathers progress for t
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import shutil
@@ -161,12 +162,27 @@ def _device(name: str):
     return torch.device(name)
 
 
+@functools.lru_cache(maxsize=4)
+def _vector_env(env_id: str, num_envs: int, device: str, env_kwargs_json: str):
+    """A vector environment for shards, kept for the process's later shards (a Ray worker runs
+    many). It draws no episodes ahead: each of its environments lives one episode per reset."""
+    import gymnasium as gym
+
+    kwargs = {**json.loads(env_kwargs_json), "prefetch_episodes": 0}
+    return gym.make_vec(env_id, num_envs=num_envs, device=device, **kwargs)
+
+
+def _batches(lo: int, hi: int, batch_size: int) -> list[tuple[int, int]]:
+    """[lo, hi) cut into the fewest batches of at most ``batch_size``, of near-equal sizes
+    (two sizes at most, so few vector environments are built)."""
+    count = -(-(hi - lo) // batch_size)
+    return [(lo + k * (hi - lo) // count, lo + (k + 1) * (hi - lo) // count) for k in range(count)]
+
+
 def run_shard(config: GenerateConfig, root: str, shard: int, progress=None) -> dict:
     """Generate shard ``shard`` under ``root`` unless it is written already; returns its
     summary. ``progress(shard, episodes_done)`` is called after each batch."""
-    import gymnasium as gym
-
-    from torchplan.data._minari import env_spec, new_storage, write_episodes
+    from torchplan.data._minari import EpisodeWriter, env_spec
     from torchplan.data._rollout import expert_episodes
 
     final = _shard_path(Path(root), config, shard)
@@ -177,38 +193,39 @@ def run_shard(config: GenerateConfig, root: str, shard: int, progress=None) -> d
     tmp = final.with_name(f"{final.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
     device = _device(config.device)
     spec = env_spec(config.env_id, config.env_kwargs)
-    storage = new_storage(tmp, spec)
+    kwargs_json = json.dumps(config.env_kwargs, sort_keys=True)
     lo, hi = config.shard_range(shard)
-    envs: dict[int, Any] = {}
     counts: dict[str, int] = {}
     totals = dict(episodes=0, steps=0, successes=0, plan_s=0.0, rollout_s=0.0, write_s=0.0)
     prm: dict[str, float] = {}
-    for start in range(lo, hi, config.batch_size):
-        stop = min(start + config.batch_size, hi)
-        n = stop - start
-        if n not in envs:
-            envs[n] = gym.make_vec(config.env_id, num_envs=n, device=device, **config.env_kwargs)
-        records = expert_episodes(envs[n], [config.seed + g for g in range(start, stop)])
-        for g, record in zip(range(start, stop), records):
-            record.metadata["index"] = g
-            record.metadata["shard"] = shard
-            name = record.metadata["plan/status_name"]
-            counts[name] = counts.get(name, 0) + 1
-            totals["steps"] += record.steps
-            totals["successes"] += int(record.metadata["success"])
-        totals["episodes"] += n
-        totals["plan_s"] += records[0].batch["plan"]
-        totals["rollout_s"] += records[0].batch["rollout"]
-        for key, value in records[0].batch.items():
-            if key.startswith("prm_"):
-                prm[key[4:]] = prm.get(key[4:], 0.0) + value
+    t0 = time.perf_counter()
+    writer = EpisodeWriter(tmp, spec)
+    totals["write_s"] += time.perf_counter() - t0
+    with writer:
+        for start, stop in _batches(lo, hi, config.batch_size):
+            n = stop - start
+            venv = _vector_env(config.env_id, n, str(device), kwargs_json)
+            records = expert_episodes(venv, [config.seed + g for g in range(start, stop)])
+            for g, record in zip(range(start, stop), records):
+                record.metadata["index"] = g
+                record.metadata["shard"] = shard
+                name = record.metadata["plan/status_name"]
+                counts[name] = counts.get(name, 0) + 1
+                totals["steps"] += record.steps
+                totals["successes"] += int(record.metadata["success"])
+            totals["episodes"] += n
+            totals["plan_s"] += records[0].batch["plan"]
+            totals["rollout_s"] += records[0].batch["rollout"]
+            for key, value in records[0].batch.items():
+                if key.startswith("prm_"):
+                    prm[key[4:]] = prm.get(key[4:], 0.0) + value
+            t0 = time.perf_counter()
+            writer.write(records)
+            totals["write_s"] += time.perf_counter() - t0
+            if progress is not None:
+                progress(shard, stop - lo)
         t0 = time.perf_counter()
-        write_episodes(storage, records, start - lo)
-        totals["write_s"] += time.perf_counter() - t0
-        if progress is not None:
-            progress(shard, stop - lo)
-    for venv in envs.values():
-        venv.close()
+    totals["write_s"] += time.perf_counter() - t0  # the close
     summary = {"shard": shard, "range": [lo, hi], "device": str(device), "pid": os.getpid()}
     summary["status"] = counts
     summary["prm_s"] = prm

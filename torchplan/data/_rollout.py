@@ -105,21 +105,22 @@ def expert_episodes(venv, seeds: list[int]) -> list[EpisodeRecord]:
     success, collision = [info["is_success"]], [info["collision"]]
     actions, rewards, terms, truncs, alive = [], [], [], [], []
     t0 = time.perf_counter()
+    # the core's own step, as the vector env's, without its autoreset: an ended episode's
+    # environment idles (zero actions, masked out below) instead of drawing a next episode
     while bool(active.any()):  # one host sync per step: the loop must decide to stop
-        action = base.expert_action(obs, mask=active)
-        obs, reward, terminated, truncated, info = venv.step(action)
-        done = terminated | truncated
-        final_obs, final_info = info["final_obs"], info["final_info"]
-        for k in frames:  # an ended episode's last observation, not the next one's first
-            frames[k].append(torch.where(done[:, None], final_obs[k], obs[k]))
-        success.append(torch.where(done, final_info["is_success"], info["is_success"]))
-        collision.append(torch.where(done, final_info["collision"], info["collision"]))
+        action = core.check_action(base.expert_action(obs, mask=active), "expert action")
+        reward, terminated, truncated = core.step(action)
+        obs = core.observation()
+        for k in frames:
+            frames[k].append(obs[k])
+        success.append(core.success.clone())
+        collision.append(core.collision.clone())
         actions.append(action)
         rewards.append(reward)
         terms.append(terminated)
         truncs.append(truncated)
         alive.append(active.clone())
-        active &= ~done
+        active &= ~(terminated | truncated)
     _sync(device)
     rollout_s = time.perf_counter() - t0
 
