@@ -11,6 +11,7 @@ order with HDF5's own copy (no decoding), renumbering them, and writes the total
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import shutil
@@ -22,13 +23,13 @@ import numpy as np
 from torchplan.data._extras import require
 
 __all__ = [
+    "EpisodeWriter",
     "dataset_dir",
     "env_spec",
     "episode_metadata",
     "load_dataset",
     "merge_shards",
     "new_storage",
-    "write_episodes",
 ]
 
 DATA_FORMAT = "hdf5"
@@ -49,46 +50,142 @@ def env_spec(env_id: str, env_kwargs: dict) -> gym.envs.registration.EnvSpec:
     return dataclasses.replace(spec, kwargs={**spec.kwargs, **env_kwargs})
 
 
+@functools.lru_cache(maxsize=8)
+def _spaces(spec_json: str) -> tuple[gym.Space, gym.Space]:
+    """(observation space, action space) of the single environment of a spec, made once per
+    process (building the environment loads its robot model)."""
+    env = gym.make(gym.envs.registration.EnvSpec.from_json(spec_json))
+    try:
+        return env.observation_space, env.action_space
+    finally:
+        env.close()
+
+
 def new_storage(path: Path, spec):
     """An empty HDF5 Minari storage at ``path`` for episodes of the environment ``spec``."""
     require("minari", "h5py")
     from minari.dataset.minari_storage import MinariStorage
 
-    env = gym.make(spec)
-    try:
-        return MinariStorage.new(
-            path,
-            observation_space=env.observation_space,
-            action_space=env.action_space,
-            env_spec=spec,
-            data_format=DATA_FORMAT,
-        )
-    finally:
-        env.close()
-
-
-def write_episodes(storage, records, first_id: int) -> None:
-    """Append ``records`` (EpisodeRecord) to ``storage`` as episodes ``first_id, ...``, with
-    their metadata (flat ``group/name`` keys, read back nested by Minari)."""
-    from minari.data_collector.episode_buffer import EpisodeBuffer
-
-    buffers = [
-        EpisodeBuffer(
-            id=first_id + j,
-            seed=r.seed,
-            observations=r.observations,
-            actions=r.actions,
-            rewards=r.rewards,
-            terminations=r.terminations,
-            truncations=r.truncations,
-            infos=r.infos,
-        )
-        for j, r in enumerate(records)
-    ]
-    storage.update_episodes(buffers)
-    storage.update_episode_metadata(
-        [r.metadata for r in records], range(first_id, first_id + len(records))
+    observation_space, action_space = _spaces(spec.to_json())
+    return MinariStorage.new(
+        path,
+        observation_space=observation_space,
+        action_space=action_space,
+        env_spec=spec,
+        data_format=DATA_FORMAT,
     )
+
+
+class EpisodeWriter:
+    """Episodes appended to a new Minari HDF5 storage at ``path``, its file held open.
+
+    Each episode is written as Minari's HDF5 storage lays one out and reads it back: a group
+    ``episode_<id>`` with attributes ``id``, ``seed``, ``total_steps`` and the episode's metadata
+    (flat ``group/name`` keys, read back nested by Minari), datasets ``observations/<key>``,
+    ``actions``, ``rewards``, ``terminations``, ``truncations`` and ``infos/<key>``. The
+    datasets are small and written whole once, so they are compact (stored in their object
+    header) or contiguous rather than chunked, through h5py's low-level calls: per-episode
+    HDF5 objects are what writing costs. :meth:`write` also brings the storage's
+    ``metadata.json`` totals up to date, so the storage is a loadable Minari dataset after
+    every call.
+    """
+
+    def __init__(self, path: Path, spec) -> None:
+        import h5py
+
+        self.storage = new_storage(path, spec)
+        self.file = h5py.File(path / _MAIN_FILE, "w", track_order=True)
+        self.episodes = self.steps = 0
+
+    def write(self, records) -> None:
+        """Append ``records`` (EpisodeRecord) as the next episodes, in order."""
+        from h5py import h5g
+
+        root = self.file.id
+        for r in records:
+            group = h5g.create(root, f"episode_{self.episodes}".encode())
+            _attrs(group, {"id": self.episodes, "seed": r.seed, "total_steps": r.steps})
+            _attrs(group, r.metadata)
+            _group(group, b"observations", r.observations)
+            _dataset(group, b"actions", r.actions)
+            _dataset(group, b"rewards", r.rewards)
+            _dataset(group, b"terminations", r.terminations)
+            _dataset(group, b"truncations", r.truncations)
+            _group(group, b"infos", r.infos)
+            self.episodes += 1
+            self.steps += r.steps
+        self.file.flush()
+        self.storage.update_metadata({"total_episodes": self.episodes, "total_steps": self.steps})
+
+    def close(self) -> None:
+        self.file.close()
+        self.storage.update_metadata({"dataset_size": self.storage.get_size()})
+
+    def __enter__(self) -> EpisodeWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+_COMPACT_BYTES = 16_384  # HDF5 keeps compact data in the object header (64 KiB at most)
+
+
+@functools.cache
+def _layouts():
+    from h5py import h5d, h5p
+
+    compact = h5p.create(h5p.DATASET_CREATE)
+    compact.set_layout(h5d.COMPACT)
+    contiguous = h5p.create(h5p.DATASET_CREATE)
+    contiguous.set_layout(h5d.CONTIGUOUS)
+    return compact, contiguous
+
+
+@functools.lru_cache(maxsize=64)
+def _type(dtype: np.dtype):
+    from h5py import h5t
+
+    return h5t.py_create(dtype, logical=True)  # bool as HDF5's enum, as h5py writes it
+
+
+def _space(shape: tuple[int, ...]):
+    from h5py import h5s
+
+    return h5s.create_simple(shape) if shape else h5s.create(h5s.SCALAR)
+
+
+def _dataset(group, name: bytes, value) -> None:
+    from h5py import h5d, h5s
+
+    array = np.ascontiguousarray(value)
+    compact, contiguous = _layouts()
+    dcpl = compact if array.nbytes <= _COMPACT_BYTES else contiguous
+    dset = h5d.create(group, name, _type(array.dtype), _space(array.shape), dcpl=dcpl)
+    if array.size:
+        dset.write(h5s.ALL, h5s.ALL, array)
+
+
+def _group(parent, name: bytes, arrays: dict) -> None:
+    from h5py import h5g
+
+    group = h5g.create(parent, name)
+    for key, value in arrays.items():
+        _dataset(group, key.encode(), value)
+
+
+def _attrs(group, values: dict) -> None:
+    """Attributes as h5py writes them: numbers and arrays in their dtype, text as UTF-8."""
+    import h5py
+    from h5py import h5a
+
+    for key, value in values.items():
+        if isinstance(value, str):
+            h5py.Group(group).attrs[key] = value  # variable-length UTF-8, read back as str
+            continue
+        array = np.asarray(value)
+        attr = h5a.create(group, key.encode(), _type(array.dtype), _space(array.shape))
+        attr.write(np.ascontiguousarray(array))
 
 
 def merge_shards(shard_paths: list[Path], target: Path, spec, metadata: dict) -> tuple[int, int]:
