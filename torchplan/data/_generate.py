@@ -199,7 +199,7 @@ def run_shard(config: GenerateConfig, root: str, shard: int, progress=None) -> d
     totals = dict(episodes=0, steps=0, successes=0, plan_s=0.0, rollout_s=0.0, write_s=0.0)
     prm: dict[str, float] = {}
     t0 = time.perf_counter()
-    writer = EpisodeWriter(tmp, spec)
+    writer = EpisodeWriter(tmp, spec, first_id=lo)
     totals["write_s"] += time.perf_counter() - t0
     with writer:
         for start, stop in _batches(lo, hi, config.batch_size):

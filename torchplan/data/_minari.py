@@ -3,9 +3,13 @@
 A dataset lives where Minari looks for it: ``ROOT/<dataset id>/data`` (``metadata.json`` and
 ``main_data.hdf5``), so ``MINARI_DATASETS_PATH=ROOT`` and ``minari.load_dataset(id)`` load it
 and ``dataset.recover_environment()`` makes the single environment the episodes came from.
-Shards are Minari storages of their own under ``ROOT/<dataset id>/.shards`` (hidden, so Minari's
-listing skips them); the merge copies their episode groups into the dataset's file in shard
-order with HDF5's own copy (no decoding), renumbering them, and writes the totals.
+Shards are written under ``ROOT/<dataset id>/.shards`` (hidden, so Minari's listing skips
+them), each an HDF5 file of its episodes named by their dataset index. The merge moves the
+shard files into the dataset's ``data/episodes`` folder and makes ``main_data.hdf5`` hold one
+HDF5 external link per episode, ``episode_<j>`` to its group in its shard file (a relative
+link, which HDF5 resolves beside ``main_data.hdf5``, so the ``data`` folder can be moved or
+copied whole): Minari reads the episodes through the links as if they were in the one file, and
+merging costs one link per episode rather than a copy of its data.
 """
 
 from __future__ import annotations
@@ -77,7 +81,8 @@ def new_storage(path: Path, spec):
 
 
 class EpisodeWriter:
-    """Episodes appended to a new Minari HDF5 storage at ``path``, its file held open.
+    """Episodes appended to a new Minari HDF5 storage at ``path``, its file held open; the
+    first is episode ``first_id`` (a shard's first dataset index; 0 for a storage of its own).
 
     Each episode is written as Minari's HDF5 storage lays one out and reads it back: a group
     ``episode_<id>`` with attributes ``id``, ``seed``, ``total_steps`` and the episode's metadata
@@ -90,11 +95,12 @@ class EpisodeWriter:
     every call.
     """
 
-    def __init__(self, path: Path, spec) -> None:
+    def __init__(self, path: Path, spec, first_id: int = 0) -> None:
         import h5py
 
         self.storage = new_storage(path, spec)
         self.file = h5py.File(path / _MAIN_FILE, "w", track_order=True)
+        self.first_id = first_id
         self.episodes = self.steps = 0
 
     def write(self, records) -> None:
@@ -103,8 +109,9 @@ class EpisodeWriter:
 
         root = self.file.id
         for r in records:
-            group = h5g.create(root, f"episode_{self.episodes}".encode())
-            _attrs(group, {"id": self.episodes, "seed": r.seed, "total_steps": r.steps})
+            index = self.first_id + self.episodes
+            group = h5g.create(root, f"episode_{index}".encode())
+            _attrs(group, {"id": index, "seed": r.seed, "total_steps": r.steps})
             _attrs(group, r.metadata)
             _group(group, b"observations", r.observations)
             _dataset(group, b"actions", r.actions)
@@ -189,9 +196,11 @@ def _attrs(group, values: dict) -> None:
 
 
 def merge_shards(shard_paths: list[Path], target: Path, spec, metadata: dict) -> tuple[int, int]:
-    """Write the dataset at ``target`` (its ``data`` folder) from the shard storages, in order:
-    episode j of the merged dataset is the j-th of the shards read one after the other, and
-    keeps its metadata (``index`` set to j). Built in a temporary folder and renamed into
+    """Write the dataset at ``target`` (its ``data`` folder) from the shard storages, in order
+    (shard k's episodes written by an :class:`EpisodeWriter` whose ``first_id`` is the number
+    of episodes of the shards before it): the shard files become ``data/episodes/<shard>.hdf5``
+    (hard links where the file system has them, else copies, so the shards can be kept) and
+    ``main_data.hdf5`` links to every episode. Built in a temporary folder and renamed into
     place, so a dataset folder is complete or absent. Returns (episodes, steps)."""
     require("minari", "h5py")
     import h5py
@@ -201,18 +210,20 @@ def merge_shards(shard_paths: list[Path], target: Path, spec, metadata: dict) ->
     if tmp.exists():
         shutil.rmtree(tmp)
     storage = new_storage(tmp, spec)
+    (tmp / "episodes").mkdir()
     episodes = steps = 0
-    with h5py.File(tmp / _MAIN_FILE, "a", track_order=True) as out:
+    with h5py.File(tmp / _MAIN_FILE, "w", track_order=True) as out:
         for path in shard_paths:
-            with h5py.File(path / _MAIN_FILE, "r") as src:
-                count = json.loads((path / "metadata.json").read_text())["total_episodes"]
-                for j in range(count):
-                    name = f"episode_{episodes}"
-                    src.copy(src[f"episode_{j}"], out, name=name)
-                    out[name].attrs["id"] = episodes
-                    out[name].attrs["index"] = episodes
-                    steps += int(out[name].attrs["total_steps"])
-                    episodes += 1
+            shard = json.loads((path / "metadata.json").read_text())
+            name = f"episodes/{path.name}.hdf5"
+            try:
+                os.link(path / _MAIN_FILE, tmp / name)
+            except OSError:  # no hard links here (another file system, say): a copy
+                shutil.copyfile(path / _MAIN_FILE, tmp / name)
+            for j in range(episodes, episodes + shard["total_episodes"]):
+                out[f"episode_{j}"] = h5py.ExternalLink(name, f"/episode_{j}")
+            episodes += shard["total_episodes"]
+            steps += shard["total_steps"]
     storage.update_metadata(
         {
             **metadata,
