@@ -8,9 +8,10 @@ Sections:
   task, Ray's default), each timed from ``generate`` to the merged dataset, after a small
   untimed run of each (imports, robot models, Ray's worker processes). The modes alternate
   ``--repeat`` times; medians are reported.
-* writing: from the one-process runs' shard summaries, seconds per episode spent writing
-  (Minari HDF5) against seconds spent in the batched planning call and in the rollout (the
-  ratios from the one-thread run, whose planning is not slowed by idle threads).
+* writing: from the one-process runs' shard summaries, seconds per episode spent writing the
+  shards (Minari HDF5, from opening a shard's file to closing it) and merging them, against
+  seconds spent in the batched planning call and in the rollout (the ratios from the
+  one-thread run, whose planning is not slowed by idle threads).
 * ``resume``: ``--resume-episodes`` Maze2D episodes by ``torchplan data generate`` in a child
   process, interrupted (SIGINT) once about half the shards are written, then the same command
   again; checks that every episode index and seed is in the dataset exactly once.
@@ -44,9 +45,10 @@ def _load() -> float:
 
 
 def _costs(summary: dict) -> dict:
-    """Seconds per episode in the batched planning call, the rollout and the writing."""
+    """Seconds per episode in the batched planning call, the rollout, the writing of the
+    shards and the merge of the shards into the dataset."""
     n = summary["episodes"]
-    return {k: summary[f"{k}_s"] / n for k in ("plan", "rollout", "write")}
+    return {k: summary[f"{k}_s"] / n for k in ("plan", "rollout", "write", "merge")}
 
 
 def _speed(args) -> dict:
@@ -107,6 +109,7 @@ def _speed(args) -> dict:
                 "ray_speedup_over_1_thread": med["one_process_1_thread"] / med["ray"],
                 "per_episode_s": {mode: _costs(v[-1]) for mode, v in summaries.items()},
                 "write_over_plan": s["write_s"] / s["plan_s"],
+                "write_and_merge_over_plan": (s["write_s"] + s["merge_s"]) / s["plan_s"],
                 "write_over_plan_and_rollout": s["write_s"] / (s["plan_s"] + s["rollout_s"]),
                 "plan_status": s["status"],
                 "expert_success": s["success_rate"],
@@ -213,7 +216,8 @@ def main(argv: list[str] | None = None, prog: str = "torchplan data bench") -> i
             f"{env_id}: one process {t['one_process']:.1f}/s (1 thread "
             f"{t['one_process_1_thread']:.1f}/s), Ray x{args.workers} {t['ray']:.1f}/s "
             f"(x{r['ray_speedup']:.2f}, x{r['ray_speedup_over_1_thread']:.2f} over 1 thread); "
-            f"write/plan {r['write_over_plan']:.3f}"
+            f"write/plan {r['write_over_plan']:.3f} (with the merge "
+            f"{r['write_and_merge_over_plan']:.3f})"
         )
     if "resume" in results:
         r = results["resume"]

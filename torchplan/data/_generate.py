@@ -191,6 +191,7 @@ def run_shard(config: GenerateConfig, root: str, shard: int, progress=None) -> d
     final.parent.mkdir(parents=True, exist_ok=True)
     # the pid names the process writing it (a worker to find, say); the suffix keeps retries apart
     tmp = final.with_name(f"{final.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    started, t_start = time.time(), time.perf_counter()
     device = _device(config.device)
     spec = env_spec(config.env_id, config.env_kwargs)
     kwargs_json = json.dumps(config.env_kwargs, sort_keys=True)
@@ -227,6 +228,7 @@ def run_shard(config: GenerateConfig, root: str, shard: int, progress=None) -> d
         t0 = time.perf_counter()
     totals["write_s"] += time.perf_counter() - t0  # the close
     summary = {"shard": shard, "range": [lo, hi], "device": str(device), "pid": os.getpid()}
+    summary.update(started=started, seconds=time.perf_counter() - t_start)
     summary["status"] = counts
     summary["prm_s"] = prm
     summary.update(totals)

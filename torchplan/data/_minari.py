@@ -156,7 +156,9 @@ def _type(dtype: np.dtype):
     return h5t.py_create(dtype, logical=True)  # bool as HDF5's enum, as h5py writes it
 
 
+@functools.lru_cache(maxsize=1024)
 def _space(shape: tuple[int, ...]):
+    """A dataspace of ``shape``, shared by the objects of that shape (HDF5 copies it)."""
     from h5py import h5s
 
     return h5s.create_simple(shape) if shape else h5s.create(h5s.SCALAR)
