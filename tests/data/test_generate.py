@@ -198,3 +198,20 @@ def test_cli_in_process(tmp_path, capsys):
     assert meta["total_episodes"] == 4 and meta["dataset_id"] == "torchplan/maze2d/expert-v0"
     assert not (tmp_path / "torchplan/maze2d/expert-v0/.shards").exists()
     assert main([*argv, "--out", str(tmp_path), "--no-ray", "--env-kwargs", "{x"]) == 2
+
+
+def test_progress_counts_episodes_on_disk(tmp_path):
+    """The Ray progress count: finished shards whole, an unfinished one by its best attempt."""
+    from torchplan.data._generate import _episodes_on_disk, _shard_path
+
+    config = small_config(episodes=8, shards=2, dataset_id="t/progress-v0")
+    generate(tmp_path, config, use_ray=False, progress=False, keep_shards=True)
+    assert _episodes_on_disk(tmp_path, config, [0, 1]) == 8
+    assert _episodes_on_disk(tmp_path, config, [1]) == 4
+    done = _shard_path(tmp_path, config, 1)
+    for suffix, count in (("tmp-1-aa", 1), ("tmp-2-bb", 3)):  # two attempts of shard 1
+        attempt = done.with_name(f"{done.name}.{suffix}")
+        attempt.mkdir()
+        (attempt / "metadata.json").write_text(json.dumps({"total_episodes": count}))
+    (done / "shard.json").rename(done / "moved.json")
+    assert _episodes_on_disk(tmp_path, config, [0, 1]) == 4 + 3

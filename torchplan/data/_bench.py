@@ -4,10 +4,10 @@ Sections:
 
 * ``speed``: expert trajectories per second for PandaReach and Maze2D, the same settings run
   in one process (``use_ray=False``) with torch's default threads and with one thread, and as
-  Ray tasks on a local cluster of ``--workers`` CPUs (started before the clock; one thread per
-  task, Ray's default), each timed from ``generate`` to the merged dataset, after a small
-  untimed run of each (imports, robot models, Ray's worker processes). The modes alternate
-  ``--repeat`` times; medians are reported.
+  Ray tasks on a local cluster of ``--workers`` CPUs (started before the clock, its workers at
+  the bench's own priority; one thread per task, Ray's default), each timed from ``generate``
+  to the merged dataset, after a small untimed run of each (imports, robot models, Ray's
+  worker processes). The modes alternate ``--repeat`` times; medians are reported.
 * writing: from the one-process runs' shard summaries, seconds per episode spent writing the
   shards (Minari HDF5, from opening a shard's file to closing it) and merging them, against
   seconds spent in the batched planning call and in the rollout (the ratios from the
@@ -55,10 +55,12 @@ def _speed(args) -> dict:
     import ray
     import torch
 
-    from torchplan.data._generate import GenerateConfig, generate
+    from torchplan.data._generate import RAY_SYSTEM_CONFIG, GenerateConfig, generate
 
     out: dict = {}
-    ray.init(num_cpus=args.workers, include_dashboard=False, log_to_driver=False)
+    ray.init(
+        num_cpus=args.workers, include_dashboard=False, log_to_driver=False, **RAY_SYSTEM_CONFIG
+    )
     try:
         for env_id in args.envs.split(","):
             config = GenerateConfig(

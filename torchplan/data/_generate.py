@@ -9,7 +9,11 @@ flight, and a rerun skips the shards already written. When all are there, they a
 one Minari dataset and their summaries into its metadata.
 
 On Ray each shard is one task (``max_retries``, exceptions retried too) on its worker's own
-device (a GPU when the cluster has GPUs); a counter actor gathers progress for the bar.
+device (a GPU when the cluster has GPUs); the progress bar counts the episodes the shard
+folders hold (every shard storage brings its totals up to date after each batch), so no
+process beyond the workers is needed. A worker keeps its vector environments for its later
+shards. A local cluster started here runs its workers at normal priority (niceness 0, not
+Ray's 15).
 """
 
 from __future__ import annotations
@@ -23,7 +27,6 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from torchplan.data._extras import has, require
 from torchplan.errors import InputError, check_positive_int
@@ -31,6 +34,10 @@ from torchplan.errors import InputError, check_positive_int
 __all__ = ["GenerateConfig", "GenerateReport", "default_dataset_id", "generate", "run_shard"]
 
 _MAX_SEED = 2**32 - 1
+
+# for a local cluster this module starts: workers at the driver's priority (Ray starts them at
+# niceness 15, so that any other busy process on the machine takes their cores)
+RAY_SYSTEM_CONFIG = {"_system_config": {"worker_niceness": 0}}
 
 
 def default_dataset_id(env_id: str) -> str:
@@ -255,16 +262,6 @@ class _Counter:
         return sum(self.done.values())
 
 
-class _RayProgress:
-    """``progress(shard, n)`` for a Ray task: reports to the counter actor."""
-
-    def __init__(self, actor) -> None:
-        self.actor = actor
-
-    def __call__(self, shard: int, episodes: int) -> None:
-        self.actor.report.remote(shard, episodes)
-
-
 def _run_local(config, root, todo, bar) -> dict[int, dict]:
     counter = _Counter()
     base = bar.n
@@ -277,35 +274,53 @@ def _run_local(config, root, todo, bar) -> dict[int, dict]:
     return {k: run_shard(config, str(root), k, progress) for k in todo}
 
 
+def _episodes_on_disk(root: Path, config: GenerateConfig, todo: list[int]) -> int:
+    """Episodes of the shards ``todo`` written so far, as their folders show: a finished
+    shard's count, else the most that one of its attempts has written (a shard's storage
+    brings its totals up to date after every batch)."""
+    done: dict[int, int] = {}
+    wanted = set(todo)
+    for folder in _shards_dir(root, config).glob("shard-*-of-*"):
+        shard = int(folder.name.split("-")[1])
+        if shard not in wanted:
+            continue
+        try:
+            if ".tmp-" in folder.name:
+                count = json.loads((folder / "metadata.json").read_text())["total_episodes"]
+            else:
+                count = json.loads((folder / "shard.json").read_text())["episodes"]
+        except (OSError, ValueError, KeyError):  # not there yet, or being rewritten
+            continue
+        done[shard] = max(done.get(shard, 0), count)
+    return sum(done.values())
+
+
 def _run_ray(config, root, todo, bar, address) -> dict[int, dict]:
     require("ray")
     import ray
 
     own = not ray.is_initialized()
     if own:
-        ray.init(address=address, include_dashboard=False)
+        starts = address is None and "RAY_ADDRESS" not in os.environ  # a new local cluster
+        ray.init(address=address, include_dashboard=False, **(RAY_SYSTEM_CONFIG if starts else {}))
     try:
         gpus = 1 if ray.cluster_resources().get("GPU", 0) >= 1 else 0
         task = ray.remote(run_shard).options(
             num_cpus=1, num_gpus=gpus, max_retries=config.retries, retry_exceptions=True
         )
-        # an actor handle: Ray's annotations do not type its remote methods
-        counter: Any = ray.remote(_Counter).options(num_cpus=0).remote()
-        refs = {task.remote(config, str(root), k, _RayProgress(counter)): k for k in todo}
+        refs = {task.remote(config, str(root), k): k for k in todo}
         base, out, pending = bar.n, {}, list(refs)
         try:
             while pending:
                 ready, pending = ray.wait(pending, num_returns=1, timeout=0.5)
                 for ref in ready:
                     out[refs[ref]] = ray.get(ref)
-                bar.n = base + ray.get(counter.total.remote())
+                bar.n = base + _episodes_on_disk(root, config, todo)
                 bar.refresh()
         except BaseException:
             for ref in pending:
                 ray.cancel(ref, force=True)
             raise
-        finally:
-            ray.kill(counter)
         return out
     finally:
         if own:
