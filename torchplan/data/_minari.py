@@ -170,9 +170,10 @@ def _dataset(group, name: bytes, value) -> None:
     array = np.ascontiguousarray(value)
     compact, contiguous = _layouts()
     dcpl = compact if array.nbytes <= _COMPACT_BYTES else contiguous
-    dset = h5d.create(group, name, _type(array.dtype), _space(array.shape), dcpl=dcpl)
+    kind = _type(array.dtype)
+    dset = h5d.create(group, name, kind, _space(array.shape), dcpl=dcpl)
     if array.size:
-        dset.write(h5s.ALL, h5s.ALL, array)
+        dset.write(h5s.ALL, h5s.ALL, array, mtype=kind)
 
 
 def _group(parent, name: bytes, arrays: dict) -> None:
@@ -192,9 +193,9 @@ def _attrs(group, values: dict) -> None:
         if isinstance(value, str):
             h5py.Group(group).attrs[key] = value  # variable-length UTF-8, read back as str
             continue
-        array = np.asarray(value)
-        attr = h5a.create(group, key.encode(), _type(array.dtype), _space(array.shape))
-        attr.write(np.ascontiguousarray(array))
+        array = np.ascontiguousarray(value)
+        kind = _type(array.dtype)
+        h5a.create(group, key.encode(), kind, _space(array.shape)).write(array, mtype=kind)
 
 
 def merge_shards(shard_paths: list[Path], target: Path, spec, metadata: dict) -> tuple[int, int]:
