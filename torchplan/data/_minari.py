@@ -164,10 +164,16 @@ def _space(shape: tuple[int, ...]):
     return h5s.create_simple(shape) if shape else h5s.create(h5s.SCALAR)
 
 
+def _contiguous(value) -> np.ndarray:
+    """``value`` as a C-contiguous array of its own shape (0-d stays 0-d)."""
+    array = np.asarray(value)
+    return array if array.flags.c_contiguous else np.ascontiguousarray(array)
+
+
 def _dataset(group, name: bytes, value) -> None:
     from h5py import h5d, h5s
 
-    array = np.ascontiguousarray(value)
+    array = _contiguous(value)
     compact, contiguous = _layouts()
     dcpl = compact if array.nbytes <= _COMPACT_BYTES else contiguous
     kind = _type(array.dtype)
@@ -193,7 +199,7 @@ def _attrs(group, values: dict) -> None:
         if isinstance(value, str):
             h5py.Group(group).attrs[key] = value  # variable-length UTF-8, read back as str
             continue
-        array = np.ascontiguousarray(value)
+        array = _contiguous(value)
         kind = _type(array.dtype)
         h5a.create(group, key.encode(), kind, _space(array.shape)).write(array, mtype=kind)
 
