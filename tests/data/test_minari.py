@@ -101,3 +101,22 @@ def test_merged_dataset_links_and_moves(reference, tmp_path, monkeypatch):
     assert_same_episodes(root, moved, config.dataset_id)
     ids = [m["id"] for m in dataset.storage.get_episode_metadata(range(config.episodes))]
     assert ids == list(range(config.episodes))
+
+
+def test_merge_refuses_shards_without_dataset_indices(tmp_path):
+    from torchplan.data import generate
+    from torchplan.data._generate import _shard_path
+    from torchplan.data._minari import merge_shards
+    from torchplan.errors import InputError
+
+    from .helpers import small_config
+
+    config = small_config(episodes=8, shards=2, dataset_id="t/renamed-v0")
+    generate(tmp_path, config, use_ray=False, progress=False, keep_shards=True)
+    paths = [_shard_path(tmp_path, config, k) for k in range(2)]
+    with h5py.File(paths[1] / "main_data.hdf5", "a") as f:  # as if numbered from 0
+        for j in range(4):
+            f.move(f"episode_{4 + j}", f"episode_{j}")
+    spec = env_spec(config.env_id, config.env_kwargs)
+    with pytest.raises(InputError, match="dataset indices"):
+        merge_shards(paths, tmp_path / "data", spec, {})

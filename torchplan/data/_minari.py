@@ -25,6 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from torchplan.data._extras import require
+from torchplan.errors import InputError
 
 __all__ = [
     "EpisodeWriter",
@@ -229,9 +230,18 @@ def merge_shards(shard_paths: list[Path], target: Path, spec, metadata: dict) ->
                 os.link(path / _MAIN_FILE, tmp / name)
             except OSError:  # no hard links here (another file system, say): a copy
                 shutil.copyfile(path / _MAIN_FILE, tmp / name)
-            for j in range(episodes, episodes + shard["total_episodes"]):
+            count = shard["total_episodes"]
+            with h5py.File(tmp / name, "r") as src:
+                ends = {f"episode_{episodes}", f"episode_{episodes + count - 1}"} if count else ()
+                if not all(e in src for e in ends):
+                    raise InputError(
+                        f"merge_shards: {path} does not hold episodes {episodes}..."
+                        f"{episodes + count - 1} under their dataset indices (written by another "
+                        f"torchplan version?); delete the shards folder and generate again"
+                    )
+            for j in range(episodes, episodes + count):
                 out[f"episode_{j}"] = h5py.ExternalLink(name, f"/episode_{j}")
-            episodes += shard["total_episodes"]
+            episodes += count
             steps += shard["total_steps"]
     storage.update_metadata(
         {
@@ -256,8 +266,6 @@ def load_dataset(root: str | os.PathLike, dataset_id: str):
 
     data = dataset_dir(root, dataset_id) / "data"
     if not (data / "metadata.json").exists():
-        from torchplan.errors import InputError
-
         raise InputError(
             f"load_dataset(dataset_id): no dataset {dataset_id!r} under {str(root)!r} (expected "
             f"{data}/metadata.json)"
