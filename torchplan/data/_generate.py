@@ -9,12 +9,17 @@ flight, and a rerun skips the shards already written. When all are there, they a
 one Minari dataset and their summaries into its metadata.
 
 On Ray each shard is one task (``max_retries``, exceptions retried too) on its worker's own
-device (a GPU when the cluster has GPUs); a counter actor gathers progress for the bar.
+device (a GPU when the cluster has GPUs); the progress bar counts the episodes the shard
+folders hold (every shard storage brings its totals up to date after each batch), so no
+process beyond the workers is needed. A worker keeps its vector environments for its later
+shards. A local cluster started here runs its workers at normal priority (niceness 0, not
+Ray's 15).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import shutil
@@ -22,7 +27,6 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from torchplan.data._extras import has, require
 from torchplan.errors import InputError, check_positive_int
@@ -30,6 +34,10 @@ from torchplan.errors import InputError, check_positive_int
 __all__ = ["GenerateConfig", "GenerateReport", "default_dataset_id", "generate", "run_shard"]
 
 _MAX_SEED = 2**32 - 1
+
+# for a local cluster this module starts: workers at the driver's priority (Ray starts them at
+# niceness 15, so that any other busy process on the machine takes their cores)
+RAY_SYSTEM_CONFIG = {"_system_config": {"worker_niceness": 0}}
 
 
 def default_dataset_id(env_id: str) -> str:
@@ -161,12 +169,27 @@ def _device(name: str):
     return torch.device(name)
 
 
+@functools.lru_cache(maxsize=4)
+def _vector_env(env_id: str, num_envs: int, device: str, env_kwargs_json: str):
+    """A vector environment for shards, kept for the process's later shards (a Ray worker runs
+    many). It draws no episodes ahead: each of its environments lives one episode per reset."""
+    import gymnasium as gym
+
+    kwargs = {**json.loads(env_kwargs_json), "prefetch_episodes": 0}
+    return gym.make_vec(env_id, num_envs=num_envs, device=device, **kwargs)
+
+
+def _batches(lo: int, hi: int, batch_size: int) -> list[tuple[int, int]]:
+    """[lo, hi) cut into the fewest batches of at most ``batch_size``, of near-equal sizes
+    (two sizes at most, so few vector environments are built)."""
+    count = -(-(hi - lo) // batch_size)
+    return [(lo + k * (hi - lo) // count, lo + (k + 1) * (hi - lo) // count) for k in range(count)]
+
+
 def run_shard(config: GenerateConfig, root: str, shard: int, progress=None) -> dict:
     """Generate shard ``shard`` under ``root`` unless it is written already; returns its
     summary. ``progress(shard, episodes_done)`` is called after each batch."""
-    import gymnasium as gym
-
-    from torchplan.data._minari import env_spec, new_storage, write_episodes
+    from torchplan.data._minari import EpisodeWriter, env_spec
     from torchplan.data._rollout import expert_episodes
 
     final = _shard_path(Path(root), config, shard)
@@ -175,41 +198,44 @@ def run_shard(config: GenerateConfig, root: str, shard: int, progress=None) -> d
     final.parent.mkdir(parents=True, exist_ok=True)
     # the pid names the process writing it (a worker to find, say); the suffix keeps retries apart
     tmp = final.with_name(f"{final.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    started, t_start = time.time(), time.perf_counter()
     device = _device(config.device)
     spec = env_spec(config.env_id, config.env_kwargs)
-    storage = new_storage(tmp, spec)
+    kwargs_json = json.dumps(config.env_kwargs, sort_keys=True)
     lo, hi = config.shard_range(shard)
-    envs: dict[int, Any] = {}
     counts: dict[str, int] = {}
     totals = dict(episodes=0, steps=0, successes=0, plan_s=0.0, rollout_s=0.0, write_s=0.0)
     prm: dict[str, float] = {}
-    for start in range(lo, hi, config.batch_size):
-        stop = min(start + config.batch_size, hi)
-        n = stop - start
-        if n not in envs:
-            envs[n] = gym.make_vec(config.env_id, num_envs=n, device=device, **config.env_kwargs)
-        records = expert_episodes(envs[n], [config.seed + g for g in range(start, stop)])
-        for g, record in zip(range(start, stop), records):
-            record.metadata["index"] = g
-            record.metadata["shard"] = shard
-            name = record.metadata["plan/status_name"]
-            counts[name] = counts.get(name, 0) + 1
-            totals["steps"] += record.steps
-            totals["successes"] += int(record.metadata["success"])
-        totals["episodes"] += n
-        totals["plan_s"] += records[0].batch["plan"]
-        totals["rollout_s"] += records[0].batch["rollout"]
-        for key, value in records[0].batch.items():
-            if key.startswith("prm_"):
-                prm[key[4:]] = prm.get(key[4:], 0.0) + value
+    t0 = time.perf_counter()
+    writer = EpisodeWriter(tmp, spec, first_id=lo)
+    totals["write_s"] += time.perf_counter() - t0
+    with writer:
+        for start, stop in _batches(lo, hi, config.batch_size):
+            n = stop - start
+            venv = _vector_env(config.env_id, n, str(device), kwargs_json)
+            records = expert_episodes(venv, [config.seed + g for g in range(start, stop)])
+            for g, record in zip(range(start, stop), records):
+                record.metadata["index"] = g
+                record.metadata["shard"] = shard
+                name = record.metadata["plan/status_name"]
+                counts[name] = counts.get(name, 0) + 1
+                totals["steps"] += record.steps
+                totals["successes"] += int(record.metadata["success"])
+            totals["episodes"] += n
+            totals["plan_s"] += records[0].batch["plan"]
+            totals["rollout_s"] += records[0].batch["rollout"]
+            for key, value in records[0].batch.items():
+                if key.startswith("prm_"):
+                    prm[key[4:]] = prm.get(key[4:], 0.0) + value
+            t0 = time.perf_counter()
+            writer.write(records)
+            totals["write_s"] += time.perf_counter() - t0
+            if progress is not None:
+                progress(shard, stop - lo)
         t0 = time.perf_counter()
-        write_episodes(storage, records, start - lo)
-        totals["write_s"] += time.perf_counter() - t0
-        if progress is not None:
-            progress(shard, stop - lo)
-    for venv in envs.values():
-        venv.close()
+    totals["write_s"] += time.perf_counter() - t0  # the close
     summary = {"shard": shard, "range": [lo, hi], "device": str(device), "pid": os.getpid()}
+    summary.update(started=started, seconds=time.perf_counter() - t_start)
     summary["status"] = counts
     summary["prm_s"] = prm
     summary.update(totals)
@@ -236,16 +262,6 @@ class _Counter:
         return sum(self.done.values())
 
 
-class _RayProgress:
-    """``progress(shard, n)`` for a Ray task: reports to the counter actor."""
-
-    def __init__(self, actor) -> None:
-        self.actor = actor
-
-    def __call__(self, shard: int, episodes: int) -> None:
-        self.actor.report.remote(shard, episodes)
-
-
 def _run_local(config, root, todo, bar) -> dict[int, dict]:
     counter = _Counter()
     base = bar.n
@@ -258,35 +274,53 @@ def _run_local(config, root, todo, bar) -> dict[int, dict]:
     return {k: run_shard(config, str(root), k, progress) for k in todo}
 
 
+def _episodes_on_disk(root: Path, config: GenerateConfig, todo: list[int]) -> int:
+    """Episodes of the shards ``todo`` written so far, as their folders show: a finished
+    shard's count, else the most that one of its attempts has written (a shard's storage
+    brings its totals up to date after every batch)."""
+    done: dict[int, int] = {}
+    wanted = set(todo)
+    for folder in _shards_dir(root, config).glob("shard-*-of-*"):
+        shard = int(folder.name.split("-")[1])
+        if shard not in wanted:
+            continue
+        try:
+            if ".tmp-" in folder.name:
+                count = json.loads((folder / "metadata.json").read_text())["total_episodes"]
+            else:
+                count = json.loads((folder / "shard.json").read_text())["episodes"]
+        except (OSError, ValueError, KeyError):  # not there yet, or being rewritten
+            continue
+        done[shard] = max(done.get(shard, 0), count)
+    return sum(done.values())
+
+
 def _run_ray(config, root, todo, bar, address) -> dict[int, dict]:
     require("ray")
     import ray
 
     own = not ray.is_initialized()
     if own:
-        ray.init(address=address, include_dashboard=False)
+        starts = address is None and "RAY_ADDRESS" not in os.environ  # a new local cluster
+        ray.init(address=address, include_dashboard=False, **(RAY_SYSTEM_CONFIG if starts else {}))
     try:
         gpus = 1 if ray.cluster_resources().get("GPU", 0) >= 1 else 0
         task = ray.remote(run_shard).options(
             num_cpus=1, num_gpus=gpus, max_retries=config.retries, retry_exceptions=True
         )
-        # an actor handle: Ray's annotations do not type its remote methods
-        counter: Any = ray.remote(_Counter).options(num_cpus=0).remote()
-        refs = {task.remote(config, str(root), k, _RayProgress(counter)): k for k in todo}
+        refs = {task.remote(config, str(root), k): k for k in todo}
         base, out, pending = bar.n, {}, list(refs)
         try:
             while pending:
                 ready, pending = ray.wait(pending, num_returns=1, timeout=0.5)
                 for ref in ready:
                     out[refs[ref]] = ray.get(ref)
-                bar.n = base + ray.get(counter.total.remote())
+                bar.n = base + _episodes_on_disk(root, config, todo)
                 bar.refresh()
         except BaseException:
             for ref in pending:
                 ray.cancel(ref, force=True)
             raise
-        finally:
-            ray.kill(counter)
         return out
     finally:
         if own:
