@@ -27,6 +27,7 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from torchplan.data._extras import has, require
 from torchplan.errors import InputError, check_positive_int
@@ -37,7 +38,7 @@ _MAX_SEED = 2**32 - 1
 
 # for a local cluster this module starts: workers at the driver's priority (Ray starts them at
 # niceness 15, so that any other busy process on the machine takes their cores)
-RAY_SYSTEM_CONFIG = {"_system_config": {"worker_niceness": 0}}
+RAY_SYSTEM_CONFIG: dict[str, Any] = {"_system_config": {"worker_niceness": 0}}
 
 
 def default_dataset_id(env_id: str) -> str:

@@ -582,7 +582,7 @@ def shortest_paths(
     source_cost, target_cost = _check_search_args(
         graph, sources, source_cost, targets, target_cost, "shortest_paths", False
     )
-    search = DenseSearch(
+    dense = DenseSearch(
         graph,
         sources,
         source_cost,
@@ -594,12 +594,12 @@ def shortest_paths(
     )
     limit = max_sweeps if max_sweeps is not None else max(graph.num_vertices, 1)
     block = 8
-    while search.sweeps < limit:  # one host read per block; blocks double
-        changed = search.sweep(min(block, limit - search.sweeps))
+    while dense.sweeps < limit:  # one host read per block; blocks double
+        changed = dense.sweep(min(block, limit - dense.sweeps))
         if not bool(changed):
             break
         block *= 2
-    return SearchResult(search.dist, search.pred, search.goal_best, search.goal_slot, search.sweeps)
+    return SearchResult(dense.dist, dense.pred, dense.goal_best, dense.goal_slot, dense.sweeps)
 
 
 def _relax_frontier(graph, flat, pred_slots, dirty_slots, idx, degree, d_max, v_count, max_pairs):

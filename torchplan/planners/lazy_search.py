@@ -13,7 +13,7 @@ planners.
 from __future__ import annotations
 
 import time
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 
@@ -90,7 +90,7 @@ class RoundSearch:
         if self.v_count == 0:
             return None
         maps, cfg = self.maps, self.maps.config
-        common = {"targets": ends.targets, "target_cost": ends.target_cost}
+        common: dict[str, Any] = {"targets": ends.targets, "target_cost": ends.target_cost}
         common |= {"direct_cost": ends.direct.T, "vertex_group": self.group}
         if self.mode == "dense":
             return shortest_paths(
