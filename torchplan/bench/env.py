@@ -8,7 +8,7 @@ vectorization_mode="sync")``, the generic way), both with same-step autoreset, i
 process. Steps per second count environment steps (N per vector step), autoresets included.
 With CUDA, the native environment is also timed on the GPU.
 
-The floor this project holds itself to: native >= 50x SyncVectorEnv at N = 1024 (CPU).
+The target checked: native >= 50x SyncVectorEnv at N = 1024 (CPU).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ __all__ = ["main", "native_steps_per_second", "sync_steps_per_second"]
 
 ENV_IDS = ("torchplan/PandaReach-v0", "torchplan/Maze2D-v0", "torchplan/PianoMover-v0")
 SIZES = (1, 64, 1024, 4096)
-FLOOR = 50.0
+TARGET_SPEEDUP = 50.0
 
 
 def native_steps_per_second(
@@ -154,18 +154,21 @@ def main(argv: list[str] | None = None, prog: str = "torchplan bench env") -> in
         columns += ["native_cuda_steps_s", "cuda_peak_mb"]
     print()
     print(format_table(rows, columns))
-    floor_rows = [r for r in rows if r["num_envs"] == 1024 and r.get("speedup")]
+    target_rows = [r for r in rows if r["num_envs"] == 1024 and r.get("speedup")]
     verdicts = []
-    for r in floor_rows:
-        ok = r["speedup"] >= FLOOR
+    for r in target_rows:
+        ok = r["speedup"] >= TARGET_SPEEDUP
         verdicts.append(ok)
-        verdict = "met" if ok else "NOT met"
-        print(f"floor {r['env']} @1024: {r['speedup']:.1f}x >= {FLOOR:.0f}x: {verdict}")
+        verdict = "reached" if ok else "NOT reached"
+        print(f"target {r['env']} @1024: {r['speedup']:.1f}x >= {TARGET_SPEEDUP:.0f}x: {verdict}")
     report = {
         "machine": machine_info("cuda" if cuda else "cpu"),
         "settings": {"seconds": seconds, "level": args.level, "sizes": sizes},
         "rows": rows,
-        "floor": {"speedup_at_1024": FLOOR, "met": all(verdicts) if verdicts else None},
+        "target": {
+            "speedup_at_1024": TARGET_SPEEDUP,
+            "reached": all(verdicts) if verdicts else None,
+        },
     }
     path = write_json(args.out, report)
     print(f"wrote {path}")
