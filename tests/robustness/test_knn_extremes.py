@@ -147,6 +147,18 @@ def test_one_point_index():
     assert (knn_brute(pts, 2).idx == -1).all()
 
 
+@pytest.mark.parametrize("size", [1e-20, 1e-30, 3e20])
+def test_equal_points_with_tiny_or_huge_coordinates_give_true_distances(size):
+    """Points all equal (no spread to set the unit) near tiny or huge coordinates: the unit comes
+    from their magnitude, so squared distances stay normal floats (1e-20: they were subnormal,
+    off by 1e-4 relative)."""
+    pts = torch.full((3, 2), 0.87 * size)
+    queries = pts[:1] * torch.tensor([[1.15, 1.0]])
+    ref = (queries.double() - pts.double()[:1]).norm().item()
+    for res in (LSHIndex(pts).query(queries, 1), knn_brute(pts, 1, queries=queries)):
+        assert res.dists.item() == pytest.approx(ref, rel=1e-6, abs=0.0)
+
+
 def test_empty_cuckoo_table_finds_nothing():
     table = CuckooTable.build(torch.zeros(0, dtype=torch.int64))
     assert len(table) == 0

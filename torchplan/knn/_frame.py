@@ -75,8 +75,11 @@ class Frame:
                 f"{name}: coordinates overflow {work.dtype} when centred on their median "
                 f"({describe(x)}); pass float64 points"
             )
-        if typical <= 0.0:  # most points on the centre: the largest offset sets the unit
-            typical = reach if reach > 0.0 else 1.0
+        if typical <= 0.0:  # most points on the centre: the largest offset sets the unit,
+            # else (all points equal) the centre's own magnitude, so that queries near tiny
+            # coordinates keep normal (not subnormal) squared distances
+            size = float(centre.abs().amax()) if centre.numel() else 0.0
+            typical = reach if reach > 0.0 else (size if size > 0.0 else 1.0)
         finfo = torch.finfo(work.dtype)
         top = math.frexp(finfo.max)[1] - 2  # the scale itself must be finite in the dtype
         scale = 2.0 ** min(top, max(-top, -round(math.log2(typical))))
