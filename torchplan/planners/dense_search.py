@@ -16,12 +16,32 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["DenseSearch", "goal_costs", "trace_paths"]
+__all__ = ["DenseSearch", "goal_costs", "start_costs", "trace_paths"]
 
 
-def goal_costs(flat, targets, target_cost, direct_cost, num_vertices):
-    """(R, G) best target cost and which target attains it, from the flat (R*V,) distances."""
-    r = targets.shape[0]
+def start_costs(sources, source_cost, v_count: int, dtype) -> torch.Tensor:
+    """(R * V,) cheapest start cost of every (row, vertex), inf where none starts; sources
+    (R, S) vertex ids (-1: none) with their costs (R, S)."""
+    r_count = sources.shape[0]
+    n = r_count * v_count
+    # one spare slot at the end takes the sources that are absent: no mask to compact
+    flat = torch.full((n + 1,), float("inf"), dtype=dtype, device=sources.device)
+    rows = torch.arange(r_count, device=flat.device)[:, None].expand_as(sources)
+    ok = (sources >= 0) & torch.isfinite(source_cost)
+    at = torch.where(ok, rows * v_count + sources.clamp(min=0), n)
+    cost = source_cost.to(dtype).masked_fill(~ok, float("inf"))
+    flat.scatter_reduce_(0, at.reshape(-1), cost.reshape(-1), "amin")
+    return flat[:n]
+
+
+def goal_costs(dist, targets, target_cost, direct_cost):
+    """(R, G) best target cost and which target attains it, from the (R, V) distances; (R, 0)
+    without targets."""
+    r, num_vertices = dist.shape
+    if targets is None:
+        empty = torch.empty(r, 0, dtype=dist.dtype, device=dist.device)
+        return empty, torch.empty(r, 0, dtype=torch.int64, device=dist.device)
+    flat = dist.reshape(-1)
     rows = torch.arange(r, device=flat.device)[:, None, None]
     safe = targets.clamp(min=0)
     cost = flat[rows * num_vertices + safe] + target_cost
@@ -60,18 +80,10 @@ class DenseSearch:
         r_count, v_count = sources.shape[0], graph.indptr.shape[0] - 1
         self.r_count, self.v_count = r_count, v_count
         n = r_count * v_count
-        self.dist = torch.full((r_count, v_count), float("inf"), dtype=dtype, device=device)
+        self.dist = start_costs(sources, source_cost, v_count, dtype).view(r_count, v_count)
         # predecessors carry one spare slot at the end: the entries that win nothing write there
         self.pred_slots = torch.full((n + 1,), -1, dtype=torch.int64, device=device)
         self.pred = self.pred_slots[:n].view(r_count, v_count)
-        flat = self.dist.view(-1)
-        rows = torch.arange(r_count, device=device)[:, None].expand_as(sources)
-        ok = (sources >= 0) & torch.isfinite(source_cost)
-        at = torch.where(ok, rows * v_count + sources.clamp(min=0), n)
-        spare = torch.full((n + 1,), float("inf"), dtype=dtype, device=device)
-        cost = source_cost.to(dtype).masked_fill(~ok, float("inf"))
-        spare.scatter_reduce_(0, at.reshape(-1), cost.reshape(-1), "amin")
-        flat.copy_(spare[:n])
         self.group = (
             vertex_group
             if vertex_group is not None
@@ -85,13 +97,8 @@ class DenseSearch:
         self._goals()
 
     def _goals(self) -> None:
-        if self.targets is None:
-            dtype, device = self.dist.dtype, self.dist.device
-            self.goal_best = torch.empty(self.r_count, 0, dtype=dtype, device=device)
-            self.goal_slot = torch.empty(self.r_count, 0, dtype=torch.int64, device=device)
-            return
         self.goal_best, self.goal_slot = goal_costs(
-            self.dist.view(-1), self.targets, self.target_cost, self.direct_cost, self.v_count
+            self.dist, self.targets, self.target_cost, self.direct_cost
         )
 
     def sweep(self, count: int) -> torch.Tensor:

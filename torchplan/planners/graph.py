@@ -27,7 +27,7 @@ import torch
 
 from torchplan._segments import segments
 from torchplan.errors import InputError, check_tensor, describe
-from torchplan.planners.dense_search import DenseSearch, goal_costs
+from torchplan.planners.dense_search import DenseSearch, goal_costs, start_costs
 
 __all__ = [
     "Graph",
@@ -353,27 +353,11 @@ class GraphSearch:
 
     def _init_cost(self) -> torch.Tensor:
         """(R * V,) cheapest start cost of every vertex (inf for non-sources)."""
-        n = self.r_count * self.v_count
-        # one spare slot at the end takes the sources that are absent: no mask to compact
-        flat = torch.full((n + 1,), float("inf"), dtype=self.dist.dtype, device=self.dist.device)
-        rows = torch.arange(self.r_count, device=flat.device)[:, None].expand_as(self.sources)
-        ok = (self.sources >= 0) & torch.isfinite(self.source_cost)
-        at = torch.where(ok, rows * self.v_count + self.sources.clamp(min=0), n)
-        cost = self.source_cost.to(flat.dtype).masked_fill(~ok, float("inf"))
-        flat.scatter_reduce_(0, at.reshape(-1), cost.reshape(-1), "amin")
-        return flat[:n]
+        return start_costs(self.sources, self.source_cost, self.v_count, self.dist.dtype)
 
     def _goals(self) -> None:
-        if self.targets is None:
-            self.goal_best = torch.empty(
-                self.r_count, 0, dtype=self.dist.dtype, device=self.dist.device
-            )
-            self.goal_slot = torch.empty(
-                self.r_count, 0, dtype=torch.int64, device=self.dist.device
-            )
-            return
         self.goal_best, self.goal_slot = goal_costs(
-            self.dist.view(-1), self.targets, self.target_cost, self.direct_cost, self.v_count
+            self.dist, self.targets, self.target_cost, self.direct_cost
         )
 
     def result(self) -> SearchResult:
@@ -564,34 +548,22 @@ def shortest_paths(
         raise InputError(
             f"shortest_paths(mode): expected 'auto', 'frontier' or 'dense', got {mode!r}"
         )
-    if mode == "frontier":
-        search = GraphSearch(
-            graph,
-            sources,
-            source_cost,
-            targets=targets,
-            target_cost=target_cost,
-            direct_cost=direct_cost,
-            vertex_group=vertex_group,
-            heuristic=heuristic,
-            delta=delta,
-            max_pairs=max_pairs,
-            check=False,
-        )
-        return search.run(max_sweeps)
     source_cost, target_cost = _check_search_args(
         graph, sources, source_cost, targets, target_cost, "shortest_paths", False
     )
-    dense = DenseSearch(
-        graph,
-        sources,
-        source_cost,
-        targets=targets,
-        target_cost=target_cost,
-        direct_cost=direct_cost,
-        vertex_group=vertex_group,
-        heuristic=heuristic,
-    )
+    common = {
+        "targets": targets,
+        "target_cost": target_cost,
+        "direct_cost": direct_cost,
+        "vertex_group": vertex_group,
+        "heuristic": heuristic,
+    }
+    if mode == "frontier":
+        search = GraphSearch(
+            graph, sources, source_cost, delta=delta, max_pairs=max_pairs, check=False, **common
+        )
+        return search.run(max_sweeps)
+    dense = DenseSearch(graph, sources, source_cost, **common)
     limit = max_sweeps if max_sweeps is not None else max(graph.num_vertices, 1)
     block = 8
     while dense.sweeps < limit:  # one host read per block; blocks double

@@ -229,6 +229,15 @@ def check_motion_groups(
     return valid & done, done | ~valid
 
 
+def _states_valid(space, validate, q0, q1, e_sel, step, steps, problem):
+    """States ``step`` of ``steps[e]`` along the motions ``e_sel`` and whether each is valid
+    (a non-finite state never is)."""
+    t = step.to(q0.dtype) / steps[e_sel].to(q0.dtype)
+    states = space.interpolate(q0[e_sel], q1[e_sel], t)
+    ok = validate(states, None if problem is None else problem[e_sel])
+    return states, ok & torch.isfinite(states).all(-1)
+
+
 def _check(space, validate, q0, q1, resolution, problem, group, batch_size, deadline, stats):
     """Core of the motion checks: returns (no failure found, every step checked) per motion."""
     e_count = q0.shape[0]
@@ -286,10 +295,7 @@ def _check(space, validate, q0, q1, resolution, problem, group, batch_size, dead
                 continue
             if deadline is not None and time.perf_counter() > deadline:
                 raise BudgetExceeded
-            t = st.to(q0.dtype) / n[e_sel].to(q0.dtype)
-            states = space.interpolate(q0[e_sel], q1[e_sel], t)
-            ok = validate(states, None if problem is None else problem[e_sel])
-            ok = ok & torch.isfinite(states).all(-1)  # a non-finite state is never valid
+            states, ok = _states_valid(space, validate, q0, q1, e_sel, st, n, problem)
             valid_slots[torch.where(ok, e_count, e_sel)] = False
             if stats is not None and "blocked_states" in stats:  # where collisions were found
                 stats["blocked_states"].append(states[~ok])
@@ -336,10 +342,8 @@ def check_motion_steps(
             if deadline is not None and time.perf_counter() > deadline:
                 raise BudgetExceeded
             e_sel = edge[s : s + batch_size]
-            t = (within[s : s + batch_size] + 1).to(q0.dtype) / steps[e_sel].to(q0.dtype)
-            states = space.interpolate(q0[e_sel], q1[e_sel], t)
-            ok = validate(states, None if problem is None else problem[e_sel])
-            ok = ok & torch.isfinite(states).all(-1)  # a non-finite state is never valid
+            step = within[s : s + batch_size] + 1
+            _, ok = _states_valid(space, validate, q0, q1, e_sel, step, steps, problem)
             valid_slots[torch.where(ok, e_count, e_sel)] = False
     if stats is not None:
         stats["states"] = stats.get("states", 0) + total
